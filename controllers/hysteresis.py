@@ -157,7 +157,10 @@ def _flow_up_general(theta0: np.ndarray, dv: np.ndarray, p: BoucWenParams) -> np
     sol = solve_ivp(rhs, (0.0, 1.0), theta0, method="DOP853", rtol=1e-12, atol=1e-14)
     if not sol.success:  # pragma: no cover - solve_ivp reports instead of raising
         raise RuntimeError(f"Bouc–Wen flow integration failed: {sol.message}")
-    return sol.y[:, -1]
+    # The exact flow never leaves [-max(|θ0|, θ*), max(|θ0|, θ*)]; remove the
+    # integrator's overshoot of that invariant.
+    lim = np.maximum(np.abs(theta0), p.theta_bound)
+    return np.clip(sol.y[:, -1], -lim, lim)
 
 
 def theta_flow(theta0: np.ndarray, dv: np.ndarray, p: BoucWenParams) -> np.ndarray:
@@ -200,7 +203,7 @@ def inverse_step(
     state: HysteresisState,
     u_d: np.ndarray,
     *,
-    rtol: float = 1e-15,
+    rtol: float | None = None,
     max_iter: int = 60,
 ) -> tuple[HysteresisState, np.ndarray]:
     """Exact discrete right inverse v = H^I(u_d) (6)–(7).  # (6), (7)
@@ -215,6 +218,8 @@ def inverse_step(
     (Lemma 1).
     """
     u_d = np.asarray(u_d, dtype=float)
+    if rtol is None:  # closed forms are smooth to rounding; solve_ivp to its tolerance
+        rtol = 1e-15 if p.m in (1.0, 2.0) else 1e-12
     theta1, v_prev = state
     du = u_d - bouc_wen_output(v_prev, theta1, p)
     s = np.where(du * np.sign(p.rho1) < 0.0, -1.0, 1.0)

@@ -16,7 +16,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["RBFLayout", "gaussian_basis", "neighbour_basis"]
+__all__ = ["RBFLayout", "gaussian_basis", "scalar_basis", "neighbour_basis"]
 
 
 @dataclass(frozen=True)
