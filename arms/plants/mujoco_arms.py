@@ -75,7 +75,7 @@ def build_scene(
     damping: float = 0.0,
     frictionloss: float = 0.0,
     torque_limit: float = 0.0,
-    spacing: float = 0.6,
+    spacing: float = 1.0,
 ) -> mujoco.MjModel:
     """Compile a scene of ``n_arms`` prefixed copies of the arm (MjSpec attach)."""
     if n_arms < 1:

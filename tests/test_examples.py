@@ -1,0 +1,120 @@
+"""End to end through the command line: Example 1, Example 2 on both plants, compare, validate."""
+
+import json
+import math
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from arms.cli import main
+
+
+def _finite_metrics(m):
+    for k, v in m.items():
+        if isinstance(v, float):
+            assert math.isfinite(v), k
+
+
+@pytest.fixture(scope="module")
+def example1(tmp_path_factory):
+    out = tmp_path_factory.mktemp("ex1")
+    assert main(["run", "example1", "--out", str(out), "--no-progress"]) == 0
+    return out, json.loads((out / "metrics.json").read_text())
+
+
+@pytest.fixture(scope="module")
+def example2_compare(tmp_path_factory):
+    out = tmp_path_factory.mktemp("ex2cmp")
+    assert main(["compare", "example2", "--out", str(out), "--no-progress"]) == 0
+    return out, json.loads((out / "comparison.json").read_text())
+
+
+def test_example1_meets_the_tracking_bound(example1):
+    out, m = example1
+    assert m["scenario"] == "example1" and m["plant"] == "analytic"
+    assert m["steps"] == 20000 and m["duration"] == 20.0 and m["n_agents"] == 12
+    assert m["settle_window"] == [10.0, 20.0]
+    assert m["success"] is True
+    assert m["rms_tracking_error_settled"] <= 0.08
+    assert m["hysteresis_inverse_max_error"] <= 1e-8
+    _finite_metrics(m)
+    sig = np.load(out / "signals.npz")
+    for name in ("time", "y", "y0", "x", "xhat", "z", "u_d", "v", "u", "theta", "Delta1", "W_norm"):
+        assert sig[name].shape[0] == 20000, name
+        assert np.all(np.isfinite(sig[name])), name
+    # the metric is what the signals say
+    err = sig["y"] - sig["y0"][:, None]
+    win = sig["time"] >= 10.0
+    assert m["rms_tracking_error_settled"] == pytest.approx(np.sqrt((err[win] ** 2).mean(axis=0)).max(), rel=1e-12)
+    assert m["hysteresis_inverse_max_error"] == pytest.approx(np.abs(sig["u"] - sig["u_d"]).max(), rel=1e-12)
+    for fig in ("outputs.png", "observer_errors.png", "controls.png"):
+        assert (out / fig).stat().st_size > 10_000
+
+
+def test_example2_on_both_plants_and_their_difference(example2_compare):
+    out, c = example2_compare
+    for kind in ("analytic", "mujoco"):
+        m = c[kind]
+        assert m["plant"] == kind and m["success"] is True
+        assert m["rms_tracking_error_settled"] <= 0.03
+        assert m["hysteresis_inverse_max_error"] <= 1e-8
+        assert m["engine_warnings"] == {}
+        _finite_metrics(m)
+    assert c["max_abs_output_difference"] <= 1e-3
+    a = np.load(out / "analytic" / "signals.npz")
+    b = np.load(out / "mujoco" / "signals.npz")
+    assert c["max_abs_output_difference"] == pytest.approx(np.abs(a["y"] - b["y"]).max(), rel=1e-12)
+    assert (out / "comparison.png").stat().st_size > 10_000
+
+
+def test_validate_passes_on_default_and_names_a_failing_row(capsys):
+    assert main(["validate", "example2", "--no-progress"]) == 0
+    text = capsys.readouterr().out
+    assert "all criteria hold" in text and "FAIL" not in text
+    assert main(["validate", "example2", "--duration", "4", "--no-progress",
+                 "--set", "validate.max_rms_tracking_error_settled=1e-6"]) == 1
+    text = capsys.readouterr().out
+    failing = [line for line in text.splitlines() if line.endswith("FAIL")]
+    assert len(failing) == 1 and failing[0].startswith("RMS tracking error, settled")
+    assert "FAILED: RMS tracking error, settled" in text
+
+
+@pytest.mark.parametrize(
+    "argv, words",
+    [
+        (["run", "example9"], ["unknown scenario 'example9'", "example1"]),
+        (["run", "example1", "--set", "controller.rhoo=[1,2,3]"], ["unknown key 'controller.rhoo'", "controller.rho"]),
+        (["run", "example1", "--set", "controller.eps=fast"], ["controller.eps", "expected float"]),
+        (["run", "example1", "--set", "controller.rho=[1,2]"], ["controller.rho", "needs 3 entries"]),
+        (["run", "example1", "--dt", "-0.1"], ["simulation.dt", "> 0"]),
+        (["run", "example1", "--set", "hysteresis.chi=2.0"], ["beta > |chi|"]),
+        (["run", "example1", "--plant", "mujoco"], ["--plant mujoco needs plant.model = 'robot_arm'"]),
+        (["run", "example1", "--set", "controller.l_gain=[-1,2,3]"], ["not Hurwitz", "eigenvalues"]),
+    ],
+)
+def test_bad_input_exits_2_with_one_clear_line(argv, words, capsys, tmp_path):
+    assert main([*argv, "--out", str(tmp_path / "o")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1
+    for w in words:
+        assert w in err
+    assert not (tmp_path / "o").exists()  # nothing ran
+
+
+def test_console_script_and_default_output_folder(tmp_path):
+    exe = [sys.executable, "-m", "arms.cli"]
+    r = subprocess.run([*exe, "run", "example2", "--duration", "0.5"], cwd=tmp_path, capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    folder = r.stdout.strip().splitlines()[-1].removeprefix("outputs written to ").strip()
+    assert folder.startswith("runs/example2-mujoco-")
+    assert (tmp_path / folder / "metrics.json").is_file()
+    r = subprocess.run([*exe, "run", "nope"], cwd=tmp_path, capture_output=True, text=True)
+    assert r.returncode == 2 and r.stderr.count("\n") == 1
+
+
+def test_hysteresis_figures(tmp_path):
+    assert main(["figures", "hysteresis", "--out", str(tmp_path)]) == 0
+    for name in ("fig1_hysteresis.png", "fig2_inverse.png", "fig3_inverse_identity.png"):
+        assert (tmp_path / name).stat().st_size > 10_000

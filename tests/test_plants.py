@@ -1,0 +1,165 @@
+"""Analytic plants: RK4 order and agreement with solve_ivp; the MuJoCo arm against (49)."""
+
+import numpy as np
+import pytest
+from scipy.integrate import solve_ivp
+
+import mujoco
+from arms.paths import asset_dir
+from arms.plants.analytic import AnalyticPlant, RobotArmParams, numerical_mas_rhs, robot_arm_rhs
+from arms.plants.mujoco_arms import MujocoArmPlant, arm_name, build_scene
+
+
+def _reference(rhs, params, x0, u, T):
+    n = x0.shape[1]
+    sol = solve_ivp(lambda t, z: rhs(t, z.reshape(-1, n), u, params).ravel(), (0, T), x0.ravel(),
+                    method="DOP853", rtol=1e-13, atol=1e-13)
+    return sol.y[:, -1].reshape(-1, n)
+
+
+@pytest.mark.parametrize("rhs, params, n", [(numerical_mas_rhs, None, 3), (robot_arm_rhs, RobotArmParams(), 2)])
+def test_rk4_is_fourth_order_and_agrees_with_solve_ivp(rhs, params, n):
+    rng = np.random.default_rng(0)
+    x0 = rng.normal(scale=0.5, size=(3, n))
+    u = rng.normal(size=3)
+    T = 1.0
+    ref = _reference(rhs, params, x0, u, T)
+    errs = []
+    hs = [0.04, 0.02, 0.01]
+    for h in hs:
+        plant = AnalyticPlant(rhs, params, 3, n)
+        plant.reset(x0)
+        for k in range(int(round(T / h))):
+            plant.step(u, k * h, h)
+        errs.append(np.max(np.abs(plant.state() - ref)))
+    slope = np.polyfit(np.log(hs), np.log(errs), 1)[0]
+    assert 3.7 < slope < 4.3  # classical RK4
+    # at the default sample of 1 ms the plant is accurate to well below the tolerances used
+    plant = AnalyticPlant(rhs, params, 3, n, substeps=4)
+    plant.reset(x0)
+    for k in range(1000):
+        plant.step(u, k * 1e-3, 1e-3)
+    assert np.max(np.abs(plant.state() - ref)) < 1e-11
+
+
+def _scene(n=12, **kw):
+    m = build_scene(n, **kw)
+    return m, mujoco.MjData(m)
+
+
+def test_mass_matrix_is_exactly_J_for_every_arm():
+    for J in (1.0, 2.5):
+        m, d = _scene(12, J=J)
+        mujoco.mj_forward(m, d)
+        M = np.zeros((m.nv, m.nv))
+        mujoco.mj_fullM(m, d, M)
+        assert np.max(np.abs(M - J * np.eye(12))) <= 1e-12
+    m = mujoco.MjModel.from_xml_path(str(asset_dir() / "scene.xml"))
+    d = mujoco.MjData(m)
+    mujoco.mj_forward(m, d)
+    M = np.zeros((m.nv, m.nv))
+    mujoco.mj_fullM(m, d, M)
+    assert np.max(np.abs(M - np.eye(12))) <= 1e-12
+
+
+def test_qacc_equals_the_arm_equation_at_random_states():
+    """MuJoCo's qacc = (τ − K g w sin q)/J at 100 random (q, q', τ) to 1e-9."""
+    p = RobotArmParams()
+    m, d = _scene(12)
+    rng = np.random.default_rng(1)
+    for _ in range(100):
+        q, qd, tau = rng.uniform(-np.pi, np.pi, 12), rng.normal(scale=5, size=12), rng.normal(scale=20, size=12)
+        d.qpos[:], d.qvel[:], d.ctrl[:] = q, qd, tau
+        mujoco.mj_forward(m, d)
+        expected = (tau - p.K * p.g * p.w * np.sin(q)) / p.J
+        np.testing.assert_allclose(d.qacc, expected, atol=1e-9, rtol=0)
+
+
+def test_free_swing_under_constant_torque_matches_solve_ivp():
+    p = RobotArmParams()
+    m, d = _scene(3)
+    tau = np.array([0.0, 0.3, -1.0])
+    q0 = np.array([1.0, -0.5, 2.5])
+    d.qpos[:] = q0
+    d.ctrl[:] = tau
+    for _ in range(10000):
+        mujoco.mj_step(m, d)
+
+    def rhs(t, z):
+        q, w = z[:3], z[3:]
+        return np.concatenate([w, (tau - p.K * p.g * p.w * np.sin(q)) / p.J])
+
+    sol = solve_ivp(rhs, (0, 10), np.concatenate([q0, np.zeros(3)]), method="DOP853", rtol=1e-12, atol=1e-12)
+    assert np.max(np.abs(d.qpos - sol.y[:3, -1])) < 1e-8
+    assert np.max(np.abs(d.qvel - sol.y[3:, -1])) < 1e-8
+
+
+@pytest.mark.parametrize("name", ["arm.xml", "world.xml", "scene.xml", "built-12", "built-100", "built-effects"])
+def test_every_asset_compiles_and_steps_without_warnings(name):
+    if name.startswith("built"):
+        kw = dict(damping=0.3, frictionloss=0.2, torque_limit=5.0) if name == "built-effects" else {}
+        m = build_scene(100 if name == "built-100" else 12, **kw)
+    else:
+        m = mujoco.MjModel.from_xml_path(str(asset_dir() / name))
+    d = mujoco.MjData(m)
+    rng = np.random.default_rng(2)
+    for _ in range(2000):
+        if m.nu:
+            d.ctrl[:] = rng.normal(scale=10, size=m.nu)
+        mujoco.mj_step(m, d)
+    assert all(int(w.number) == 0 for w in d.warning)
+    assert np.all(np.isfinite(d.qpos)) and np.all(np.isfinite(d.qvel))
+
+
+def test_builder_equals_scene_xml():
+    a = build_scene(12)
+    b = mujoco.MjModel.from_xml_path(str(asset_dir() / "scene.xml"))
+    for attr in ("nbody", "njnt", "nu", "nsensor", "ngeom"):
+        assert getattr(a, attr) == getattr(b, attr)
+    for i in range(12):
+        for kind in ("hinge", "motor"):
+            assert arm_name(kind, i, 12) in (a.joint(i).name, a.actuator(i).name)
+        assert a.joint(i).name == b.joint(i).name
+    for attr in ("body_mass", "body_inertia", "dof_armature", "body_ipos", "geom_size"):
+        np.testing.assert_allclose(getattr(a, attr), getattr(b, attr), atol=1e-14)
+    np.testing.assert_allclose(a.body_pos, b.body_pos, atol=1e-12)
+
+
+def test_sensors_read_the_joint_state():
+    m, d = _scene(12)
+    rng = np.random.default_rng(3)
+    d.qpos[:], d.qvel[:] = rng.normal(size=12), rng.normal(size=12)
+    mujoco.mj_forward(m, d)
+    for i in range(12):
+        assert d.sensor(arm_name("q", i, 12)).data[0] == d.qpos[m.joint(arm_name("hinge", i, 12)).qposadr[0]]
+        assert d.sensor(arm_name("qdot", i, 12)).data[0] == d.qvel[m.joint(arm_name("hinge", i, 12)).dofadr[0]]
+
+
+def _open_loop_gap(mode, dt, T=5.0, N=4):
+    p = RobotArmParams()
+    rng = np.random.default_rng(4)
+    x0 = rng.normal(scale=0.5, size=(N, 2))
+    m = build_scene(N, timestep=dt)
+    mj = MujocoArmPlant(m, N, J=p.J, angle_disturbance=p.angle_disturbance,
+                        torque_disturbance=p.torque_disturbance, frequency=p.frequency, angle_mode=mode)
+    an = AnalyticPlant(robot_arm_rhs, p, N, 2, substeps=1)
+    mj.reset(x0)
+    an.reset(x0)
+    worst = 0.0
+    for k in range(int(round(T / dt))):
+        t = k * dt
+        u = np.sin(0.7 * t + np.arange(N))
+        mj.step(u, t, dt)
+        an.step(u, t, dt)
+        worst = max(worst, float(np.max(np.abs(mj.state() - an.state()))))
+    return worst
+
+
+def test_mujoco_plant_realises_eq49_open_loop():
+    """With the equivalent torque, the rigid body's state is the x of (49) under the same input;
+    the only gap is the time-varying torque held at mid-step, second order in the step."""
+    g1 = _open_loop_gap("equivalent_torque", 1e-3)
+    g2 = _open_loop_gap("equivalent_torque", 5e-4)
+    assert g1 < 2e-6
+    assert 3.5 < g1 / g2 < 4.5  # O(h²)
+    assert _open_loop_gap("none", 1e-3) > 0.05  # leaving the angle term out is a visible change
