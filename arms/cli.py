@@ -28,13 +28,23 @@ class _Parser(argparse.ArgumentParser):
 def _scenario_args(p: argparse.ArgumentParser, plant: bool = True) -> None:
     p.add_argument("scenario", help="bundled name (example1, example2) or path to a TOML file")
     if plant:
-        p.add_argument("--plant", choices=("analytic", "mujoco"), default=None,
-                       help="plant (default: the scenario's plant.default)")
+        p.add_argument(
+            "--plant",
+            choices=("analytic", "mujoco"),
+            default=None,
+            help="plant (default: the scenario's plant.default)",
+        )
     p.add_argument("--duration", type=float, default=None, help="simulated time [s]")
     p.add_argument("--dt", type=float, default=None, help="control sample time [s]")
     p.add_argument("--seed", type=int, default=None, help="seed of the initial conditions")
-    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
-                   help="override a scenario key, e.g. --set controller.eps=0.05 (repeatable)")
+    p.add_argument(
+        "--set",
+        dest="overrides",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="override a scenario key, e.g. --set controller.eps=0.05 (repeatable)",
+    )
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
 
 
@@ -132,7 +142,9 @@ def cmd_compare(args) -> int:
     comp = {
         "scenario": scn.name,
         "max_abs_output_difference": diff,
-        "max_abs_control_difference": float(np.max(np.abs(a.signals["u_d"][:n] - b.signals["u_d"][:n]))) if n else float("nan"),
+        "max_abs_control_difference": (
+            float(np.max(np.abs(a.signals["u_d"][:n] - b.signals["u_d"][:n]))) if n else float("nan")
+        ),
         "analytic": a.metrics,
         "mujoco": b.metrics,
     }
@@ -153,15 +165,28 @@ def validation_rows(scn, res) -> list[tuple[str, float, float, bool]]:
         ("all signals finite", 0.0 if finite else 1.0, 0.0, finite),
         ("max |x| (bounded)", m["max_abs_state"], scn["validate.max_abs_state"], None),
         ("MuJoCo warnings", warnings, float(scn["validate.max_warnings"]), None),
-        ("RMS tracking error, settled [rad]", m["rms_tracking_error_settled"],
-         scn["validate.max_rms_tracking_error_settled"], None),
-        ("max |tracking error|, settled [rad]", m["max_abs_tracking_error_settled"],
-         scn["validate.max_abs_tracking_error_settled"], None),
-        ("max |H(H^I(u_d)) - u_d|", m["hysteresis_inverse_max_error"],
-         scn["validate.max_hysteresis_inverse_error"], None),
+        (
+            "RMS tracking error, settled [rad]",
+            m["rms_tracking_error_settled"],
+            scn["validate.max_rms_tracking_error_settled"],
+            None,
+        ),
+        (
+            "max |tracking error|, settled [rad]",
+            m["max_abs_tracking_error_settled"],
+            scn["validate.max_abs_tracking_error_settled"],
+            None,
+        ),
+        (
+            "max |H(H^I(u_d)) - u_d|",
+            m["hysteresis_inverse_max_error"],
+            scn["validate.max_hysteresis_inverse_error"],
+            None,
+        ),
     ]
-    return [(name, val, lim, ok if ok is not None else bool(np.isfinite(val) and val <= lim))
-            for name, val, lim, ok in rows]
+    return [
+        (name, val, lim, ok if ok is not None else bool(np.isfinite(val) and val <= lim)) for name, val, lim, ok in rows
+    ]
 
 
 def cmd_validate(args) -> int:
@@ -198,9 +223,9 @@ def cmd_figures(args) -> int:
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
-        return {"run": cmd_run, "compare": cmd_compare, "validate": cmd_validate, "figures": cmd_figures}[
-            args.command
-        ](args)
+        return {"run": cmd_run, "compare": cmd_compare, "validate": cmd_validate, "figures": cmd_figures}[args.command](
+            args
+        )
     except ScenarioError as exc:
         print(f"arms: error: {exc}", file=sys.stderr)
         return EXIT_USAGE

@@ -13,9 +13,10 @@ import copy
 import difflib
 import math
 import tomllib
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
 
 import numpy as np
 
@@ -68,11 +69,20 @@ SCHEMA: dict[str, Field] = {
     "name": Field("unnamed", "str", doc="scenario name"),
     "description": Field("", "str", doc="free text"),
     # plant
-    "plant.model": Field("numerical_mas", "str", choices=("numerical_mas", "robot_arm"),
-                         doc="dynamics: (48) numerical MAS, n = 3; (49) single-link arm, n = 2"),
+    "plant.model": Field(
+        "numerical_mas",
+        "str",
+        choices=("numerical_mas", "robot_arm"),
+        doc="dynamics: (48) numerical MAS, n = 3; (49) single-link arm, n = 2",
+    ),
     "plant.default": Field("analytic", "str", choices=("analytic", "mujoco"), doc="plant when --plant is not given"),
-    "plant.substeps": Field(4, "int", rule="1 <= substeps <= 1000", check=lambda v: 1 <= v <= 1000,
-                            doc="RK4 steps per control sample of the analytic plant"),
+    "plant.substeps": Field(
+        4,
+        "int",
+        rule="1 <= substeps <= 1000",
+        check=lambda v: 1 <= v <= 1000,
+        doc="RK4 steps per control sample of the analytic plant",
+    ),
     # robot arm (49)
     "arm.J": Field(1.0, "float", "kg·m²", "> 0", _pos, doc="total inertia about the axis (link + motor)"),
     "arm.K": Field(0.3, "float", "kg", "> 0", _pos, doc="link mass"),
@@ -83,8 +93,9 @@ SCHEMA: dict[str, Field] = {
     "arm.torque_disturbance": Field(0.1, "float", "N·m", doc="amplitude of the sin(ωt) torque"),
     "arm.frequency": Field(math.pi, "float", "rad/s", doc="ω of both disturbances"),
     # leader
-    "leader.sines": Field([[1.0, 1.0, 0.0]], "sines", rule="list of [amplitude, rad/s, phase rad]",
-                          doc="y0 = Σ a·sin(ω t + φ)"),
+    "leader.sines": Field(
+        [[1.0, 1.0, 0.0]], "sines", rule="list of [amplitude, rad/s, phase rad]", doc="y0 = Σ a·sin(ω t + φ)"
+    ),
     # graph
     "graph.file": Field("fig4_reconstruction", "str", doc="bundled graph name or path to a graph TOML"),
     # hysteresis the controller's inverse assumes (and the ideal plant has)
@@ -98,13 +109,20 @@ SCHEMA: dict[str, Field] = {
     "controller.tau": Field([0.01, 0.01], "floats", "s", "n-1 entries > 0", _all_pos),
     "controller.eps": Field(0.001, "float", "", "> 0", _pos),
     "controller.sigma": Field([2.0, 2.0, 2.0], "floats", "", "n entries >= 0", _all_nonneg),
-    "controller.gain": Field([1.0, 1.0, 1.0], "floats", "", "n entries > 0", _all_pos,
-                             doc="Γ_{i,k} = gain[k]·I (Γ_{i,1} for M̂_{i,1})"),
+    "controller.gain": Field(
+        [1.0, 1.0, 1.0], "floats", "", "n entries > 0", _all_pos, doc="Γ_{i,k} = gain[k]·I (Γ_{i,1} for M̂_{i,1})"
+    ),
     "controller.eta1": Field(1.5, "float", "", "> 0", _pos),
     "controller.gamma1": Field(1.2, "float", "", ">= 0", _nonneg),
     "controller.l_gain": Field([5.0, 8.0, 4.0], "floats", "", "n entries, A - l c^T Hurwitz"),
-    "controller.delta0": Field([0.1, 0.1, 0.1], "floats", "", "n entries >= 0", _all_nonneg,
-                               doc="δ_{i,k,0} of Assumption 1, used for k = 2..n-1"),
+    "controller.delta0": Field(
+        [0.1, 0.1, 0.1],
+        "floats",
+        "",
+        "n entries >= 0",
+        _all_nonneg,
+        doc="δ_{i,k,0} of Assumption 1, used for k = 2..n-1",
+    ),
     "controller.Q_diag": Field([1.0, 1.0, 1.0], "floats", "", "n entries > 0", _all_pos, doc="Q_i of (13)"),
     "controller.lyapunov_form": Field("eq13", "str", choices=("eq13", "transposed")),
     "controller.w1_law": Field("output_error", "str", choices=W1_LAWS),
@@ -112,8 +130,9 @@ SCHEMA: dict[str, Field] = {
     "controller.w1_sigma": Field(2.0, "float", "", ">= 0", _nonneg),
     "controller.stepn_coupling": Field("lyapunov", "str", choices=COUPLINGS),
     "controller.discretization": Field("zoh", "str", choices=DISCRETIZATIONS),
-    "controller.inverse": Field("exact", "str", choices=("exact", "euler"),
-                                doc="hysteresis inverse: exact discrete, or (7) by forward Euler"),
+    "controller.inverse": Field(
+        "exact", "str", choices=("exact", "euler"), doc="hysteresis inverse: exact discrete, or (7) by forward Euler"
+    ),
     "controller.psi.lo": Field(-3.0, "float"),
     "controller.psi.hi": Field(3.0, "float"),
     "controller.psi.nodes": Field(12, "int", "", ">= 2", lambda v: v >= 2),
@@ -128,19 +147,25 @@ SCHEMA: dict[str, Field] = {
     "initial.W_std": Field(0.1, "float", "", ">= 0", _nonneg, doc="Ŵ_i(0) ~ N(0, W_std²)"),
     "initial.M1_std": Field(0.1, "float", "", ">= 0", _nonneg),
     "initial.Delta1_std": Field(0.1, "float", "", ">= 0", _nonneg, doc="Δ̂_{i,1}(0) = |N(0, std²)|"),
-    "initial.xhat": Field("zero", "str", choices=("zero", "measured"),
-                          doc="x̂_i(0) = 0, or x̂_{i,1}(0) = y_i(0) and the rest 0"),
+    "initial.xhat": Field(
+        "zero", "str", choices=("zero", "measured"), doc="x̂_i(0) = 0, or x̂_{i,1}(0) = y_i(0) and the rest 0"
+    ),
     # simulation
     "simulation.duration": Field(20.0, "float", "s", "> 0", _pos),
     "simulation.dt": Field(0.001, "float", "s", "> 0", _pos, doc="control sample time"),
     "simulation.seed": Field(0, "int"),
     "simulation.settle_start": Field(-1.0, "float", "s", "< duration; negative = duration/2"),
     # MuJoCo plant and reality effects (MuJoCo plant only; the analytic plant stays ideal)
-    "mujoco.angle_disturbance": Field("equivalent_torque", "str", choices=("equivalent_torque", "none"),
-                                      doc="how the cos term of (49) enters the rigid body"),
+    "mujoco.angle_disturbance": Field(
+        "equivalent_torque",
+        "str",
+        choices=("equivalent_torque", "none"),
+        doc="how the cos term of (49) enters the rigid body",
+    ),
     "mujoco.integrator": Field("RK4", "str", choices=("RK4", "Euler", "implicitfast", "implicit")),
-    "reality.physics_substeps": Field(1, "int", "", "1..1000", lambda v: 1 <= v <= 1000,
-                                      doc="physics steps per control period"),
+    "reality.physics_substeps": Field(
+        1, "int", "", "1..1000", lambda v: 1 <= v <= 1000, doc="physics steps per control period"
+    ),
     "reality.damping": Field(0.0, "float", "N·m·s/rad", ">= 0", _nonneg),
     "reality.frictionloss": Field(0.0, "float", "N·m", ">= 0", _nonneg),
     "reality.torque_limit": Field(0.0, "float", "N·m", ">= 0 (0 = none)", _nonneg),
@@ -212,8 +237,10 @@ def _coerce(key: str, value: Any) -> Any:
             raise ScenarioError(f"{key} = {value!r}: expected a list of numbers")
         value = [_finite(float(v), key) for v in value]
     elif f.kind == "sines":
-        ok = isinstance(value, list) and len(value) > 0 and all(
-            isinstance(r, list) and len(r) == 3 and all(isinstance(v, (int, float)) for v in r) for r in value
+        ok = (
+            isinstance(value, list)
+            and len(value) > 0
+            and all(isinstance(r, list) and len(r) == 3 and all(isinstance(v, (int, float)) for v in r) for r in value)
         )
         if not ok:
             raise ScenarioError(f"{key} = {value!r}: expected a list of [amplitude, rad/s, phase]")
@@ -351,8 +378,13 @@ class Scenario:
 def _check_shapes(v: dict) -> None:
     n = 3 if v["plant.model"] == "numerical_mas" else 2
     for key, length in (
-        ("controller.rho", n), ("controller.tau", n - 1), ("controller.sigma", n), ("controller.gain", n),
-        ("controller.l_gain", n), ("controller.delta0", n), ("controller.Q_diag", n),
+        ("controller.rho", n),
+        ("controller.tau", n - 1),
+        ("controller.sigma", n),
+        ("controller.gain", n),
+        ("controller.l_gain", n),
+        ("controller.delta0", n),
+        ("controller.Q_diag", n),
     ):
         if len(v[key]) != length:
             raise ScenarioError(f"{key} = {v[key]}: needs {length} entries for n = {n} ({v['plant.model']})")

@@ -22,7 +22,8 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from controllers import backstepping as bs
-from controllers.hysteresis import bouc_wen_step, initial_state as hyst_state, inverse_step, inverse_step_euler
+from controllers.hysteresis import bouc_wen_step, inverse_step, inverse_step_euler
+from controllers.hysteresis import initial_state as hyst_state
 from controllers.observer import lyapunov_P
 
 from .plants.analytic import AnalyticPlant, RobotArmParams, numerical_mas_rhs, robot_arm_rhs
@@ -69,9 +70,7 @@ def make_plant(scn: Scenario, kind: str):
         return AnalyticPlant(robot_arm_rhs, arm_params(scn), n_agents, 2, scn["plant.substeps"])
     if kind == "mujoco":
         if scn["plant.model"] != "robot_arm":
-            raise ScenarioError(
-                f"--plant mujoco needs plant.model = 'robot_arm', scenario has {scn['plant.model']!r}"
-            )
+            raise ScenarioError(f"--plant mujoco needs plant.model = 'robot_arm', scenario has {scn['plant.model']!r}")
         from .plants.mujoco_arms import MujocoArmPlant
 
         return MujocoArmPlant.from_scenario(scn, n_agents)
@@ -205,13 +204,23 @@ def _check(k, t, x, u_d, v, u, cs, max_state, max_ctrl, plant) -> dict:
         bad = ~np.isfinite(arr) | (np.abs(arr) > bound)
         if bad.any():
             i, j = np.argwhere(bad)[0]
-            return {"agent": int(i) + 1, "signal": name, "value": float(arr[i, j]), "time": t,
-                    "reason": "non-finite" if not np.isfinite(arr[i, j]) else f"|value| > bound {bound:g}"}
+            return {
+                "agent": int(i) + 1,
+                "signal": name,
+                "value": float(arr[i, j]),
+                "time": t,
+                "reason": "non-finite" if not np.isfinite(arr[i, j]) else f"|value| > bound {bound:g}",
+            }
     w = plant.warnings()
     if any(w.values()):
         name = next(k for k, c in w.items() if c)
-        return {"agent": None, "signal": f"mujoco warning {name}", "value": float(w[name]), "time": t,
-                "reason": "physics engine warning"}
+        return {
+            "agent": None,
+            "signal": f"mujoco warning {name}",
+            "value": float(w[name]),
+            "time": t,
+            "reason": "physics engine warning",
+        }
     return {}
 
 
@@ -248,8 +257,9 @@ def compute_metrics(scn: Scenario, kind: str, sig: dict, wall: float, success: b
     ud, u = sig["u_d"], sig["u"]
     tv = fmax(np.abs(np.diff(ud, axis=0)).sum(axis=0)) / max(steps * dt, dt) if steps > 1 else 0.0
     sim_time = steps * dt
-    P = lyapunov_P(np.asarray(scn["controller.l_gain"]), np.diag(scn["controller.Q_diag"]),
-                   scn["controller.lyapunov_form"])
+    P = lyapunov_P(
+        np.asarray(scn["controller.l_gain"]), np.diag(scn["controller.Q_diag"]), scn["controller.lyapunov_form"]
+    )
     return {
         "scenario": scn.name,
         "scenario_file": scn.source,

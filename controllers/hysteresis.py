@@ -70,9 +70,7 @@ class BoucWenParams:
         if not self.m >= 1.0:
             raise ValueError(f"Bouc–Wen needs m >= 1, got m={self.m}")
         if not self.rho1 * self.rho2 > 0.0:
-            raise ValueError(
-                f"Bouc–Wen needs rho1*rho2 > 0 (same sign), got rho1={self.rho1}, rho2={self.rho2}"
-            )
+            raise ValueError(f"Bouc–Wen needs rho1*rho2 > 0 (same sign), got rho1={self.rho1}, rho2={self.rho2}")
 
     @property
     def theta_bound(self) -> float:
@@ -103,25 +101,22 @@ def bouc_wen_f(theta: np.ndarray, s: np.ndarray, p: BoucWenParams) -> np.ndarray
 
 
 def _flow_up_m2(theta0: np.ndarray, dv: np.ndarray, p: BoucWenParams) -> np.ndarray:
-    """Exact flow of dθ/dv = f(θ, +1) over dv >= 0 for m = 2."""
-    a = np.sqrt(p.beta + p.chi)  # θ >= 0: f = 1 − a²θ²  (tanh branch)
-    b = np.sqrt(p.beta - p.chi)  # θ <  0: f = 1 + b²θ²  (tan branch)
-    out = np.empty_like(theta0)
-    pos = theta0 >= 0.0
-    # tanh(a·dv + artanh(w)) by the addition formula, stable near saturation.
-    w = np.clip(a * theta0[pos], -1.0, 1.0)
-    t = np.tanh(a * dv[pos])
-    out[pos] = (t + w) / (1.0 + w * t) / a
-    neg = ~pos
-    q = b * np.abs(theta0[neg])
-    dv_n = dv[neg]
-    dv_star = np.arctan(q) / b  # input travel that brings θ back to 0
-    on_tan = dv_n <= dv_star
-    tb = np.tan(b * np.minimum(dv_n, dv_star))
-    tan_val = (tb - q) / (1.0 + q * tb) / b
-    tanh_val = np.tanh(a * np.maximum(dv_n - dv_star, 0.0)) / a
-    out[neg] = np.where(on_tan, np.minimum(tan_val, 0.0), tanh_val)
-    return out
+    """Exact flow of dθ/dv = f(θ, +1) over dv >= 0 for m = 2.
+
+    θ >= 0: f = 1 − a²θ² (tanh branch, a² = β + χ); θ < 0: f = 1 + b²θ² (tan branch,
+    b² = β − χ) until θ reaches 0 after the travel dv* = arctan(b|θ0|)/b, then tanh.
+    Both branches use addition formulas, stable near saturation.
+    """
+    a = np.sqrt(p.beta + p.chi)
+    b = np.sqrt(p.beta - p.chi)
+    q = b * np.maximum(-theta0, 0.0)  # b|θ0| on the tan branch, 0 otherwise
+    dv_star = np.arctan(q) / b
+    w = np.clip(a * np.maximum(theta0, 0.0), 0.0, 1.0)  # aθ0 on the tanh branch
+    t = np.tanh(a * np.maximum(dv - dv_star, 0.0))
+    tanh_val = (t + w) / (1.0 + w * t) / a
+    tb = np.tan(b * np.minimum(dv, dv_star))
+    tan_val = np.minimum((tb - q) / (1.0 + q * tb) / b, 0.0)
+    return np.where(dv < dv_star, tan_val, tanh_val)
 
 
 def _flow_up_m1(theta0: np.ndarray, dv: np.ndarray, p: BoucWenParams) -> np.ndarray:
@@ -171,17 +166,14 @@ def theta_flow(theta0: np.ndarray, dv: np.ndarray, p: BoucWenParams) -> np.ndarr
     """
     theta0 = np.asarray(theta0, dtype=float)
     dv = np.asarray(dv, dtype=float)
-    theta0, dv = np.broadcast_arrays(theta0, dv)
     s = np.where(dv < 0.0, -1.0, 1.0)
     th = s * theta0
     mag = np.abs(dv)
     if p.m == 2.0:
-        up = _flow_up_m2(th.ravel(), mag.ravel(), p)
-    elif p.m == 1.0:
-        up = _flow_up_m1(th.ravel(), mag.ravel(), p)
-    else:
-        up = _flow_up_general(th.ravel(), mag.ravel(), p)
-    return s * up.reshape(th.shape)
+        return s * _flow_up_m2(th, mag, p)
+    th, mag = np.broadcast_arrays(th, mag)
+    flow = _flow_up_m1 if p.m == 1.0 else _flow_up_general
+    return s * flow(th.ravel(), mag.ravel(), p).reshape(th.shape)
 
 
 def bouc_wen_output(v: np.ndarray, theta: np.ndarray, p: BoucWenParams) -> np.ndarray:
@@ -189,9 +181,7 @@ def bouc_wen_output(v: np.ndarray, theta: np.ndarray, p: BoucWenParams) -> np.nd
     return p.rho1 * v + p.rho2 * theta
 
 
-def bouc_wen_step(
-    p: BoucWenParams, state: HysteresisState, v: np.ndarray
-) -> tuple[HysteresisState, np.ndarray]:
+def bouc_wen_step(p: BoucWenParams, state: HysteresisState, v: np.ndarray) -> tuple[HysteresisState, np.ndarray]:
     """Plant-side actuator: move the input to ``v`` and return (new state, u).  # (3)–(5)"""
     v = np.asarray(v, dtype=float)
     theta = theta_flow(state.theta, v - state.v, p)

@@ -75,9 +75,7 @@ def zoh_matrices(l_gain: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]
     return e[:n, :n], e[:n, n:]
 
 
-def observer_rhs(
-    xhat: np.ndarray, nn: np.ndarray, u_d: np.ndarray, y: np.ndarray, l_gain: np.ndarray
-) -> np.ndarray:
+def observer_rhs(xhat: np.ndarray, nn: np.ndarray, u_d: np.ndarray, y: np.ndarray, l_gain: np.ndarray) -> np.ndarray:
     """x̂' of (12) for all agents.  # (12)
 
     Parameters

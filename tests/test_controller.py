@@ -73,8 +73,11 @@ def _reference(p, s, y, y0, y0d):
         psi = _gauss(y[i], PSI)
         xh = s.xhat[i]
         Wpsi = [float(s.W[i, k] @ psi) for k in range(n)]
-        a1 = (-(rho[0] + (1 + db) / 2) * z1 + sum(A[i, j] * s.xhat[j, 1] for j in nbrs) + b[i] * y0d) / db \
-            - float(s.M1[i] @ phi) - s.Delta1[i] * math.tanh(z1 / eps)  # (23)
+        a1 = (
+            (-(rho[0] + (1 + db) / 2) * z1 + sum(A[i, j] * s.xhat[j, 1] for j in nbrs) + b[i] * y0d) / db
+            - float(s.M1[i] @ phi)
+            - s.Delta1[i] * math.tanh(z1 / eps)
+        )  # (23)
         ab1 = s.abar[i, 0]
         ab1dot = (a1 - ab1) / tau[0]  # (26)
         z2 = xh[1] - ab1  # (16)
@@ -84,8 +87,9 @@ def _reference(p, s, y, y0, y0d):
             zs = [z1, z2]
         else:
             d2 = p.delta0[1]
-            a2 = -rho[1] * z2 - db * z1 - Wpsi[1] + ab1dot - d2 * math.tanh(z2 * d2 / eps) \
-                + l[1] * xh[0] - l[1] * y[i]  # (29)
+            a2 = (
+                -rho[1] * z2 - db * z1 - Wpsi[1] + ab1dot - d2 * math.tanh(z2 * d2 / eps) + l[1] * xh[0] - l[1] * y[i]
+            )  # (29)
             ab2 = s.abar[i, 1]
             ab2dot = (a2 - ab2) / tau[1]  # (32)
             z3 = xh[2] - ab2
@@ -121,7 +125,7 @@ def test_general_n_reduces_to_hand_written_laws(n, coupling):
     new, u_d, info = bs.step(p, s, y, y, s.xhat[:, 1], y0, y0d)
     u_ref, new_ref = _reference(p, s, y, y0, y0d)
     np.testing.assert_allclose(u_d, u_ref, rtol=1e-12, atol=1e-10)
-    for got, ref in zip(new, new_ref):
+    for got, ref in zip(new, new_ref, strict=True):
         np.testing.assert_allclose(got, ref, rtol=1e-12, atol=1e-10)
 
 
@@ -167,7 +171,7 @@ def test_controller_is_distributed(n):
                 checked_nbr += 1
             else:
                 assert u2[i] == base_u[i]  # bit for bit
-                for a, b in zip(new2, base_state):
+                for a, b in zip(new2, base_state, strict=True):
                     np.testing.assert_array_equal(a[i], b[i])
                 checked_non += 1
     assert checked_non > 50 and checked_nbr > 5
@@ -228,7 +232,7 @@ def test_zoh_and_euler_agree_to_first_order():
     for dt in (1e-3, 5e-4):
         a, _, _ = bs.step(_params(g, 3, dt=dt, discretization="zoh"), s, y, y, s.xhat[:, 1], 0.1, 0.0)
         b, _, _ = bs.step(_params(g, 3, dt=dt, discretization="euler"), s, y, y, s.xhat[:, 1], 0.1, 0.0)
-        diffs.append(max(float(np.max(np.abs(x - z))) for x, z in zip(a, b)))
+        diffs.append(max(float(np.max(np.abs(x - z))) for x, z in zip(a, b, strict=True)))
     assert diffs[0] / diffs[1] == pytest.approx(4.0, rel=0.1)
 
 

@@ -73,8 +73,20 @@ def test_validate_passes_on_default_and_names_a_failing_row(capsys):
     assert main(["validate", "example2", "--no-progress"]) == 0
     text = capsys.readouterr().out
     assert "all criteria hold" in text and "FAIL" not in text
-    assert main(["validate", "example2", "--duration", "4", "--no-progress",
-                 "--set", "validate.max_rms_tracking_error_settled=1e-6"]) == 1
+    assert (
+        main(
+            [
+                "validate",
+                "example2",
+                "--duration",
+                "4",
+                "--no-progress",
+                "--set",
+                "validate.max_rms_tracking_error_settled=1e-6",
+            ]
+        )
+        == 1
+    )
     text = capsys.readouterr().out
     failing = [line for line in text.splitlines() if line.endswith("FAIL")]
     assert len(failing) == 1 and failing[0].startswith("RMS tracking error, settled")

@@ -62,7 +62,7 @@ def test_neighbour_table_only_points_at_neighbours():
     g = Graph.from_toml(asset_dir() / "graphs" / "fig4_reconstruction.toml")
     idx, w = g.neighbours
     for i in range(g.n_agents):
-        for j, wij in zip(idx[i], w[i]):
+        for j, wij in zip(idx[i], w[i], strict=True):
             assert (wij > 0 and g.adjacency[i, j] == wij) or (wij == 0 and j == i)
         assert sorted(idx[i][w[i] > 0]) == g.neighbour_sets()[i]
 

@@ -68,8 +68,15 @@ def test_flow_matches_ode_in_time(m):
     def vdot(t):
         return 1.5 * np.cos(t)
 
-    sol = solve_ivp(lambda s, th: vdot(s) * hy.bouc_wen_f(th, np.sign(vdot(s)), p), (0, t[-1]), [0.0],
-                    t_eval=t, rtol=1e-12, atol=1e-14, max_step=1e-3)
+    sol = solve_ivp(
+        lambda s, th: vdot(s) * hy.bouc_wen_f(th, np.sign(vdot(s)), p),
+        (0, t[-1]),
+        [0.0],
+        t_eval=t,
+        rtol=1e-12,
+        atol=1e-14,
+        max_step=1e-3,
+    )
     st = hy.initial_state(1)
     theta = [0.0]
     for tk in t[1:]:
@@ -85,7 +92,7 @@ def test_rate_independence():
     turns = np.array([0.0, 1.5, -0.4, 2.2, -3.0, 0.7, 0.65, 4.0, -1.0])
     coarse = hy.initial_state(1)
     fine = hy.initial_state(1)
-    for a, b in zip(turns[:-1], turns[1:]):
+    for a, b in zip(turns[:-1], turns[1:], strict=True):
         coarse, _ = hy.bouc_wen_step(p, coarse, np.array([b]))
         # the same segment at a non-uniform speed: 0..1 mapped through s**3
         for s in np.linspace(0.0, 1.0, 200)[1:] ** 3:
@@ -152,8 +159,12 @@ def test_forward_euler_inverse_fails_identity():
 
 @pytest.mark.parametrize(
     "kw, word",
-    [({"beta": 0.4, "chi": 0.5}, "beta > |chi|"), ({"m": 0.5}, "m >= 1"), ({"rho1": 1.0, "rho2": -1.0}, "rho1*rho2"),
-     ({"beta": float("nan")}, "finite")],
+    [
+        ({"beta": 0.4, "chi": 0.5}, "beta > |chi|"),
+        ({"m": 0.5}, "m >= 1"),
+        ({"rho1": 1.0, "rho2": -1.0}, "rho1*rho2"),
+        ({"beta": float("nan")}, "finite"),
+    ],
 )
 def test_bad_parameters_rejected(kw, word):
     with pytest.raises(ValueError, match=word.replace("*", r"\*").replace("|", r"\|")):

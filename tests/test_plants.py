@@ -1,10 +1,10 @@
 """Analytic plants: RK4 order and agreement with solve_ivp; the MuJoCo arm against (49)."""
 
+import mujoco
 import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
 
-import mujoco
 from arms.paths import asset_dir
 from arms.plants.analytic import AnalyticPlant, RobotArmParams, numerical_mas_rhs, robot_arm_rhs
 from arms.plants.mujoco_arms import MujocoArmPlant, arm_name, build_scene
@@ -12,8 +12,14 @@ from arms.plants.mujoco_arms import MujocoArmPlant, arm_name, build_scene
 
 def _reference(rhs, params, x0, u, T):
     n = x0.shape[1]
-    sol = solve_ivp(lambda t, z: rhs(t, z.reshape(-1, n), u, params).ravel(), (0, T), x0.ravel(),
-                    method="DOP853", rtol=1e-13, atol=1e-13)
+    sol = solve_ivp(
+        lambda t, z: rhs(t, z.reshape(-1, n), u, params).ravel(),
+        (0, T),
+        x0.ravel(),
+        method="DOP853",
+        rtol=1e-13,
+        atol=1e-13,
+    )
     return sol.y[:, -1].reshape(-1, n)
 
 
@@ -140,8 +146,15 @@ def _open_loop_gap(mode, dt, T=5.0, N=4):
     rng = np.random.default_rng(4)
     x0 = rng.normal(scale=0.5, size=(N, 2))
     m = build_scene(N, timestep=dt)
-    mj = MujocoArmPlant(m, N, J=p.J, angle_disturbance=p.angle_disturbance,
-                        torque_disturbance=p.torque_disturbance, frequency=p.frequency, angle_mode=mode)
+    mj = MujocoArmPlant(
+        m,
+        N,
+        J=p.J,
+        angle_disturbance=p.angle_disturbance,
+        torque_disturbance=p.torque_disturbance,
+        frequency=p.frequency,
+        angle_mode=mode,
+    )
     an = AnalyticPlant(robot_arm_rhs, p, N, 2, substeps=1)
     mj.reset(x0)
     an.reset(x0)

@@ -78,6 +78,11 @@ def test_observer_zoh_equals_ode_solution_with_held_inputs():
     w[:, -1] += u_d
     zoh = xhat @ ad.T + w @ bd.T
     for i in range(4):
-        sol = solve_ivp(lambda t, x: observer_rhs(x[None], nn[i:i + 1], u_d[i:i + 1], y[i:i + 1], l_gain)[0],
-                        (0, dt), xhat[i], rtol=1e-12, atol=1e-12)
+        sol = solve_ivp(
+            lambda t, x: observer_rhs(x[None], nn[i : i + 1], u_d[i : i + 1], y[i : i + 1], l_gain)[0],
+            (0, dt),
+            xhat[i],
+            rtol=1e-12,
+            atol=1e-12,
+        )
         np.testing.assert_allclose(zoh[i], sol.y[:, -1], rtol=1e-9, atol=1e-10)

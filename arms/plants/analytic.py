@@ -9,8 +9,8 @@ order and the agreement with ``solve_ivp``).
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Callable
 
 import numpy as np
 

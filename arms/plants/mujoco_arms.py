@@ -20,16 +20,18 @@ period; sensor noise and a hysteresis mismatch are applied in the loop.
 
 from __future__ import annotations
 
-import numpy as np
-
 import mujoco
+import numpy as np
 
 from ..paths import asset_dir
 
 __all__ = ["MujocoArmPlant", "build_arm_spec", "build_scene", "arm_name"]
 
-WARNING_NAMES = {int(getattr(mujoco.mjtWarning, n)): n[len("mjWARN_"):].lower()
-                 for n in dir(mujoco.mjtWarning) if n.startswith("mjWARN_")}
+WARNING_NAMES = {
+    int(getattr(mujoco.mjtWarning, n)): n[len("mjWARN_") :].lower()
+    for n in dir(mujoco.mjtWarning)
+    if n.startswith("mjWARN_")
+}
 
 
 def arm_name(kind: str, i: int, n_arms: int) -> str:
@@ -109,9 +111,18 @@ class MujocoArmPlant:
     kind = "mujoco"
     order = 2
 
-    def __init__(self, model: mujoco.MjModel, n_agents: int, *, J: float, angle_disturbance: float,
-                 torque_disturbance: float, frequency: float, physics_substeps: int = 1,
-                 angle_mode: str = "equivalent_torque"):
+    def __init__(
+        self,
+        model: mujoco.MjModel,
+        n_agents: int,
+        *,
+        J: float,
+        angle_disturbance: float,
+        torque_disturbance: float,
+        frequency: float,
+        physics_substeps: int = 1,
+        angle_mode: str = "equivalent_torque",
+    ):
         self.model, self.data = model, mujoco.MjData(model)
         self.n_agents = n_agents
         self.J, self.a, self.c, self.omega = J, angle_disturbance, torque_disturbance, frequency
@@ -121,6 +132,7 @@ class MujocoArmPlant:
         self.qadr = np.array([m.joint(arm_name("hinge", i, n_agents)).qposadr[0] for i in range(n_agents)])
         self.dadr = np.array([m.joint(arm_name("hinge", i, n_agents)).dofadr[0] for i in range(n_agents)])
         self.aid = np.array([m.actuator(arm_name("motor", i, n_agents)).id for i in range(n_agents)])
+        self._warn = self.data.warning.number  # live view of the warning counters
         self.t = 0.0
 
     @classmethod
@@ -129,13 +141,28 @@ class MujocoArmPlant:
         dt = scn["simulation.dt"]
         sub = scn["reality.physics_substeps"]
         model = build_scene(
-            n_agents, J=arm["J"], K=arm["K"], g=arm["g"], w=arm["w"], link_length=arm["link_length"],
-            timestep=dt / sub, integrator=scn["mujoco.integrator"], damping=scn["reality.damping"],
-            frictionloss=scn["reality.frictionloss"], torque_limit=scn["reality.torque_limit"],
+            n_agents,
+            J=arm["J"],
+            K=arm["K"],
+            g=arm["g"],
+            w=arm["w"],
+            link_length=arm["link_length"],
+            timestep=dt / sub,
+            integrator=scn["mujoco.integrator"],
+            damping=scn["reality.damping"],
+            frictionloss=scn["reality.frictionloss"],
+            torque_limit=scn["reality.torque_limit"],
         )
-        return cls(model, n_agents, J=arm["J"], angle_disturbance=arm["angle_disturbance"],
-                   torque_disturbance=arm["torque_disturbance"], frequency=arm["frequency"],
-                   physics_substeps=sub, angle_mode=scn["mujoco.angle_disturbance"])
+        return cls(
+            model,
+            n_agents,
+            J=arm["J"],
+            angle_disturbance=arm["angle_disturbance"],
+            torque_disturbance=arm["torque_disturbance"],
+            frequency=arm["frequency"],
+            physics_substeps=sub,
+            angle_mode=scn["mujoco.angle_disturbance"],
+        )
 
     # -- the disturbance of (49) in rigid-body form --------------------------------------
     def _velocity_offset(self, t: float) -> float:
@@ -178,5 +205,6 @@ class MujocoArmPlant:
         return self.data.actuator_force[self.aid].copy()
 
     def warnings(self) -> dict[str, int]:
-        return {WARNING_NAMES[i]: int(w.number) for i, w in enumerate(self.data.warning)
-                if int(w.number) and i in WARNING_NAMES}
+        if not self._warn.any():
+            return {}
+        return {WARNING_NAMES.get(i, str(i)): int(c) for i, c in enumerate(self._warn) if c}
