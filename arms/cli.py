@@ -46,6 +46,8 @@ def _scenario_args(p: argparse.ArgumentParser, plant: bool = True) -> None:
         help="override a scenario key, e.g. --set controller.eps=0.05 (repeatable)",
     )
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.add_argument("--rrd", type=Path, default=None, help="Rerun recording path (default OUT/run.rrd)")
+    p.add_argument("--no-rrd", action="store_true", help="do not write a Rerun recording")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -60,6 +62,12 @@ def build_parser() -> argparse.ArgumentParser:
     v = sub.add_parser("validate", help="headless physics validation against the scenario's criteria")
     _scenario_args(v)
     v.add_argument("--out", type=Path, default=None)
+    vw = sub.add_parser("view", help="open a recording in the Rerun viewer (needs a display)")
+    vw.add_argument("path", type=Path)
+    sh = sub.add_parser("screenshot", help="render a recording in the Rerun viewer, headless, to a PNG")
+    sh.add_argument("path", type=Path)
+    sh.add_argument("--out", type=Path, required=True)
+    sh.add_argument("--time", type=float, default=None, help="time on the timeline [s] (default: the end)")
     f = sub.add_parser("figures", help="draw reference figures")
     f.add_argument("which", choices=("hysteresis",))
     f.add_argument("--out", type=Path, required=True)
@@ -97,6 +105,17 @@ def _write_run(res, out: Path, figures: bool = True) -> None:
         run_figures(res, out)
 
 
+def _recorder(args, scn, out: Path, roots: list[str], offsets=None):
+    """The run's RunRecorder, or None with --no-rrd."""
+    if getattr(args, "no_rrd", False):
+        return None
+    from .recording import RunRecorder
+
+    path = args.rrd or (out / "run.rrd")
+    return RunRecorder(path, roots, scn.graph().n_agents, with_3d=scn["plant.model"] == "robot_arm",
+                       every=scn["recording.every"], offsets=offsets)
+
+
 def _summary(res) -> str:
     m = res.metrics
     return (
@@ -113,7 +132,13 @@ def cmd_run(args) -> int:
     scn = _load(args)
     kind = args.plant or scn["plant.default"]
     out = args.out or _default_out(scn, kind)
-    res = simulate(scn, kind, progress=not args.no_progress)
+    out.mkdir(parents=True, exist_ok=True)
+    rec = _recorder(args, scn, out, [""])
+    try:
+        res = simulate(scn, kind, progress=not args.no_progress, recorder=rec)
+    finally:
+        if rec is not None:
+            rec.close()
     _write_run(res, out)
     print(_summary(res))
     print(f"outputs written to {out}")
@@ -131,11 +156,16 @@ def cmd_compare(args) -> int:
     out = args.out or _default_out(scn, "compare")
     out.mkdir(parents=True, exist_ok=True)
     results = {}
-    for kind in ("analytic", "mujoco"):
-        res = simulate(scn, kind, progress=not args.no_progress)
-        _write_run(res, out / kind)
-        results[kind] = res
-        print(_summary(res))
+    rec = _recorder(args, scn, out, ["analytic/", "mujoco/"], offsets={"analytic/": -0.6})
+    try:
+        for kind in ("analytic", "mujoco"):
+            res = simulate(scn, kind, progress=not args.no_progress, recorder=rec, root=f"{kind}/")
+            _write_run(res, out / kind)
+            results[kind] = res
+            print(_summary(res))
+    finally:
+        if rec is not None:
+            rec.close()
     a, b = results["analytic"], results["mujoco"]
     n = min(a.time.size, b.time.size)
     diff = float(np.max(np.abs(a.signals["y"][:n] - b.signals["y"][:n]))) if n else float("nan")
@@ -194,9 +224,15 @@ def cmd_validate(args) -> int:
 
     scn = _load(args)
     kind = args.plant or "mujoco"
-    res = simulate(scn, kind, progress=not args.no_progress)
-    if args.out:
-        _write_run(res, args.out)
+    out = args.out or _default_out(scn, "validate")
+    out.mkdir(parents=True, exist_ok=True)
+    rec = _recorder(args, scn, out, [""])
+    try:
+        res = simulate(scn, kind, progress=not args.no_progress, recorder=rec)
+    finally:
+        if rec is not None:
+            rec.close()
+    _write_run(res, out)
     rows = validation_rows(scn, res)
     w = max(len(r[0]) for r in rows)
     print(f"validation of {scn.name} on {kind} ({res.metrics['steps']} steps, dt = {scn['simulation.dt']} s)")
@@ -204,6 +240,7 @@ def cmd_validate(args) -> int:
     for name, val, lim, ok in rows:
         print(f"{name:<{w}}  {val:>12.4g}  {lim:>12.4g}  {'PASS' if ok else 'FAIL'}")
     failed = [r[0] for r in rows if not r[3]]
+    print(f"outputs written to {out}")
     if failed:
         print(f"FAILED: {'; '.join(failed)}")
         return EXIT_FAILED
@@ -220,12 +257,38 @@ def cmd_figures(args) -> int:
     return EXIT_OK
 
 
+def cmd_view(args) -> int:
+    from .recording import view
+
+    if not args.path.is_file():
+        raise ScenarioError(f"recording '{args.path}' not found")
+    view(args.path)
+    return EXIT_OK
+
+
+def cmd_screenshot(args) -> int:
+    from .recording import screenshot
+
+    if not args.path.is_file():
+        raise ScenarioError(f"recording '{args.path}' not found")
+    print(screenshot(args.path, args.out, time_s=args.time))
+    return EXIT_OK
+
+
+COMMANDS = {
+    "run": cmd_run,
+    "compare": cmd_compare,
+    "validate": cmd_validate,
+    "figures": cmd_figures,
+    "view": cmd_view,
+    "screenshot": cmd_screenshot,
+}
+
+
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
-        return {"run": cmd_run, "compare": cmd_compare, "validate": cmd_validate, "figures": cmd_figures}[args.command](
-            args
-        )
+        return COMMANDS[args.command](args)
     except ScenarioError as exc:
         print(f"arms: error: {exc}", file=sys.stderr)
         return EXIT_USAGE

@@ -30,7 +30,7 @@ from .plants.analytic import AnalyticPlant, RobotArmParams, numerical_mas_rhs, r
 from .progress import Progress
 from .scenario import Scenario, ScenarioError
 
-__all__ = ["RunResult", "simulate", "make_plant", "SIGNAL_NAMES"]
+__all__ = ["RunResult", "simulate", "make_plant", "MetricsAccumulator", "SIGNAL_NAMES"]
 
 SIGNAL_NAMES = ("time", "y", "y0", "y0dot", "x", "xhat", "z", "u_d", "v", "u", "theta", "Delta1", "W_norm", "M1_norm")
 
@@ -89,11 +89,40 @@ def initial_conditions(scn: Scenario, n_agents: int):
     return x0, W0, M10, D10, rng
 
 
-def simulate(scn: Scenario, plant_kind: str | None = None, *, progress: bool = True, sink=None) -> RunResult:
+def _signal_shapes(N: int, n: int) -> dict[str, tuple]:
+    return {
+        "time": (),
+        "y": (N,),
+        "y0": (),
+        "y0dot": (),
+        "x": (N, n),
+        "xhat": (N, n),
+        "z": (N, n),
+        "u_d": (N,),
+        "v": (N,),
+        "u": (N,),
+        "theta": (N,),
+        "Delta1": (N,),
+        "W_norm": (N, n),
+        "M1_norm": (N,),
+    }
+
+
+def simulate(
+    scn: Scenario,
+    plant_kind: str | None = None,
+    *,
+    progress: bool = True,
+    recorder=None,
+    root: str = "",
+    chunk_steps: int = 2000,
+) -> RunResult:
     """Run the closed loop of ``scn`` on ``plant_kind`` and return a :class:`RunResult`.
 
-    ``sink`` (optional) receives chunks of signals as they are produced, see
-    :mod:`arms.recording`; it is closed in every case.
+    Signals are produced in chunks of ``chunk_steps`` samples.  Each chunk updates the
+    metrics (at full rate), goes to ``recorder`` (an :class:`arms.recording.RunRecorder`,
+    under entity root ``root``) and is kept, decimated by ``simulation.store_every``, for
+    ``signals.npz``; memory therefore grows only with what is stored.
     """
     kind = plant_kind or scn["plant.default"]
     graph = scn.graph()
@@ -108,6 +137,7 @@ def simulate(scn: Scenario, plant_kind: str | None = None, *, progress: bool = T
     leader = scn.leader()
     max_state, max_ctrl = scn["bounds.max_abs_state"], scn["bounds.max_abs_control"]
     use_euler_inverse = scn["controller.inverse"] == "euler"
+    store_every = scn["simulation.store_every"]
 
     x0, W0, M10, D10, rng = initial_conditions(scn, N)
     noise_rng = np.random.default_rng([scn["simulation.seed"], 1])
@@ -121,26 +151,35 @@ def simulate(scn: Scenario, plant_kind: str | None = None, *, progress: bool = T
     inv, act = hyst_state(N), hyst_state(N)
     ud_prev = np.zeros(N)
 
-    sig = {
-        "time": np.empty(K),
-        "y": np.empty((K, N)),
-        "y0": np.empty(K),
-        "y0dot": np.empty(K),
-        "x": np.empty((K, N, n)),
-        "xhat": np.empty((K, N, n)),
-        "z": np.empty((K, N, n)),
-        "u_d": np.empty((K, N)),
-        "v": np.empty((K, N)),
-        "u": np.empty((K, N)),
-        "theta": np.empty((K, N)),
-        "Delta1": np.empty((K, N)),
-        "W_norm": np.empty((K, N, n)),
-        "M1_norm": np.empty((K, N)),
-    }
+    C = max(1, min(int(chunk_steps), K))
+    shapes = _signal_shapes(N, n)
+    buf = {name: np.empty((C, *shape)) for name, shape in shapes.items()}
+    stored: dict[str, list] = {name: [] for name in shapes}
+    acc = MetricsAccumulator(scn.settle_window, N)
+    rec_time = 0.0
+    if recorder is not None:
+        t_rec = time.perf_counter()
+        recorder.begin_run(root, scn, graph, kind)
+        rec_time += time.perf_counter() - t_rec
+
+    def flush(k_end: int, rows: int) -> float:
+        chunk = {name: b[:rows] for name, b in buf.items()}
+        acc.update(chunk)
+        k0 = k_end - rows
+        keep = (np.arange(k0, k_end) % store_every) == 0
+        for name, b in chunk.items():
+            stored[name].append(b[keep].copy())
+        if recorder is None:
+            return 0.0
+        t_rec = time.perf_counter()
+        recorder.log_chunk(root, chunk)
+        return time.perf_counter() - t_rec
+
     failure: dict = {}
     bar = Progress(K, label=f"{scn.name} on {kind}", enabled=progress)
     t_start = time.perf_counter()
     k_done = 0
+    j = 0
     try:
         for k in range(K):
             t = k * dt
@@ -154,39 +193,53 @@ def simulate(scn: Scenario, plant_kind: str | None = None, *, progress: bool = T
             else:
                 inv, v = inverse_step(hp_ctrl, inv, u_d)
             act, u = bouc_wen_step(hp_plant, act, v)
-            sig["time"][k] = t
-            sig["y"][k] = y_true
-            sig["y0"][k] = y0
-            sig["y0dot"][k] = y0d
-            sig["x"][k] = x
-            sig["xhat"][k] = cs.xhat
-            sig["z"][k] = info.z
-            sig["u_d"][k] = u_d
-            sig["v"][k] = v
-            sig["u"][k] = u
-            sig["theta"][k] = act.theta
-            sig["Delta1"][k] = cs.Delta1
-            sig["W_norm"][k] = np.linalg.norm(cs.W, axis=2)
-            sig["M1_norm"][k] = np.linalg.norm(cs.M1, axis=1)
+            buf["time"][j] = t
+            buf["y"][j] = y_true
+            buf["y0"][j] = y0
+            buf["y0dot"][j] = y0d
+            buf["x"][j] = x
+            buf["xhat"][j] = cs.xhat
+            buf["z"][j] = info.z
+            buf["u_d"][j] = u_d
+            buf["v"][j] = v
+            buf["u"][j] = u
+            buf["theta"][j] = act.theta
+            buf["Delta1"][j] = cs.Delta1
+            buf["W_norm"][j] = np.linalg.norm(cs.W, axis=2)
+            buf["M1_norm"][j] = np.linalg.norm(cs.M1, axis=1)
+            j += 1
             k_done = k + 1
             failure = _check(k, t, x, u_d, v, u, cs_new, max_state, max_ctrl, plant)
             if failure:
                 break
             plant.step(u, t, dt)
             cs, ud_prev = cs_new, u_d
+            if j == C:
+                rec_time += flush(k_done, j)
+                j = 0
             bar.update(k_done)
+        if not failure:
+            w = plant.warnings()
+            if any(w.values()):
+                name = next(key for key, c in w.items() if c)
+                failure = {"agent": None, "signal": f"mujoco warning {name}", "value": float(w[name]),
+                           "time": T, "reason": "physics engine warning"}
+            elif not np.all(np.isfinite(plant.state())):
+                failure = {"agent": None, "signal": "x", "value": float("nan"), "time": T,
+                           "reason": "non-finite final state"}
     finally:
         bar.close()
-    wall = time.perf_counter() - t_start
-    if not failure and not np.all(np.isfinite(plant.state())):
-        failure = {"agent": None, "signal": "x", "value": float("nan"), "time": T, "reason": "non-finite final state"}
-    sig = {k: v[:k_done] for k, v in sig.items()}
+        if j:
+            rec_time += flush(k_done, j)
+    wall = time.perf_counter() - t_start - rec_time
+    sig = {name: (np.concatenate(parts) if parts else np.empty((0, *shapes[name]))) for name, parts in stored.items()}
     success = not failure
     message = "ok" if success else _failure_message(failure)
-    metrics = compute_metrics(scn, kind, sig, wall, success, message, plant)
+    metrics = compute_metrics(scn, kind, acc, k_done, wall, success, message, plant)
+    metrics["recording_wall_time_s"] = rec_time
     res = RunResult(scn, kind, sig, metrics, success, message, failure)
-    if sink is not None:
-        sink(res)
+    if recorder is not None:
+        recorder.end_run(root, metrics)
     return res
 
 
@@ -229,37 +282,58 @@ def _failure_message(f: dict) -> str:
     return f"diverged at t = {f['time']:.4f} s: {who}, signal {f['signal']} = {f['value']:.6g} ({f['reason']})"
 
 
-def compute_metrics(scn: Scenario, kind: str, sig: dict, wall: float, success: bool, message: str, plant) -> dict:
+class MetricsAccumulator:
+    """Running metrics over chunks of signals, at full rate (independent of storage)."""
+
+    def __init__(self, window: tuple[float, float], n_agents: int):
+        self.t0, self.t1 = window
+        z = np.zeros(n_agents)
+        self.sq_win, self.n_win, self.max_win = z.copy(), 0, 0.0
+        self.sq_tot, self.n_tot = z.copy(), 0
+        self.obs_win = 0.0
+        self.max_ud = self.max_u = self.max_inv = self.max_x = self.max_w = 0.0
+        self.tv = z.copy()
+        self.last_ud = None
+
+    def update(self, c: dict) -> None:
+        if c["time"].size == 0:
+            return
+        err = c["y"] - c["y0"][:, None]
+        win = (c["time"] >= self.t0) & (c["time"] <= self.t1)
+        self.sq_tot += np.sum(err**2, axis=0)
+        self.n_tot += err.shape[0]
+        if win.any():
+            e = err[win]
+            self.sq_win += np.sum(e**2, axis=0)
+            self.n_win += e.shape[0]
+            self.max_win = max(self.max_win, float(np.max(np.abs(e))))
+            self.obs_win = max(self.obs_win, float(np.max(np.abs(c["x"][win] - c["xhat"][win]))))
+        ud = c["u_d"]
+        self.max_ud = max(self.max_ud, float(np.max(np.abs(ud))))
+        self.max_u = max(self.max_u, float(np.max(np.abs(c["u"]))))
+        self.max_inv = max(self.max_inv, float(np.max(np.abs(c["u"] - ud))))
+        self.max_x = max(self.max_x, float(np.max(np.abs(c["x"]))))
+        self.max_w = max(self.max_w, float(np.max(c["W_norm"])))
+        if self.last_ud is not None:
+            self.tv += np.abs(ud[0] - self.last_ud)
+        self.tv += np.sum(np.abs(np.diff(ud, axis=0)), axis=0)
+        self.last_ud = ud[-1].copy()
+
+
+def compute_metrics(scn: Scenario, kind: str, acc: MetricsAccumulator, steps: int, wall: float, success: bool,
+                    message: str, plant) -> dict:
     """The metrics of ``metrics.json`` (see docs/cli.md)."""
     import platform
 
     import mujoco
 
-    t = sig["time"]
     dt, T = scn["simulation.dt"], scn["simulation.duration"]
-    t0, t1 = scn.settle_window
-    steps = int(t.size)
-    err = sig["y"] - sig["y0"][:, None]
-    win = (t >= t0) & (t <= t1)
-
-    def fmax(a):
-        return float(np.max(a)) if a.size else float("nan")
-
-    if steps and win.any():
-        e = err[win]
-        rms_settled = fmax(np.sqrt(np.mean(e**2, axis=0)))
-        max_settled = fmax(np.abs(e))
-        obs = sig["x"][win] - sig["xhat"][win]
-        obs_settled = fmax(np.abs(obs))
-    else:
-        rms_settled = max_settled = obs_settled = float("nan")
-    rms_total = fmax(np.sqrt(np.mean(err**2, axis=0))) if steps else float("nan")
-    ud, u = sig["u_d"], sig["u"]
-    tv = fmax(np.abs(np.diff(ud, axis=0)).sum(axis=0)) / max(steps * dt, dt) if steps > 1 else 0.0
+    nan = float("nan")
     sim_time = steps * dt
-    P = lyapunov_P(
-        np.asarray(scn["controller.l_gain"]), np.diag(scn["controller.Q_diag"]), scn["controller.lyapunov_form"]
-    )
+    have = steps > 0
+    win = acc.n_win > 0
+    P = lyapunov_P(np.asarray(scn["controller.l_gain"]), np.diag(scn["controller.Q_diag"]),
+                   scn["controller.lyapunov_form"])
     return {
         "scenario": scn.name,
         "scenario_file": scn.source,
@@ -269,19 +343,19 @@ def compute_metrics(scn: Scenario, kind: str, sig: dict, wall: float, success: b
         "duration": T,
         "steps": steps,
         "simulated_time": sim_time,
-        "n_agents": int(sig["y"].shape[1]) if steps else scn.graph().n_agents,
+        "n_agents": int(acc.sq_tot.size),
         "order": scn.order,
-        "settle_window": [t0, t1],
-        "rms_tracking_error_settled": rms_settled,
-        "max_abs_tracking_error_settled": max_settled,
-        "rms_tracking_error_total": rms_total,
-        "max_observer_error_settled": obs_settled,
-        "max_abs_control": fmax(np.abs(ud)) if steps else float("nan"),
-        "max_abs_torque": fmax(np.abs(u)) if steps else float("nan"),
-        "control_total_variation_per_s": float(tv),
-        "hysteresis_inverse_max_error": fmax(np.abs(u - ud)) if steps else float("nan"),
-        "max_abs_state": fmax(np.abs(sig["x"])) if steps else float("nan"),
-        "max_W_norm": fmax(sig["W_norm"]) if steps else float("nan"),
+        "settle_window": [acc.t0, acc.t1],
+        "rms_tracking_error_settled": float(np.max(np.sqrt(acc.sq_win / acc.n_win))) if win else nan,
+        "max_abs_tracking_error_settled": acc.max_win if win else nan,
+        "rms_tracking_error_total": float(np.max(np.sqrt(acc.sq_tot / acc.n_tot))) if have else nan,
+        "max_observer_error_settled": acc.obs_win if win else nan,
+        "max_abs_control": acc.max_ud if have else nan,
+        "max_abs_torque": acc.max_u if have else nan,
+        "control_total_variation_per_s": float(np.max(acc.tv)) / sim_time if have else nan,
+        "hysteresis_inverse_max_error": acc.max_inv if have else nan,
+        "max_abs_state": acc.max_x if have else nan,
+        "max_W_norm": acc.max_w if have else nan,
         "lyapunov_P": P.tolist(),
         "engine_warnings": plant.warnings(),
         "wall_time_s": wall,

@@ -1,0 +1,394 @@
+"""Rerun recordings of runs: the only module that imports rerun.
+
+A :class:`RunRecorder` writes one ``.rrd`` file.  Each run in it lives under an entity
+root ("" for a single run; "analytic/" and "mujoco/" for ``arms compare``); the layout is
+documented in docs/recordings.md:
+
+    {root}params                     static  TextDocument: the scenario's values
+    {root}metrics                    static  TextDocument: metrics.json, at the end
+    {root}graph                      static  GraphNodes + GraphEdges (directed)
+    {root}graph/weights              static  TextDocument: the weighted edge list
+    {root}leader/y0                  Scalars
+    {root}tracking_error/NN          Scalars  y_i − y0 (all arms overlay in one view)
+    {root}arms/NN/{y, z1, u_d, v, u, theta, Delta1, M1_norm}       Scalars
+    {root}arms/NN/observer_error     Scalars, n series e_{i,k} = x_{i,k} − x̂_{i,k}
+    {root}arms/NN/W_norm             Scalars, n series ‖Ŵ_{i,k}‖
+    {root}world/armNN/base           static Transform3D + visual geoms of the MJCF model
+    {root}world/armNN/base/link      Transform3D per logged step; its geoms coloured by |y_i − y0|
+
+NN is the paper's agent index i = 1..N, zero-padded.  Signals are buffered in numpy by the
+loop and sent in columns (``send_columns``), one call per entity and chunk, so the cost is
+a few calls per chunk, not per step; chunks go to the file as they come (memory stays
+bounded on long runs).
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import rerun as rr
+import rerun.blueprint as rrb
+
+__all__ = ["RunRecorder", "read_recording", "screenshot", "view"]
+
+TIMELINE = "sim_time"
+SCALAR_SIGNALS = ("y", "u_d", "v", "u", "theta", "Delta1", "M1_norm")
+
+
+def _pad(i: int, n: int) -> str:
+    return f"{i + 1:0{max(2, len(str(n)))}d}"
+
+
+def _error_colours(err: np.ndarray, scale: float) -> np.ndarray:
+    """|e| -> RGBA, green (0) through yellow to red (>= scale)."""
+    a = np.clip(np.abs(err) / scale, 0.0, 1.0)
+    r = np.clip(2.0 * a, 0.0, 1.0)
+    g = np.clip(2.0 * (1.0 - a), 0.0, 1.0)
+    rgba = np.stack([r, g, np.full_like(a, 0.15), np.ones_like(a)], axis=-1)
+    return (rgba * 255).astype(np.uint8)
+
+
+def blueprint(roots: list[str], n_agents: int, with_3d: bool, names: dict[str, str] | None = None,
+              spacing: float = 1.0) -> rrb.Blueprint:
+    """A ready layout: 3D arms, tracking-error overlay, the graph, a grid of per-arm plots."""
+    names = names or {}
+    left = []
+    if with_3d:
+        mid = 0.5 * spacing * (n_agents - 1)
+        eye = rrb.EyeControls3D(kind="Orbital", position=[mid, -0.8 * mid - 1.5, 1.7], look_target=[mid, 0.0, 0.8],
+                                eye_up=[0.0, 0.0, 1.0])
+        left.append(rrb.Spatial3DView(name="arms in 3D", origin="/", contents=[f"/{r}world/**" for r in roots],
+                                      eye_controls=eye))
+    left.append(
+        rrb.TimeSeriesView(
+            name="tracking error y_i − y0, all arms",
+            contents=[f"/{r}tracking_error/**" for r in roots],
+        )
+    )
+    left.append(rrb.GraphView(name="communication graph", origin=f"/{roots[0]}graph"))
+    per_arm = []
+    for i in range(n_agents):
+        nn = _pad(i, n_agents)
+        contents = []
+        for r in roots:
+            contents += [f"/{r}arms/{nn}/y", f"/{r}leader/y0", f"/{r}tracking_error/{nn}"]
+        per_arm.append(rrb.TimeSeriesView(name=f"arm {i + 1}", contents=contents))
+    cols = int(np.ceil(np.sqrt(n_agents * 4 / 3))) if n_agents else 1
+    grid = rrb.Grid(*per_arm, grid_columns=cols, name="per-arm outputs")
+    docs = rrb.Tabs(*[rrb.TextDocumentView(name=f"{names.get(r, r) or 'run'} parameters", origin=f"/{r}params")
+                      for r in roots],
+                    *[rrb.TextDocumentView(name=f"{names.get(r, r) or 'run'} metrics", origin=f"/{r}metrics")
+                      for r in roots])
+    left_col = rrb.Vertical(*left, row_shares=[3, 2, 2][: len(left)])
+    return rrb.Blueprint(
+        rrb.Horizontal(left_col, rrb.Vertical(grid, docs, row_shares=[4, 1]), column_shares=[2, 3]),
+        rrb.BlueprintPanel(state="collapsed"),
+        rrb.SelectionPanel(state="collapsed"),
+        rrb.TimePanel(state="collapsed"),
+    )
+
+
+class RunRecorder:
+    """One ``.rrd`` file holding one or more runs under separate entity roots.
+
+    Parameters
+    ----------
+    path : output file.
+    roots : entity roots of the runs to come ("" for one run).
+    n_agents : N (for the blueprint's per-arm grid).
+    with_3d : whether the blueprint has a 3D view (robot-arm scenarios).
+    every : log every k-th sample.
+    offsets : {root: y offset [m]} of that run's 3D arms (to show two runs side by side).
+    """
+
+    def __init__(self, path: str | Path, roots: list[str], n_agents: int, *, with_3d: bool = True,
+                 every: int = 10, application_id: str = "arms", recording_id: str | None = None,
+                 offsets: dict[str, float] | None = None):
+        self.path = Path(path)
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self.every = max(1, int(every))
+        self.rec = rr.RecordingStream(application_id, recording_id=recording_id, send_properties=False)
+        names = {r: r.rstrip("/") for r in roots}
+        self.rec.save(str(self.path), default_blueprint=blueprint(roots, n_agents, with_3d, names))
+        self._runs: dict[str, dict] = {}
+        self._offsets = offsets or {}
+        self._closed = False
+
+    # -- static parts --------------------------------------------------------------------
+    def begin_run(self, root: str, scn, graph, plant_kind: str) -> None:
+        rec = self.rec
+        N = graph.n_agents
+        state = {"N": N, "n": scn.order, "k": 0, "kin": None}
+        self._runs[root] = state
+        lines = [f"# {scn.name} on {plant_kind}", "", f"source: `{scn.source}`", "", "| key | value |", "|---|---|"]
+        lines += [f"| `{k}` | `{v}` |" for k, v in scn.values.items()]
+        rec.log(f"{root}params", rr.TextDocument("\n".join(lines), media_type="text/markdown"), static=True)
+        self._log_graph(root, graph)
+        nn = [_pad(i, N) for i in range(N)]
+        rec.log(f"{root}leader/y0", rr.SeriesLines(colors=[[235, 235, 235]], widths=[1.5], names=["y0"]), static=True)
+        for i in range(N):
+            rec.log(f"{root}tracking_error/{nn[i]}", rr.SeriesLines(names=[f"e{i + 1}"]), static=True)
+            rec.log(f"{root}arms/{nn[i]}/observer_error",
+                    rr.SeriesLines(names=[f"e{i + 1},{k + 1}" for k in range(scn.order)]), static=True)
+            rec.log(f"{root}arms/{nn[i]}/W_norm",
+                    rr.SeriesLines(names=[f"|W{i + 1},{k + 1}|" for k in range(scn.order)]), static=True)
+        if scn["plant.model"] == "robot_arm":
+            state["kin"] = self._log_arm_geometry(root, scn, N, offset=self._offsets.get(root, 0.0))
+
+    def _log_graph(self, root: str, graph) -> None:
+        N = graph.n_agents
+        ids = ["leader"] + [str(i + 1) for i in range(N)]
+        labels = ["0 (leader)"] + [str(i + 1) for i in range(N)]
+        colors = [[20, 20, 20]] + [[230, 120, 40]] * N
+        self.rec.log(f"{root}graph", rr.GraphNodes(ids, labels=labels, colors=colors), static=True)
+        edges, rows = [], ["| from | to | weight |", "|---|---|---|"]
+        for i in range(N):
+            if graph.pinning[i] > 0:
+                edges.append(("leader", str(i + 1)))
+                rows.append(f"| leader | {i + 1} | {graph.pinning[i]:g} |")
+            for j in np.flatnonzero(graph.adjacency[i] > 0):
+                edges.append((str(j + 1), str(i + 1)))
+                rows.append(f"| {j + 1} | {i + 1} | {graph.adjacency[i, j]:g} |")
+        self.rec.log(f"{root}graph", rr.GraphEdges(edges, graph_type="directed"), static=True)
+        self.rec.log(f"{root}graph/weights", rr.TextDocument("\n".join(rows), media_type="text/markdown"),
+                     static=True)
+
+    def _log_arm_geometry(self, root: str, scn, N: int, offset: float):
+        """Static visual geoms of the MJCF model; returns what the per-step transforms need."""
+        import mujoco
+
+        from .plants.mujoco_arms import arm_name, build_scene
+
+        arm = scn.section("arm")
+        m = build_scene(N, J=arm["J"], K=arm["K"], g=arm["g"], w=arm["w"], link_length=arm["link_length"])
+        d = mujoco.MjData(m)
+        mujoco.mj_kinematics(m, d)
+        rec = self.rec
+        link_ids, axes = [], []
+        for i in range(N):
+            base = m.body(arm_name("base", i, N)).id
+            link = m.body(arm_name("link", i, N)).id
+            jnt = m.joint(arm_name("hinge", i, N))
+            link_ids.append(link)
+            axes.append(np.array(jnt.axis))
+            bpath = f"{root}world/arm{_pad(i, N)}/base"
+            pos = d.xpos[base] + np.array([0.0, offset, 0.0])
+            rec.log(bpath, rr.Transform3D(translation=pos, quaternion=_xyzw(d.xquat[base])), static=True)
+            for body, path in ((base, bpath), (link, f"{bpath}/link")):
+                for g in range(m.ngeom):
+                    if m.geom_bodyid[g] == body and m.geom_group[g] == 2:
+                        self._log_geom(m, g, f"{path}/{m.geom(g).name.split('/')[1]}", colour=body == base)
+        return {"model": m, "link_pos": [m.body_pos[b].copy() for b in link_ids],
+                "link_quat": [m.body_quat[b].copy() for b in link_ids], "axes": axes}
+
+    def _log_geom(self, m, g: int, path: str, colour: bool) -> None:
+        import mujoco
+
+        kind, size = m.geom_type[g], m.geom_size[g]
+        pos, quat = m.geom_pos[g], _xyzw(m.geom_quat[g])
+        rgba = (m.mat_rgba[m.geom_matid[g]] if m.geom_matid[g] >= 0 else m.geom_rgba[g]) * 255
+        col = [rgba.astype(np.uint8)] if colour else None
+        if kind == mujoco.mjtGeom.mjGEOM_CAPSULE:
+            rot = _rotmat(m.geom_quat[g])
+            start = pos - rot @ np.array([0.0, 0.0, size[1]])
+            arch = rr.Capsules3D(lengths=[2 * size[1]], radii=[size[0]], translations=[start], quaternions=[quat],
+                                 colors=col)
+        elif kind == mujoco.mjtGeom.mjGEOM_SPHERE:
+            arch = rr.Ellipsoids3D(half_sizes=[[size[0]] * 3], centers=[pos], colors=col, fill_mode="solid")
+        elif kind == mujoco.mjtGeom.mjGEOM_CYLINDER:
+            arch = rr.Cylinders3D(lengths=[2 * size[1]], radii=[size[0]], centers=[pos], quaternions=[quat],
+                                  colors=col, fill_mode="solid")
+        else:
+            arch = rr.Boxes3D(half_sizes=[size], centers=[pos], quaternions=[quat], colors=col, fill_mode="solid")
+        self.rec.log(path, arch, static=True)
+
+    # -- per-chunk parts ---------------------------------------------------------------------
+    def log_chunk(self, root: str, c: dict) -> None:
+        st = self._runs[root]
+        N = st["N"]
+        rows = c["time"].size
+        k0 = st["k"]
+        st["k"] += rows
+        keep = ((np.arange(k0, k0 + rows)) % self.every) == 0
+        if not keep.any():
+            return
+        send = self.rec.send_columns
+        idx = [rr.TimeColumn(TIMELINE, duration=c["time"][keep])]
+        err = c["y"][keep] - c["y0"][keep, None]
+        send(f"{root}leader/y0", indexes=idx, columns=rr.Scalars.columns(scalars=c["y0"][keep]))
+        obs = c["x"][keep] - c["xhat"][keep]
+        for i in range(N):
+            nn = _pad(i, N)
+            base = f"{root}arms/{nn}"
+            send(f"{root}tracking_error/{nn}", indexes=idx, columns=rr.Scalars.columns(scalars=err[:, i]))
+            for name in SCALAR_SIGNALS:
+                send(f"{base}/{name}", indexes=idx, columns=rr.Scalars.columns(scalars=c[name][keep, i]))
+            send(f"{base}/z1", indexes=idx, columns=rr.Scalars.columns(scalars=c["z"][keep, i, 0]))
+            send(f"{base}/observer_error", indexes=idx, columns=rr.Scalars.columns(scalars=obs[:, i, :]))
+            send(f"{base}/W_norm", indexes=idx, columns=rr.Scalars.columns(scalars=c["W_norm"][keep, i, :]))
+        kin = st["kin"]
+        if kin is not None:
+            q = c["y"][keep]
+            cols = _error_colours(err, 0.05)
+            for i in range(N):
+                path = f"{root}world/arm{_pad(i, N)}/base/link"
+                quats = _axis_angle_xyzw(kin["axes"][i], q[:, i], kin["link_quat"][i])
+                trans = np.repeat(kin["link_pos"][i][None, :], q.shape[0], axis=0)
+                send(path, indexes=idx, columns=rr.Transform3D.columns(translation=trans, quaternion=quats))
+                send(f"{path}/link_visual", indexes=idx, columns=rr.Capsules3D.columns(colors=cols[:, i]))
+
+    def end_run(self, root: str, metrics: dict) -> None:
+        text = "```json\n" + json.dumps(metrics, indent=2, default=str) + "\n```"
+        self.rec.log(f"{root}metrics", rr.TextDocument(text, media_type="text/markdown"), static=True)
+
+    def close(self) -> None:
+        """Write the footer; the file is complete and readable only after this."""
+        if not self._closed:
+            self.rec.flush()
+            self.rec.disconnect()
+            self._closed = True
+
+    def __enter__(self) -> RunRecorder:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
+def _xyzw(wxyz: np.ndarray) -> np.ndarray:
+    w, x, y, z = wxyz
+    return np.array([x, y, z, w])
+
+
+def _rotmat(wxyz: np.ndarray) -> np.ndarray:
+    import mujoco
+
+    r = np.zeros(9)
+    mujoco.mju_quat2Mat(r, np.asarray(wxyz, float))
+    return r.reshape(3, 3)
+
+
+def _axis_angle_xyzw(axis: np.ndarray, q: np.ndarray, body_wxyz: np.ndarray) -> np.ndarray:
+    """Quaternions (xyzw) of body_quat ⊗ rotation(axis, q) for an array of angles."""
+    h = 0.5 * q
+    s, c = np.sin(h), np.cos(h)
+    jw, jv = c, s[:, None] * axis[None, :]
+    bw, bv = body_wxyz[0], np.asarray(body_wxyz[1:])
+    w = bw * jw - jv @ bv
+    v = bw * jv + jw[:, None] * bv[None, :] + np.cross(np.broadcast_to(bv, jv.shape), jv)
+    return np.concatenate([v, w[:, None]], axis=1)
+
+
+# -- reading, viewing, screenshots ------------------------------------------------------------
+def read_recording(path: str | Path) -> dict[str, dict]:
+    """{entity_path: {"rows": temporal rows, "static": bool, "components": set}} of an .rrd file."""
+    from rerun.chunk import RrdReader
+
+    out: dict[str, dict] = {}
+    for ch in RrdReader(str(path)).stream():
+        ent = str(ch.entity_path)
+        info = out.setdefault(ent, {"rows": 0, "static": False, "components": set()})
+        if ch.is_static:
+            info["static"] = True
+        else:
+            info["rows"] += ch.num_rows
+        for f in ch.to_record_batch().schema:
+            comp = (f.metadata or {}).get(b"rerun:component")
+            if comp:
+                info["components"].add(comp.decode())
+    return out
+
+
+def view(path: str | Path) -> None:  # pragma: no cover - needs a display
+    """Open the recording in the Rerun viewer."""
+    import subprocess
+
+    subprocess.run(["rerun", str(path)], check=False)
+
+
+def _rerun_executable() -> str:
+    import shutil
+    import sys
+
+    beside = Path(sys.executable).parent / "rerun"
+    found = str(beside) if beside.exists() else shutil.which("rerun")
+    if not found:
+        raise RuntimeError("the rerun executable (from rerun-sdk) is not installed")
+    return found
+
+
+def _free_port() -> int:
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def screenshot(path: str | Path, out: str | Path, *, time_s: float | None = None, width: int = 1600,
+               height: int = 900, timeout: float = 60.0, settle: float = 5.0) -> Path:
+    """Render ``path`` in the real Rerun viewer, headless, and save a PNG to ``out``.
+
+    The viewer runs as a child process bound to 127.0.0.1 with the Vulkan renderer (on
+    Debian: ``apt-get install mesa-vulkan-drivers libvulkan1``); the time cursor is put at
+    ``time_s`` (default: the end of the recording) before the shot.
+    """
+    import subprocess
+    import time
+
+    from rerun.experimental import ViewerClient
+
+    out = Path(out).resolve()
+    out.parent.mkdir(parents=True, exist_ok=True)
+    port = _free_port()
+    cmd = [_rerun_executable(), "--bind", "127.0.0.1", "--port", str(port), "--headless", "--renderer", "vulkan",
+           "--window-size", f"{width}x{height}", "--hide-welcome-screen"]
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    client = None
+    try:
+        deadline = time.time() + timeout
+        while True:
+            if proc.poll() is not None:
+                raise RuntimeError(f"the Rerun viewer exited: {proc.stderr.read().decode(errors='replace')[-500:]}")
+            try:
+                client = ViewerClient.connect(f"rerun+http://127.0.0.1:{port}/proxy")
+                client.get_state()
+                break
+            except Exception:  # noqa: BLE001 - not up yet
+                if time.time() > deadline:
+                    raise
+                time.sleep(0.3)
+        client.open(str(Path(path).resolve()))
+        end = time_s if time_s is not None else _last_time(path)
+        while True:
+            try:
+                client.set_time(TIMELINE, duration=end, play_state="paused")
+                break
+            except Exception:  # noqa: BLE001 - the recording is still loading
+                if time.time() > deadline:
+                    raise
+                time.sleep(0.3)
+        time.sleep(settle)  # let the views settle (plots fetch their data lazily)
+        client.save_screenshot(str(out))
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+        proc.wait(timeout=10)
+    return out
+
+
+def _last_time(path: str | Path) -> float:
+    """Largest sim_time in the recording [s]."""
+    from rerun.chunk import RrdReader
+
+    last = 0.0
+    for ch in RrdReader(str(path)).stream():
+        if ch.is_static or ch.num_rows == 0:
+            continue
+        batch = ch.to_record_batch()
+        if TIMELINE in batch.schema.names:
+            col = batch.column(TIMELINE).cast("int64").to_numpy()
+            last = max(last, float(col.max()) * 1e-9)
+    return last

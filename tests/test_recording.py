@@ -1,0 +1,126 @@
+"""Rerun recordings: read run.rrd back and check its contents; render it headless."""
+
+import ctypes.util
+import glob
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from arms.cli import main
+from arms.recording import read_recording
+
+RERUN = str(Path(sys.executable).parent / "rerun") if (Path(sys.executable).parent / "rerun").exists() else "rerun"
+
+
+@pytest.fixture(scope="module")
+def ex2_rrd(tmp_path_factory):
+    out = tmp_path_factory.mktemp("rrd2")
+    assert main(["run", "example2", "--duration", "2", "--set", "recording.every=4", "--out", str(out),
+                 "--no-progress"]) == 0
+    return out / "run.rrd"
+
+
+def _expected_rows(steps, every):
+    return len(range(0, steps, every))
+
+
+def test_entity_paths_rows_and_transforms(ex2_rrd):
+    ents = read_recording(ex2_rrd)
+    for p in ("/params", "/metrics", "/graph", "/graph/weights", "/leader/y0"):
+        assert p in ents, p
+    assert ents["/params"]["static"] and ents["/metrics"]["static"]
+    assert {"GraphNodes:node_ids", "GraphEdges:edges"} <= ents["/graph"]["components"]
+    rows = _expected_rows(2000, 4)
+    assert ents["/leader/y0"]["rows"] == rows
+    for i in range(1, 13):
+        nn = f"{i:02d}"
+        assert ents[f"/tracking_error/{nn}"]["rows"] == rows
+        for s in ("y", "z1", "u_d", "v", "u", "theta", "Delta1", "M1_norm", "observer_error", "W_norm"):
+            assert ents[f"/arms/{nn}/{s}"]["rows"] == rows, (nn, s)
+        base, link = f"/world/arm{nn}/base", f"/world/arm{nn}/base/link"
+        assert ents[base]["static"] and "Transform3D:translation" in ents[base]["components"]
+        assert ents[link]["rows"] == rows and "Transform3D:quaternion" in ents[link]["components"]
+        assert ents[f"{link}/link_visual"]["rows"] == rows  # colour by tracking error
+        assert "Capsules3D:lengths" in ents[f"{link}/link_visual"]["components"]
+
+
+def test_blueprint_is_embedded(ex2_rrd):
+    from rerun.chunk import RrdReader
+
+    reader = RrdReader(str(ex2_rrd))
+    bps = reader.blueprints()
+    assert len(bps) == 1
+    names, classes = set(), set()
+    for ch in reader.stream(store=bps[0]):
+        rb = ch.to_record_batch()
+        for f, found in (("ViewBlueprint:display_name", names), ("ViewBlueprint:class_identifier", classes)):
+            if f in rb.schema.names:
+                for v in rb.column(f).to_pylist():
+                    found.update(v if isinstance(v, list) else [v])
+    for view in ("arms in 3D", "tracking error y_i − y0, all arms", "communication graph", "arm 1", "arm 12"):
+        assert view in names, (view, names)
+    assert {"3D", "TimeSeries", "Graph", "TextDocument"} <= classes
+
+
+def test_rrd_verify_passes(ex2_rrd):
+    r = subprocess.run([RERUN, "rrd", "verify", str(ex2_rrd)], capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+
+
+def test_analytic_plant_and_compare_recordings(tmp_path):
+    assert main(["run", "example2", "--plant", "analytic", "--duration", "0.5", "--out", str(tmp_path / "a"),
+                 "--no-progress"]) == 0
+    ents = read_recording(tmp_path / "a" / "run.rrd")
+    assert all(ents[f"/world/arm{i:02d}/base/link"]["rows"] == 50 for i in range(1, 13))
+    assert main(["compare", "example2", "--duration", "0.5", "--out", str(tmp_path / "c"), "--no-progress"]) == 0
+    ents = read_recording(tmp_path / "c" / "run.rrd")
+    for root in ("analytic", "mujoco"):
+        assert ents[f"/{root}/tracking_error/07"]["rows"] == 50
+        assert ents[f"/{root}/world/arm12/base/link"]["rows"] == 50
+        assert f"/{root}/metrics" in ents
+
+
+def test_no_rrd_and_custom_path_and_example1(tmp_path):
+    assert main(["run", "example2", "--duration", "0.2", "--no-rrd", "--out", str(tmp_path / "n"),
+                 "--no-progress"]) == 0
+    assert not (tmp_path / "n" / "run.rrd").exists()
+    custom = tmp_path / "elsewhere" / "x.rrd"
+    assert main(["run", "example1", "--duration", "0.2", "--rrd", str(custom), "--out", str(tmp_path / "e1"),
+                 "--no-progress"]) == 0
+    ents = read_recording(custom)
+    assert ents["/arms/01/observer_error"]["rows"] == 20
+    assert not any(e.startswith("/world") for e in ents)  # Example 1 has no arms to draw
+
+
+def _vulkan_available() -> str | None:
+    if ctypes.util.find_library("vulkan") is None:
+        return "libvulkan is not installed (apt-get install libvulkan1 mesa-vulkan-drivers)"
+    if not glob.glob("/usr/share/vulkan/icd.d/*.json"):
+        return "no Vulkan driver (apt-get install mesa-vulkan-drivers)"
+    if shutil.which(RERUN) is None and not Path(RERUN).exists():
+        return "the rerun viewer executable is missing"
+    return None
+
+
+def test_headless_viewer_screenshot_is_not_blank(ex2_rrd, tmp_path):
+    reason = _vulkan_available()
+    if reason:
+        pytest.skip(reason)
+    import matplotlib.image as mpimg
+
+    shot = tmp_path / "shot.png"
+    assert main(["screenshot", str(ex2_rrd), "--out", str(shot)]) == 0
+    img = mpimg.imread(shot)[..., :3]
+    h, w, _ = img.shape
+    assert (h, w) == (900, 1600)
+    assert img.std() > 0.05
+    # 3D view: top-left; per-arm plots: top-right (the blueprint's layout)
+    view3d = img[int(0.06 * h): int(0.42 * h), int(0.01 * w): int(0.39 * w)]
+    plots = img[int(0.06 * h): int(0.75 * h), int(0.42 * w): int(0.99 * w)]
+    for region in (view3d, plots):
+        assert region.std() > 0.02
+        assert len(np.unique((region * 255).astype(int).reshape(-1, 3), axis=0)) > 50
