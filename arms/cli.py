@@ -112,8 +112,14 @@ def _recorder(args, scn, out: Path, roots: list[str], offsets=None):
     from .recording import RunRecorder
 
     path = args.rrd or (out / "run.rrd")
-    return RunRecorder(path, roots, scn.graph().n_agents, with_3d=scn["plant.model"] == "robot_arm",
-                       every=scn["recording.every"], offsets=offsets)
+    return RunRecorder(
+        path,
+        roots,
+        scn.graph().n_agents,
+        with_3d=scn["plant.model"] == "robot_arm",
+        every=scn["recording.every"],
+        offsets=offsets,
+    )
 
 
 def _summary(res) -> str:

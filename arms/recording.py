@@ -50,17 +50,22 @@ def _error_colours(err: np.ndarray, scale: float) -> np.ndarray:
     return (rgba * 255).astype(np.uint8)
 
 
-def blueprint(roots: list[str], n_agents: int, with_3d: bool, names: dict[str, str] | None = None,
-              spacing: float = 1.0) -> rrb.Blueprint:
+def blueprint(
+    roots: list[str], n_agents: int, with_3d: bool, names: dict[str, str] | None = None, spacing: float = 1.0
+) -> rrb.Blueprint:
     """A ready layout: 3D arms, tracking-error overlay, the graph, a grid of per-arm plots."""
     names = names or {}
     left = []
     if with_3d:
         mid = 0.5 * spacing * (n_agents - 1)
-        eye = rrb.EyeControls3D(kind="Orbital", position=[mid, -0.8 * mid - 1.5, 1.7], look_target=[mid, 0.0, 0.8],
-                                eye_up=[0.0, 0.0, 1.0])
-        left.append(rrb.Spatial3DView(name="arms in 3D", origin="/", contents=[f"/{r}world/**" for r in roots],
-                                      eye_controls=eye))
+        eye = rrb.EyeControls3D(
+            kind="Orbital", position=[mid, -0.8 * mid - 1.5, 1.7], look_target=[mid, 0.0, 0.8], eye_up=[0.0, 0.0, 1.0]
+        )
+        left.append(
+            rrb.Spatial3DView(
+                name="arms in 3D", origin="/", contents=[f"/{r}world/**" for r in roots], eye_controls=eye
+            )
+        )
     left.append(
         rrb.TimeSeriesView(
             name="tracking error y_i − y0, all arms",
@@ -77,10 +82,10 @@ def blueprint(roots: list[str], n_agents: int, with_3d: bool, names: dict[str, s
         per_arm.append(rrb.TimeSeriesView(name=f"arm {i + 1}", contents=contents))
     cols = int(np.ceil(np.sqrt(n_agents * 4 / 3))) if n_agents else 1
     grid = rrb.Grid(*per_arm, grid_columns=cols, name="per-arm outputs")
-    docs = rrb.Tabs(*[rrb.TextDocumentView(name=f"{names.get(r, r) or 'run'} parameters", origin=f"/{r}params")
-                      for r in roots],
-                    *[rrb.TextDocumentView(name=f"{names.get(r, r) or 'run'} metrics", origin=f"/{r}metrics")
-                      for r in roots])
+    docs = rrb.Tabs(
+        *[rrb.TextDocumentView(name=f"{names.get(r, r) or 'run'} parameters", origin=f"/{r}params") for r in roots],
+        *[rrb.TextDocumentView(name=f"{names.get(r, r) or 'run'} metrics", origin=f"/{r}metrics") for r in roots],
+    )
     left_col = rrb.Vertical(*left, row_shares=[3, 2, 2][: len(left)])
     return rrb.Blueprint(
         rrb.Horizontal(left_col, rrb.Vertical(grid, docs, row_shares=[4, 1]), column_shares=[2, 3]),
@@ -103,9 +108,18 @@ class RunRecorder:
     offsets : {root: y offset [m]} of that run's 3D arms (to show two runs side by side).
     """
 
-    def __init__(self, path: str | Path, roots: list[str], n_agents: int, *, with_3d: bool = True,
-                 every: int = 10, application_id: str = "arms", recording_id: str | None = None,
-                 offsets: dict[str, float] | None = None):
+    def __init__(
+        self,
+        path: str | Path,
+        roots: list[str],
+        n_agents: int,
+        *,
+        with_3d: bool = True,
+        every: int = 10,
+        application_id: str = "arms",
+        recording_id: str | None = None,
+        offsets: dict[str, float] | None = None,
+    ):
         self.path = Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self.every = max(1, int(every))
@@ -130,10 +144,16 @@ class RunRecorder:
         rec.log(f"{root}leader/y0", rr.SeriesLines(colors=[[235, 235, 235]], widths=[1.5], names=["y0"]), static=True)
         for i in range(N):
             rec.log(f"{root}tracking_error/{nn[i]}", rr.SeriesLines(names=[f"e{i + 1}"]), static=True)
-            rec.log(f"{root}arms/{nn[i]}/observer_error",
-                    rr.SeriesLines(names=[f"e{i + 1},{k + 1}" for k in range(scn.order)]), static=True)
-            rec.log(f"{root}arms/{nn[i]}/W_norm",
-                    rr.SeriesLines(names=[f"|W{i + 1},{k + 1}|" for k in range(scn.order)]), static=True)
+            rec.log(
+                f"{root}arms/{nn[i]}/observer_error",
+                rr.SeriesLines(names=[f"e{i + 1},{k + 1}" for k in range(scn.order)]),
+                static=True,
+            )
+            rec.log(
+                f"{root}arms/{nn[i]}/W_norm",
+                rr.SeriesLines(names=[f"|W{i + 1},{k + 1}|" for k in range(scn.order)]),
+                static=True,
+            )
         if scn["plant.model"] == "robot_arm":
             state["kin"] = self._log_arm_geometry(root, scn, N, offset=self._offsets.get(root, 0.0))
 
@@ -152,8 +172,7 @@ class RunRecorder:
                 edges.append((str(j + 1), str(i + 1)))
                 rows.append(f"| {j + 1} | {i + 1} | {graph.adjacency[i, j]:g} |")
         self.rec.log(f"{root}graph", rr.GraphEdges(edges, graph_type="directed"), static=True)
-        self.rec.log(f"{root}graph/weights", rr.TextDocument("\n".join(rows), media_type="text/markdown"),
-                     static=True)
+        self.rec.log(f"{root}graph/weights", rr.TextDocument("\n".join(rows), media_type="text/markdown"), static=True)
 
     def _log_arm_geometry(self, root: str, scn, N: int, offset: float):
         """Static visual geoms of the MJCF model; returns what the per-step transforms need."""
@@ -180,8 +199,12 @@ class RunRecorder:
                 for g in range(m.ngeom):
                     if m.geom_bodyid[g] == body and m.geom_group[g] == 2:
                         self._log_geom(m, g, f"{path}/{m.geom(g).name.split('/')[1]}", colour=body == base)
-        return {"model": m, "link_pos": [m.body_pos[b].copy() for b in link_ids],
-                "link_quat": [m.body_quat[b].copy() for b in link_ids], "axes": axes}
+        return {
+            "model": m,
+            "link_pos": [m.body_pos[b].copy() for b in link_ids],
+            "link_quat": [m.body_quat[b].copy() for b in link_ids],
+            "axes": axes,
+        }
 
     def _log_geom(self, m, g: int, path: str, colour: bool) -> None:
         import mujoco
@@ -193,13 +216,15 @@ class RunRecorder:
         if kind == mujoco.mjtGeom.mjGEOM_CAPSULE:
             rot = _rotmat(m.geom_quat[g])
             start = pos - rot @ np.array([0.0, 0.0, size[1]])
-            arch = rr.Capsules3D(lengths=[2 * size[1]], radii=[size[0]], translations=[start], quaternions=[quat],
-                                 colors=col)
+            arch = rr.Capsules3D(
+                lengths=[2 * size[1]], radii=[size[0]], translations=[start], quaternions=[quat], colors=col
+            )
         elif kind == mujoco.mjtGeom.mjGEOM_SPHERE:
             arch = rr.Ellipsoids3D(half_sizes=[[size[0]] * 3], centers=[pos], colors=col, fill_mode="solid")
         elif kind == mujoco.mjtGeom.mjGEOM_CYLINDER:
-            arch = rr.Cylinders3D(lengths=[2 * size[1]], radii=[size[0]], centers=[pos], quaternions=[quat],
-                                  colors=col, fill_mode="solid")
+            arch = rr.Cylinders3D(
+                lengths=[2 * size[1]], radii=[size[0]], centers=[pos], quaternions=[quat], colors=col, fill_mode="solid"
+            )
         else:
             arch = rr.Boxes3D(half_sizes=[size], centers=[pos], quaternions=[quat], colors=col, fill_mode="solid")
         self.rec.log(path, arch, static=True)
@@ -327,8 +352,16 @@ def _free_port() -> int:
         return s.getsockname()[1]
 
 
-def screenshot(path: str | Path, out: str | Path, *, time_s: float | None = None, width: int = 1600,
-               height: int = 900, timeout: float = 60.0, settle: float = 5.0) -> Path:
+def screenshot(
+    path: str | Path,
+    out: str | Path,
+    *,
+    time_s: float | None = None,
+    width: int = 1600,
+    height: int = 900,
+    timeout: float = 60.0,
+    settle: float = 5.0,
+) -> Path:
     """Render ``path`` in the real Rerun viewer, headless, and save a PNG to ``out``.
 
     The viewer runs as a child process bound to 127.0.0.1 with the Vulkan renderer (on
@@ -343,8 +376,19 @@ def screenshot(path: str | Path, out: str | Path, *, time_s: float | None = None
     out = Path(out).resolve()
     out.parent.mkdir(parents=True, exist_ok=True)
     port = _free_port()
-    cmd = [_rerun_executable(), "--bind", "127.0.0.1", "--port", str(port), "--headless", "--renderer", "vulkan",
-           "--window-size", f"{width}x{height}", "--hide-welcome-screen"]
+    cmd = [
+        _rerun_executable(),
+        "--bind",
+        "127.0.0.1",
+        "--port",
+        str(port),
+        "--headless",
+        "--renderer",
+        "vulkan",
+        "--window-size",
+        f"{width}x{height}",
+        "--hide-welcome-screen",
+    ]
     proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
     client = None
     try:

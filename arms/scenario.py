@@ -154,10 +154,17 @@ SCHEMA: dict[str, Field] = {
     "simulation.duration": Field(20.0, "float", "s", "> 0", _pos),
     "simulation.dt": Field(0.001, "float", "s", "> 0", _pos, doc="control sample time"),
     "simulation.seed": Field(0, "int"),
-    "simulation.store_every": Field(1, "int", "samples", ">= 1", lambda v: v >= 1,
-                                    doc="keep every k-th sample in signals.npz (metrics use every sample)"),
-    "recording.every": Field(10, "int", "samples", ">= 1", lambda v: v >= 1,
-                             doc="log every k-th sample to the Rerun recording"),
+    "simulation.store_every": Field(
+        1,
+        "int",
+        "samples",
+        ">= 1",
+        lambda v: v >= 1,
+        doc="keep every k-th sample in signals.npz (metrics use every sample)",
+    ),
+    "recording.every": Field(
+        10, "int", "samples", ">= 1", lambda v: v >= 1, doc="log every k-th sample to the Rerun recording"
+    ),
     "simulation.settle_start": Field(-1.0, "float", "s", "< duration; negative = duration/2"),
     # MuJoCo plant and reality effects (MuJoCo plant only; the analytic plant stays ideal)
     "mujoco.angle_disturbance": Field(

@@ -222,11 +222,21 @@ def simulate(
             w = plant.warnings()
             if any(w.values()):
                 name = next(key for key, c in w.items() if c)
-                failure = {"agent": None, "signal": f"mujoco warning {name}", "value": float(w[name]),
-                           "time": T, "reason": "physics engine warning"}
+                failure = {
+                    "agent": None,
+                    "signal": f"mujoco warning {name}",
+                    "value": float(w[name]),
+                    "time": T,
+                    "reason": "physics engine warning",
+                }
             elif not np.all(np.isfinite(plant.state())):
-                failure = {"agent": None, "signal": "x", "value": float("nan"), "time": T,
-                           "reason": "non-finite final state"}
+                failure = {
+                    "agent": None,
+                    "signal": "x",
+                    "value": float("nan"),
+                    "time": T,
+                    "reason": "non-finite final state",
+                }
     finally:
         bar.close()
         if j:
@@ -320,8 +330,9 @@ class MetricsAccumulator:
         self.last_ud = ud[-1].copy()
 
 
-def compute_metrics(scn: Scenario, kind: str, acc: MetricsAccumulator, steps: int, wall: float, success: bool,
-                    message: str, plant) -> dict:
+def compute_metrics(
+    scn: Scenario, kind: str, acc: MetricsAccumulator, steps: int, wall: float, success: bool, message: str, plant
+) -> dict:
     """The metrics of ``metrics.json`` (see docs/cli.md)."""
     import platform
 
@@ -332,8 +343,9 @@ def compute_metrics(scn: Scenario, kind: str, acc: MetricsAccumulator, steps: in
     sim_time = steps * dt
     have = steps > 0
     win = acc.n_win > 0
-    P = lyapunov_P(np.asarray(scn["controller.l_gain"]), np.diag(scn["controller.Q_diag"]),
-                   scn["controller.lyapunov_form"])
+    P = lyapunov_P(
+        np.asarray(scn["controller.l_gain"]), np.diag(scn["controller.Q_diag"]), scn["controller.lyapunov_form"]
+    )
     return {
         "scenario": scn.name,
         "scenario_file": scn.source,

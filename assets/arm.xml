@@ -42,7 +42,7 @@
       <body name="link">
         <joint name="hinge"/>
         <inertial pos="0 0 -0.2" mass="0.3" diaginertia="0.004 0.004 0.0001"/>
-        <geom name="link_visual" class="visual" type="capsule" fromto="0 0 0 0 0 -0.4" size="0.015"
+        <geom name="link_visual" class="visual" type="capsule" fromto="0 0 0 0 0 -0.4" size="0.025"
               material="link"/>
         <geom name="tip_visual" class="visual" type="sphere" pos="0 0 -0.4" size="0.03" material="tip"/>
         <geom name="link_collision" class="collision" type="capsule" fromto="0 0 0 0 0 -0.4" size="0.015"/>

@@ -19,8 +19,10 @@ RERUN = str(Path(sys.executable).parent / "rerun") if (Path(sys.executable).pare
 @pytest.fixture(scope="module")
 def ex2_rrd(tmp_path_factory):
     out = tmp_path_factory.mktemp("rrd2")
-    assert main(["run", "example2", "--duration", "2", "--set", "recording.every=4", "--out", str(out),
-                 "--no-progress"]) == 0
+    assert (
+        main(["run", "example2", "--duration", "2", "--set", "recording.every=4", "--out", str(out), "--no-progress"])
+        == 0
+    )
     return out / "run.rrd"
 
 
@@ -72,8 +74,22 @@ def test_rrd_verify_passes(ex2_rrd):
 
 
 def test_analytic_plant_and_compare_recordings(tmp_path):
-    assert main(["run", "example2", "--plant", "analytic", "--duration", "0.5", "--out", str(tmp_path / "a"),
-                 "--no-progress"]) == 0
+    assert (
+        main(
+            [
+                "run",
+                "example2",
+                "--plant",
+                "analytic",
+                "--duration",
+                "0.5",
+                "--out",
+                str(tmp_path / "a"),
+                "--no-progress",
+            ]
+        )
+        == 0
+    )
     ents = read_recording(tmp_path / "a" / "run.rrd")
     assert all(ents[f"/world/arm{i:02d}/base/link"]["rows"] == 50 for i in range(1, 13))
     assert main(["compare", "example2", "--duration", "0.5", "--out", str(tmp_path / "c"), "--no-progress"]) == 0
@@ -85,12 +101,27 @@ def test_analytic_plant_and_compare_recordings(tmp_path):
 
 
 def test_no_rrd_and_custom_path_and_example1(tmp_path):
-    assert main(["run", "example2", "--duration", "0.2", "--no-rrd", "--out", str(tmp_path / "n"),
-                 "--no-progress"]) == 0
+    assert (
+        main(["run", "example2", "--duration", "0.2", "--no-rrd", "--out", str(tmp_path / "n"), "--no-progress"]) == 0
+    )
     assert not (tmp_path / "n" / "run.rrd").exists()
     custom = tmp_path / "elsewhere" / "x.rrd"
-    assert main(["run", "example1", "--duration", "0.2", "--rrd", str(custom), "--out", str(tmp_path / "e1"),
-                 "--no-progress"]) == 0
+    assert (
+        main(
+            [
+                "run",
+                "example1",
+                "--duration",
+                "0.2",
+                "--rrd",
+                str(custom),
+                "--out",
+                str(tmp_path / "e1"),
+                "--no-progress",
+            ]
+        )
+        == 0
+    )
     ents = read_recording(custom)
     assert ents["/arms/01/observer_error"]["rows"] == 20
     assert not any(e.startswith("/world") for e in ents)  # Example 1 has no arms to draw
@@ -119,8 +150,8 @@ def test_headless_viewer_screenshot_is_not_blank(ex2_rrd, tmp_path):
     assert (h, w) == (900, 1600)
     assert img.std() > 0.05
     # 3D view: top-left; per-arm plots: top-right (the blueprint's layout)
-    view3d = img[int(0.06 * h): int(0.42 * h), int(0.01 * w): int(0.39 * w)]
-    plots = img[int(0.06 * h): int(0.75 * h), int(0.42 * w): int(0.99 * w)]
+    view3d = img[int(0.06 * h) : int(0.42 * h), int(0.01 * w) : int(0.39 * w)]
+    plots = img[int(0.06 * h) : int(0.75 * h), int(0.42 * w) : int(0.99 * w)]
     for region in (view3d, plots):
         assert region.std() > 0.02
         assert len(np.unique((region * 255).astype(int).reshape(-1, 3), axis=0)) > 50
