@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 import time
 from pathlib import Path
@@ -62,6 +63,15 @@ def build_parser() -> argparse.ArgumentParser:
     v = sub.add_parser("validate", help="headless physics validation against the scenario's criteria")
     _scenario_args(v)
     v.add_argument("--out", type=Path, default=None)
+    sw = sub.add_parser("sweep", help="many seeds (and random topologies) in parallel, one CSV row per case")
+    sw.add_argument("scenario")
+    sw.add_argument("--seeds", required=True, help="A:B, seeds A..B-1")
+    sw.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE")
+    sw.add_argument("--topology", default=None, help="random:N (random digraph of N followers per seed)")
+    sw.add_argument("--plant", choices=("analytic", "mujoco"), default=None)
+    sw.add_argument("--jobs", type=int, default=os.cpu_count() or 1, help="parallel processes")
+    sw.add_argument("--out", type=Path, required=True)
+    sw.add_argument("--no-progress", action="store_true")
     vw = sub.add_parser("view", help="open a recording in the Rerun viewer (needs a display)")
     vw.add_argument("path", type=Path)
     sh = sub.add_parser("screenshot", help="render a recording in the Rerun viewer, headless, to a PNG")
@@ -136,7 +146,7 @@ def cmd_run(args) -> int:
     from .simulate import simulate
 
     scn = _load(args)
-    kind = args.plant or scn["plant.default"]
+    kind = scn.check_plant(args.plant)
     out = args.out or _default_out(scn, kind)
     out.mkdir(parents=True, exist_ok=True)
     rec = _recorder(args, scn, out, [""])
@@ -159,6 +169,7 @@ def cmd_compare(args) -> int:
     from .simulate import simulate
 
     scn = _load(args)
+    scn.check_plant("mujoco")
     out = args.out or _default_out(scn, "compare")
     out.mkdir(parents=True, exist_ok=True)
     results = {}
@@ -229,7 +240,7 @@ def cmd_validate(args) -> int:
     from .simulate import simulate
 
     scn = _load(args)
-    kind = args.plant or "mujoco"
+    kind = scn.check_plant(args.plant or "mujoco")
     out = args.out or _default_out(scn, "validate")
     out.mkdir(parents=True, exist_ok=True)
     rec = _recorder(args, scn, out, [""])
@@ -263,6 +274,26 @@ def cmd_figures(args) -> int:
     return EXIT_OK
 
 
+def cmd_sweep(args) -> int:
+    from .sweep import parse_seeds, parse_topology, sweep
+
+    seeds = parse_seeds(args.seeds)
+    topo = parse_topology(args.topology)
+    if args.jobs < 1:
+        raise ScenarioError(f"--jobs {args.jobs}: must be >= 1")
+    rows, summary = sweep(
+        args.scenario, seeds, args.overrides, topo, args.jobs, args.out, args.plant, progress=not args.no_progress
+    )
+    q = summary["rms_tracking_error_settled"]
+    print(f"{summary['cases']} cases, {summary['succeeded']} succeeded, {summary['failed']} failed")
+    if q:
+        print("RMS settled tracking error: " + ", ".join(f"{k} {v:.4g}" for k, v in q.items()))
+    for f in summary["failures"][:10]:
+        print(f"  seed {f['seed']}: {f['message']}")
+    print(f"outputs written to {args.out} (sweep.csv, summary.json)")
+    return EXIT_OK
+
+
 def cmd_view(args) -> int:
     from .recording import view
 
@@ -286,6 +317,7 @@ COMMANDS = {
     "compare": cmd_compare,
     "validate": cmd_validate,
     "figures": cmd_figures,
+    "sweep": cmd_sweep,
     "view": cmd_view,
     "screenshot": cmd_screenshot,
 }

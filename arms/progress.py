@@ -13,8 +13,10 @@ class Progress:
     after that the bar is redrawn at most five times a second.
     """
 
-    def __init__(self, total: int, label: str = "", enabled: bool = True, stream=None, delay: float = 1.0):
-        self.total, self.label, self.enabled = max(int(total), 1), label, enabled
+    def __init__(
+        self, total: int, label: str = "", enabled: bool = True, stream=None, delay: float = 1.0, unit: str = "steps"
+    ):
+        self.total, self.label, self.enabled, self.unit = max(int(total), 1), label, enabled, unit
         self.stream = stream or sys.stderr
         self.t0 = time.perf_counter()
         self.delay = delay
@@ -40,7 +42,7 @@ class Progress:
         eta = (self.total - done) / rate if rate > 0 else float("inf")
         self.stream.write(
             f"\r{self.label} [{'#' * fill}{'.' * (width - fill)}] {100 * frac:5.1f}% "
-            f"{done}/{self.total} steps, {eta:5.1f} s left "
+            f"{done}/{self.total} {self.unit}, {eta:5.1f} s left "
         )
         self.stream.flush()
         self._shown = True

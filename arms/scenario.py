@@ -23,6 +23,7 @@ import numpy as np
 from controllers.backstepping import COUPLINGS, DISCRETIZATIONS, W1_LAWS, ControllerParams
 from controllers.graph import Graph, GraphError
 from controllers.hysteresis import BoucWenParams
+from controllers.observer import observer_matrix
 from controllers.rbf import RBFLayout
 
 from .paths import asset_dir
@@ -188,8 +189,9 @@ SCHEMA: dict[str, Field] = {
     "reality.plant_hysteresis.chi": Field(0.5, "float"),
     "reality.plant_hysteresis.m": Field(2.0, "float", "", ">= 1", lambda v: v >= 1),
     # divergence bounds
-    "bounds.max_abs_state": Field(1e4, "float", "", "> 0", _pos),
-    "bounds.max_abs_control": Field(1e8, "float", "", "> 0", _pos),
+    "bounds.max_abs_state": Field(1e4, "float", "", "> 0", _pos, doc="stop when |x| or |x̂| exceeds it"),
+    "bounds.max_abs_control": Field(1e8, "float", "", "> 0", _pos, doc="stop when |u_d|, |v| or |u| exceeds it"),
+    "bounds.max_abs_weight": Field(1e6, "float", "", "> 0", _pos, doc="stop when |Ŵ|, |M̂_1| or |Δ̂_1| exceeds it"),
     # validation criteria (arms validate)
     "validate.max_rms_tracking_error_settled": Field(0.03, "float", "rad", "> 0", _pos),
     "validate.max_abs_tracking_error_settled": Field(0.1, "float", "rad", "> 0", _pos),
@@ -379,6 +381,15 @@ class Scenario:
 
         return y0
 
+    def check_plant(self, kind: str | None) -> str:
+        """The plant kind to run (``kind`` or ``plant.default``), checked against the model."""
+        kind = kind or self["plant.default"]
+        if kind not in ("analytic", "mujoco"):
+            raise ScenarioError(f"unknown plant {kind!r}: use 'analytic' or 'mujoco'")
+        if kind == "mujoco" and self["plant.model"] != "robot_arm":
+            raise ScenarioError(f"--plant mujoco needs plant.model = 'robot_arm', scenario has {self['plant.model']!r}")
+        return kind
+
     @property
     def settle_window(self) -> tuple[float, float]:
         t1 = self["simulation.duration"]
@@ -386,7 +397,17 @@ class Scenario:
         return (t1 / 2.0 if t0 < 0 else t0, t1)
 
 
+def _check_hysteresis(v: dict, prefix: str) -> None:
+    b, c = v[f"{prefix}.beta"], v[f"{prefix}.chi"]
+    if not b > abs(c):
+        raise ScenarioError(f"{prefix}.beta = {b}, {prefix}.chi = {c}: must satisfy beta > |chi|")
+    r1, r2 = v[f"{prefix}.rho1"], v[f"{prefix}.rho2"]
+    if not r1 * r2 > 0:
+        raise ScenarioError(f"{prefix}.rho1 = {r1}, {prefix}.rho2 = {r2}: must satisfy rho1*rho2 > 0 (same sign)")
+
+
 def _check_shapes(v: dict) -> None:
+    """Rules that involve several keys or the order n (after the merge)."""
     n = 3 if v["plant.model"] == "numerical_mas" else 2
     for key, length in (
         ("controller.rho", n),
@@ -406,6 +427,25 @@ def _check_shapes(v: dict) -> None:
         )
     if v["simulation.dt"] > v["simulation.duration"]:
         raise ScenarioError(f"simulation.dt = {v['simulation.dt']}: larger than simulation.duration")
+    _check_hysteresis(v, "hysteresis")
+    if v["reality.hysteresis_mismatch"]:
+        _check_hysteresis(v, "reality.plant_hysteresis")
+    lg = np.asarray(v["controller.l_gain"])
+    eig = np.linalg.eigvals(observer_matrix(lg))
+    if not np.all(eig.real < 0):
+        shown = ", ".join(f"{e.real:+.4g}{e.imag:+.4g}j" for e in eig)
+        raise ScenarioError(
+            f"controller.l_gain = {v['controller.l_gain']}: A - l c^T is not Hurwitz, eigenvalues {shown}"
+        )
+    for net in ("psi", "phi"):
+        lo, hi = v[f"controller.{net}.lo"], v[f"controller.{net}.hi"]
+        if not lo < hi:
+            raise ScenarioError(f"controller.{net}.lo = {lo}, controller.{net}.hi = {hi}: must satisfy lo < hi")
+    if v["plant.default"] == "mujoco" and v["plant.model"] != "robot_arm":
+        raise ScenarioError(f"plant.default = 'mujoco': needs plant.model = 'robot_arm', got {v['plant.model']!r}")
+    arm_own = v["arm.K"] * v["arm.link_length"] ** 2 / 12 + v["arm.K"] * v["arm.w"] ** 2
+    if v["plant.model"] == "robot_arm" and v["arm.J"] < arm_own:
+        raise ScenarioError(f"arm.J = {v['arm.J']}: smaller than the link's own inertia about the axis {arm_own:.6g}")
     if v["simulation.settle_start"] >= v["simulation.duration"]:
         raise ScenarioError(f"simulation.settle_start = {v['simulation.settle_start']}: must be < duration")
 
@@ -445,3 +485,13 @@ def load_scenario(name_or_path: str, overrides: list[str] | tuple = (), **direct
     scn.plant_hysteresis()
     del ctrl
     return scn
+
+
+def schema_markdown() -> str:
+    """The table of docs/scenarios.md, generated from :data:`SCHEMA`."""
+    rows = ["| key | type | default | unit | rule | meaning |", "|---|---|---|---|---|---|"]
+    for key, f in SCHEMA.items():
+        rule = f.rule or (f"one of {', '.join(f.choices)}" if f.choices else "")
+        default = f.default if not isinstance(f.default, float) else repr(f.default)
+        rows.append(f"| `{key}` | {f.kind} | `{default}` | {f.unit} | {rule} | {f.doc} |")
+    return "\n".join(rows)

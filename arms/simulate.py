@@ -52,7 +52,20 @@ class RunResult:
         return self.signals["time"]
 
     def save_signals(self, path) -> None:
-        np.savez(path, **self.signals)
+        """Write ``signals.npz`` byte for byte reproducibly (fixed zip timestamps)."""
+        save_npz(path, self.signals)
+
+
+def save_npz(path, arrays: dict[str, np.ndarray]) -> None:
+    """Like ``np.savez`` but deterministic: same arrays, same bytes (zip entries carry a
+    fixed date instead of the current time).  Readable by ``np.load``."""
+    import zipfile
+
+    with zipfile.ZipFile(path, "w", compression=zipfile.ZIP_STORED, allowZip64=True) as zf:
+        for name, arr in arrays.items():
+            info = zipfile.ZipInfo(f"{name}.npy", date_time=(1980, 1, 1, 0, 0, 0))
+            with zf.open(info, "w", force_zip64=True) as fh:
+                np.lib.format.write_array(fh, np.asanyarray(arr), allow_pickle=False)
 
 
 def arm_params(scn: Scenario) -> RobotArmParams:
@@ -135,7 +148,7 @@ def simulate(
     dt, T = scn["simulation.dt"], scn["simulation.duration"]
     K = int(round(T / dt))
     leader = scn.leader()
-    max_state, max_ctrl = scn["bounds.max_abs_state"], scn["bounds.max_abs_control"]
+    bounds = (scn["bounds.max_abs_state"], scn["bounds.max_abs_control"], scn["bounds.max_abs_weight"])
     use_euler_inverse = scn["controller.inverse"] == "euler"
     store_every = scn["simulation.store_every"]
 
@@ -160,7 +173,9 @@ def simulate(
     if recorder is not None:
         t_rec = time.perf_counter()
         recorder.begin_run(root, scn, graph, kind)
-        rec_time += time.perf_counter() - t_rec
+        rec_setup = time.perf_counter() - t_rec
+    else:
+        rec_setup = 0.0
 
     def flush(k_end: int, rows: int) -> float:
         chunk = {name: b[:rows] for name, b in buf.items()}
@@ -180,6 +195,7 @@ def simulate(
     t_start = time.perf_counter()
     k_done = 0
     j = 0
+    t = 0.0
     try:
         for k in range(K):
             t = k * dt
@@ -209,7 +225,7 @@ def simulate(
             buf["M1_norm"][j] = np.linalg.norm(cs.M1, axis=1)
             j += 1
             k_done = k + 1
-            failure = _check(k, t, x, u_d, v, u, cs_new, max_state, max_ctrl, plant)
+            failure = _check(t, x, u_d, v, u, cs_new, bounds, plant)
             if failure:
                 break
             plant.step(u, t, dt)
@@ -219,24 +235,16 @@ def simulate(
                 j = 0
             bar.update(k_done)
         if not failure:
-            w = plant.warnings()
-            if any(w.values()):
-                name = next(key for key, c in w.items() if c)
-                failure = {
-                    "agent": None,
-                    "signal": f"mujoco warning {name}",
-                    "value": float(w[name]),
-                    "time": T,
-                    "reason": "physics engine warning",
-                }
-            elif not np.all(np.isfinite(plant.state())):
-                failure = {
-                    "agent": None,
-                    "signal": "x",
-                    "value": float("nan"),
-                    "time": T,
-                    "reason": "non-finite final state",
-                }
+            failure = _check_final(plant, T)
+    except (ArithmeticError, RuntimeError, ValueError, FloatingPointError) as exc:
+        # A numerical failure inside a step: stop like a divergence, keep what was done.
+        failure = {
+            "agent": None,
+            "signal": type(exc).__name__,
+            "value": float("nan"),
+            "time": t,
+            "reason": str(exc).splitlines()[0] if str(exc) else type(exc).__name__,
+        }
     finally:
         bar.close()
         if j:
@@ -246,37 +254,41 @@ def simulate(
     success = not failure
     message = "ok" if success else _failure_message(failure)
     metrics = compute_metrics(scn, kind, acc, k_done, wall, success, message, plant)
-    metrics["recording_wall_time_s"] = rec_time
+    metrics["recording_wall_time_s"] = rec_time + rec_setup
     res = RunResult(scn, kind, sig, metrics, success, message, failure)
     if recorder is not None:
         recorder.end_run(root, metrics)
     return res
 
 
-def _check(k, t, x, u_d, v, u, cs, max_state, max_ctrl, plant) -> dict:
-    """Stop reasons: non-finite or out-of-bound signals, engine warnings."""
+def _check(t, x, u_d, v, u, cs, bounds, plant) -> dict:
+    """Stop reasons at one sample: non-finite or out-of-bound signals, engine warnings."""
+    max_state, max_ctrl, max_weight = bounds
     checks = (
         ("x", x.reshape(x.shape[0], -1), max_state),
         ("xhat", cs.xhat, max_state),
         ("u_d", u_d[:, None], max_ctrl),
         ("v", v[:, None], max_ctrl),
         ("u", u[:, None], max_ctrl),
-        ("W", cs.W.reshape(cs.W.shape[0], -1), max_state),
+        ("W", cs.W.reshape(cs.W.shape[0], -1), max_weight),
+        ("M1", cs.M1, max_weight),
+        ("Delta1", cs.Delta1[:, None], max_weight),
     )
     for name, arr, bound in checks:
-        bad = ~np.isfinite(arr) | (np.abs(arr) > bound)
+        bad = ~(np.abs(arr) <= bound)  # also true for NaN
         if bad.any():
-            i, j = np.argwhere(bad)[0]
+            i, jj = np.argwhere(bad)[0]
+            val = float(arr[i, jj])
             return {
                 "agent": int(i) + 1,
                 "signal": name,
-                "value": float(arr[i, j]),
+                "value": val,
                 "time": t,
-                "reason": "non-finite" if not np.isfinite(arr[i, j]) else f"|value| > bound {bound:g}",
+                "reason": "non-finite" if not np.isfinite(val) else f"|value| > bound {bound:g}",
             }
     w = plant.warnings()
-    if any(w.values()):
-        name = next(k for k, c in w.items() if c)
+    if w:
+        name = next(iter(w))
         return {
             "agent": None,
             "signal": f"mujoco warning {name}",
@@ -284,6 +296,22 @@ def _check(k, t, x, u_d, v, u, cs, max_state, max_ctrl, plant) -> dict:
             "time": t,
             "reason": "physics engine warning",
         }
+    return {}
+
+
+def _check_final(plant, T: float) -> dict:
+    w = plant.warnings()
+    if w:
+        name = next(iter(w))
+        return {
+            "agent": None,
+            "signal": f"mujoco warning {name}",
+            "value": float(w[name]),
+            "time": T,
+            "reason": "physics engine warning",
+        }
+    if not np.all(np.isfinite(plant.state())):
+        return {"agent": None, "signal": "x", "value": float("nan"), "time": T, "reason": "non-finite final state"}
     return {}
 
 

@@ -149,6 +149,18 @@ class Graph:
             pin[int(i) - 1] = float(w)
         return cls.from_edges(n, data["edges"], pin, data.get("name", Path(path).stem))
 
+    def to_toml(self, path: str | Path, comment: str = "") -> None:
+        """Write in the format of :meth:`from_toml` (1-based agents, exact float repr)."""
+        lines = [f"# {line}" for line in comment.splitlines()]
+        lines += [f'name = "{self.name}"', f"n_agents = {self.n_agents}"]
+        pins = ", ".join(f"{i + 1} = {w!r}" for i, w in enumerate(self.pinning.tolist()) if w > 0)
+        lines.append(f"pinning = {{ {pins} }}")
+        lines.append("edges = [")
+        for i, j in np.argwhere(self.adjacency > 0):
+            lines.append(f"  [{j + 1}, {i + 1}, {float(self.adjacency[i, j])!r}],")
+        lines.append("]")
+        Path(path).write_text("\n".join(lines) + "\n")
+
 
 def _neighbour_table(a: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     n = a.shape[0]

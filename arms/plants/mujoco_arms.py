@@ -205,6 +205,11 @@ class MujocoArmPlant:
         return self.data.actuator_force[self.aid].copy()
 
     def warnings(self) -> dict[str, int]:
-        if not self._warn.any():
-            return {}
-        return {WARNING_NAMES.get(i, str(i)): int(c) for i, c in enumerate(self._warn) if c}
+        """Non-zero MuJoCo warning counters, and ``state_reset`` if the engine reset the
+        state (its clock no longer matches the loop's: MuJoCo resets silently on a bad qacc)."""
+        out = {}
+        if self._warn.any():
+            out = {WARNING_NAMES.get(i, str(i)): int(c) for i, c in enumerate(self._warn) if c}
+        if abs(self.data.time - self.t) > 1e-9 * max(1.0, abs(self.t)):
+            out["state_reset"] = 1
+        return out

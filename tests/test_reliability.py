@@ -1,0 +1,255 @@
+"""Reliability: bad scenarios rejected before anything runs, divergence caught with nothing
+lost, bitwise determinism, sweeps that survive failing cases."""
+
+import csv
+import hashlib
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import arms.simulate
+from arms.cli import main
+from arms.paths import asset_dir
+from arms.recording import read_recording
+from arms.scenario import SCHEMA, schema_markdown
+
+EX2 = (asset_dir() / "scenarios" / "example2.toml").read_text()
+
+
+def _graph_file(tmp_path, text):
+    p = tmp_path / "g.toml"
+    p.write_text(text)
+    return p
+
+
+# (what to do, the field the message must name): each is a distinct way to be wrong
+BAD = [
+    (["--set", "controller.rhoo=[1,2]"], "controller.rho"),
+    (["--set", "simulation.dt=0"], "simulation.dt"),
+    (["--set", "simulation.dt=-1e-3"], "simulation.dt"),
+    (["--set", "controller.tau=[0.0]"], "controller.tau"),
+    (["--set", "controller.eps=0"], "controller.eps"),
+    (["--set", "controller.eps=-0.1"], "controller.eps"),
+    (["--set", "simulation.dt=0.02"], "simulation.dt"),  # larger than the smallest τ
+    (["--set", "hysteresis.beta=0.4"], "hysteresis.beta"),  # β <= |χ|
+    (["--set", "hysteresis.chi=-1.5"], "hysteresis.chi"),
+    (["--set", "hysteresis.m=0.5"], "hysteresis.m"),
+    (["--set", "hysteresis.rho2=-1.0"], "hysteresis.rho2"),
+    (
+        ["--set", "reality.hysteresis_mismatch=true", "--set", "reality.plant_hysteresis.beta=0.1"],
+        "reality.plant_hysteresis.beta",
+    ),
+    (["--set", "controller.l_gain=[-5,8]"], "controller.l_gain"),
+    (["--set", "controller.l_gain=[5,-8]"], "controller.l_gain"),
+    (["--set", "controller.rho=[12,18,13]"], "controller.rho"),  # length is not n
+    (["--set", "controller.sigma=[2]"], "controller.sigma"),
+    (["--set", "controller.rho=nan"], "controller.rho"),
+    (["--set", "controller.eta1=nan"], "controller.eta1"),
+    (["--set", "controller.gamma1=inf"], "controller.gamma1"),
+    (["--set", "controller.eps=fast"], "controller.eps"),  # wrong type
+    (["--set", "simulation.seed=1.5"], "simulation.seed"),
+    (["--set", "controller.w1_law=learned"], "controller.w1_law"),
+    (["--set", "plant.model=quadrotor"], "plant.model"),
+    (["--set", "simulation.settle_start=30.0"], "simulation.settle_start"),
+    (["--set", "controller.psi.width=0"], "controller.psi.width"),
+    (["--set", "controller.phi.lo=5.0"], "controller.phi.lo"),
+    (["--set", "arm.J=0.001"], "arm.J"),
+    (["--set", "reality.sensor_noise_std=-0.1"], "reality.sensor_noise_std"),
+    (["--set", "leader.sines=[[1,2]]"], "leader.sines"),
+    (["--set", "graph.file=no_such_graph"], "graph.file"),
+    ("graph:self-loop", "graph.file"),
+    ("graph:negative", "graph.file"),
+    ("graph:nan", "graph.file"),
+    ("graph:unreachable", "graph.file"),
+    ("graph:outside", "graph.file"),
+    ("file:syntax", "line 3"),
+    ("file:missing", "not found"),
+    ("file:unknown-section", "controler.rho"),
+]
+
+GRAPHS = {
+    "self-loop": "n_agents = 3\npinning = { 1 = 4.0 }\nedges = [[1, 2, 1.0], [2, 3, 1.0], [3, 3, 1.0]]\n",
+    "negative": "n_agents = 3\npinning = { 1 = 4.0 }\nedges = [[1, 2, 1.0], [2, 3, -1.0]]\n",
+    "nan": "n_agents = 3\npinning = { 1 = 4.0 }\nedges = [[1, 2, 1.0], [2, 3, nan]]\n",
+    "unreachable": "n_agents = 4\npinning = { 1 = 4.0 }\nedges = [[1, 2, 1.0], [3, 4, 1.0], [4, 3, 1.0]]\n",
+    "outside": "n_agents = 3\npinning = { 1 = 4.0 }\nedges = [[1, 2, 1.0], [2, 7, 1.0]]\n",
+}
+
+
+@pytest.mark.parametrize("case, field", BAD, ids=[f"{i:02d}" for i in range(len(BAD))])
+def test_bad_scenarios_exit_2_naming_the_field_before_running(case, field, tmp_path, capsys, monkeypatch):
+    def no_run(*a, **k):
+        raise AssertionError("a simulation started")
+
+    monkeypatch.setattr(arms.simulate, "simulate", no_run)
+    scenario = "example2"
+    extra: list[str] = []
+    if isinstance(case, list):
+        extra = case
+    elif case.startswith("graph:"):
+        g = _graph_file(tmp_path, GRAPHS[case.split(":")[1]])
+        extra = ["--set", f'graph.file="{g}"']
+    elif case == "file:syntax":
+        scenario = str(tmp_path / "bad.toml")
+        Path(scenario).write_text('name = "x"\n[controller]\nrho = = [1, 2]\n')
+    elif case == "file:missing":
+        scenario = str(tmp_path / "missing.toml")
+    elif case == "file:unknown-section":
+        scenario = str(tmp_path / "typo.toml")
+        Path(scenario).write_text(EX2 + "\n[controler]\nrho = [1.0, 2.0]\n")
+    out = tmp_path / "out"
+    assert main(["run", scenario, *extra, "--out", str(out), "--no-progress"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1, err
+    assert field in err, err
+    assert not out.exists()
+
+
+def test_there_are_at_least_25_distinct_bad_scenarios():
+    assert len({str(c) for c, _ in BAD}) >= 25
+
+
+def test_unknown_key_suggests_the_closest():
+    from arms.scenario import ScenarioError, load_scenario
+
+    with pytest.raises(ScenarioError, match="did you mean 'simulation.duration'"):
+        load_scenario("example2", ["simulation.duraton=3"])
+
+
+def test_schema_documented():
+    doc = (Path(__file__).resolve().parents[1] / "docs" / "scenarios.md").read_text()
+    assert schema_markdown() in doc, "docs/scenarios.md is out of date: regenerate its table"
+    assert len(SCHEMA) > 60
+
+
+@pytest.mark.parametrize("plant", ["mujoco", "analytic"])
+def test_forced_divergence_exits_3_and_keeps_everything(plant, tmp_path, capsys):
+    out = tmp_path / plant
+    # the forward-Euler inverse of (7) is the known-bad variant (NOTES.md): it diverges at ~2 s
+    rc = main(
+        ["run", "example2", "--plant", plant, "--set", "controller.inverse=euler", "--out", str(out), "--no-progress"]
+    )
+    assert rc == 3
+    err = capsys.readouterr().err
+    assert "diverged at t =" in err and "agent" in err and "signal" in err
+    m = json.loads((out / "metrics.json").read_text())
+    assert m["success"] is False and m["message"] in err
+    assert 100 < m["steps"] < 20000
+    sig = np.load(out / "signals.npz")
+    assert sig["y"].shape[0] == m["steps"]
+    ents = read_recording(out / "run.rrd")
+    assert ents["/arms/01/y"]["rows"] == len(range(0, m["steps"], 10))
+    assert "/metrics" in ents
+
+
+def test_huge_gain_diverges_on_mujoco(tmp_path, capsys):
+    assert main(["run", "example2", "--set", "controller.rho=[1e5,1e5]", "--out", str(tmp_path), "--no-progress"]) == 3
+    assert "|value| > bound" in capsys.readouterr().err
+
+
+def test_mujoco_reset_and_nan_control_do_not_pass_unnoticed():
+    from arms.plants.mujoco_arms import MujocoArmPlant, build_scene
+
+    p = MujocoArmPlant(build_scene(3), 3, J=1.0, angle_disturbance=0.0, torque_disturbance=0.0, frequency=1.0)
+    p.reset(np.zeros((3, 2)))
+    p.step(np.array([0.0, np.nan, 0.0]), 0.0, 1e-3)
+    assert "badctrl" in p.warnings()
+    p = MujocoArmPlant(build_scene(3), 3, J=1.0, angle_disturbance=0.0, torque_disturbance=0.0, frequency=1.0)
+    p.reset(np.zeros((3, 2)))
+    p.step(np.array([0.0, 1e40, 0.0]), 0.0, 1e-3)  # huge but finite
+    assert "badctrl" in p.warnings()
+    p = MujocoArmPlant(build_scene(3), 3, J=1.0, angle_disturbance=0.0, torque_disturbance=0.0, frequency=1.0)
+    p.reset(np.zeros((3, 2)))
+    p.step(np.zeros(3), 0.0, 1e-3)
+    assert p.warnings() == {}
+    p.data.qvel[1] = 1e12  # a huge velocity: MuJoCo warns and resets the state, clock included
+    p.step(np.zeros(3), 1e-3, 1e-3)
+    w = p.warnings()
+    assert "badqvel" in w and "state_reset" in w
+
+
+def _sha(path):
+    return hashlib.sha256(Path(path).read_bytes()).hexdigest()
+
+
+def test_bitwise_determinism_in_one_process_and_across_processes(tmp_path):
+    args = ["run", "example2", "--duration", "1.5", "--no-rrd", "--no-progress"]
+    assert main([*args, "--out", str(tmp_path / "a")]) == 0
+    assert main([*args, "--out", str(tmp_path / "b")]) == 0
+    for name in ("c", "d"):
+        r = subprocess.run(
+            [sys.executable, "-m", "arms.cli", *args, "--out", str(tmp_path / name)], capture_output=True, text=True
+        )
+        assert r.returncode == 0, r.stderr
+    hashes = {_sha(tmp_path / n / "signals.npz") for n in "abcd"}
+    assert len(hashes) == 1
+    other = tmp_path / "e"
+    assert main([*args, "--seed", "1", "--out", str(other)]) == 0
+    assert _sha(other / "signals.npz") not in hashes  # the seed matters
+    m = json.loads((tmp_path / "a" / "metrics.json").read_text())
+    assert set(m["versions"]) == {"python", "numpy", "mujoco"}
+
+
+def test_sweep_20_seeds_random_topologies(tmp_path):
+    out = tmp_path / "sweep"
+    assert (
+        main(
+            [
+                "sweep",
+                "example2",
+                "--seeds",
+                "0:20",
+                "--topology",
+                "random:12",
+                "--jobs",
+                "2",
+                "--set",
+                "simulation.duration=2",
+                "--out",
+                str(out),
+                "--no-progress",
+            ]
+        )
+        == 0
+    )
+    rows = list(csv.DictReader(open(out / "sweep.csv")))
+    assert len(rows) == 20
+    assert [int(r["seed"]) for r in rows] == list(range(20))
+    assert all(r["topology"] == "random:12" and r["success"] == "True" for r in rows)
+    assert len({r["lemma2_min_real_part"] for r in rows}) == 20  # 20 different graphs
+    assert all(float(r["lemma2_min_real_part"]) > 0 for r in rows)
+    s = json.loads((out / "summary.json").read_text())
+    assert s["cases"] == 20 and s["failed"] == 0
+    # each case can be rerun alone from its graph file
+    assert len(list((out / "graphs").glob("*.toml"))) == 20
+
+
+def test_sweep_survives_failing_cases(tmp_path):
+    out = tmp_path / "sweep"
+    assert (
+        main(
+            [
+                "sweep",
+                "example2",
+                "--seeds",
+                "0:3",
+                "--jobs",
+                "2",
+                "--set",
+                "controller.rho=[1e5,1e5]",
+                "--set",
+                "simulation.duration=3",
+                "--out",
+                str(out),
+                "--no-progress",
+            ]
+        )
+        == 0
+    )
+    rows = list(csv.DictReader(open(out / "sweep.csv")))
+    assert len(rows) == 3 and all(r["success"] == "False" and "diverged" in r["message"] for r in rows)
+    assert json.loads((out / "summary.json").read_text())["failed"] == 3
