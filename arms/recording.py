@@ -106,6 +106,7 @@ class RunRecorder:
     with_3d : whether the blueprint has a 3D view (robot-arm scenarios).
     every : log every k-th sample.
     offsets : {root: y offset [m]} of that run's 3D arms (to show two runs side by side).
+    flush_rows : logged samples buffered per run before they are sent (bounds memory).
     """
 
     def __init__(
@@ -119,10 +120,12 @@ class RunRecorder:
         application_id: str = "arms",
         recording_id: str | None = None,
         offsets: dict[str, float] | None = None,
+        flush_rows: int = 20000,
     ):
         self.path = Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self.every = max(1, int(every))
+        self.flush_rows = max(1, int(flush_rows))
         self.rec = rr.RecordingStream(application_id, recording_id=recording_id, send_properties=False)
         names = {r: r.rstrip("/") for r in roots}
         self.rec.save(str(self.path), default_blueprint=blueprint(roots, n_agents, with_3d, names))
@@ -231,31 +234,46 @@ class RunRecorder:
 
     # -- per-chunk parts ---------------------------------------------------------------------
     def log_chunk(self, root: str, c: dict) -> None:
+        """Take one chunk of the loop's signals; keep every ``every``-th sample and send
+        in columns once ``flush_rows`` logged samples are pending (and at the end)."""
         st = self._runs[root]
-        N = st["N"]
         rows = c["time"].size
         k0 = st["k"]
         st["k"] += rows
         keep = ((np.arange(k0, k0 + rows)) % self.every) == 0
         if not keep.any():
             return
+        part = {name: c[name][keep] for name in ("time", "y", "y0", "x", "xhat", "z", "W_norm", *SCALAR_SIGNALS)}
+        st.setdefault("pending", []).append(part)
+        st["pending_rows"] = st.get("pending_rows", 0) + int(keep.sum())
+        if st["pending_rows"] >= self.flush_rows:
+            self._send(root)
+
+    def _send(self, root: str) -> None:
+        st = self._runs[root]
+        parts = st.pop("pending", [])
+        st["pending_rows"] = 0
+        if not parts:
+            return
+        c = {name: np.concatenate([p[name] for p in parts]) for name in parts[0]}
+        N = st["N"]
         send = self.rec.send_columns
-        idx = [rr.TimeColumn(TIMELINE, duration=c["time"][keep])]
-        err = c["y"][keep] - c["y0"][keep, None]
-        send(f"{root}leader/y0", indexes=idx, columns=rr.Scalars.columns(scalars=c["y0"][keep]))
-        obs = c["x"][keep] - c["xhat"][keep]
+        idx = [rr.TimeColumn(TIMELINE, duration=c["time"])]
+        err = c["y"] - c["y0"][:, None]
+        send(f"{root}leader/y0", indexes=idx, columns=rr.Scalars.columns(scalars=c["y0"]))
+        obs = c["x"] - c["xhat"]
         for i in range(N):
             nn = _pad(i, N)
             base = f"{root}arms/{nn}"
             send(f"{root}tracking_error/{nn}", indexes=idx, columns=rr.Scalars.columns(scalars=err[:, i]))
             for name in SCALAR_SIGNALS:
-                send(f"{base}/{name}", indexes=idx, columns=rr.Scalars.columns(scalars=c[name][keep, i]))
-            send(f"{base}/z1", indexes=idx, columns=rr.Scalars.columns(scalars=c["z"][keep, i, 0]))
+                send(f"{base}/{name}", indexes=idx, columns=rr.Scalars.columns(scalars=c[name][:, i]))
+            send(f"{base}/z1", indexes=idx, columns=rr.Scalars.columns(scalars=c["z"][:, i, 0]))
             send(f"{base}/observer_error", indexes=idx, columns=rr.Scalars.columns(scalars=obs[:, i, :]))
-            send(f"{base}/W_norm", indexes=idx, columns=rr.Scalars.columns(scalars=c["W_norm"][keep, i, :]))
+            send(f"{base}/W_norm", indexes=idx, columns=rr.Scalars.columns(scalars=c["W_norm"][:, i, :]))
         kin = st["kin"]
         if kin is not None:
-            q = c["y"][keep]
+            q = c["y"]
             cols = _error_colours(err, 0.05)
             for i in range(N):
                 path = f"{root}world/arm{_pad(i, N)}/base/link"
@@ -265,6 +283,7 @@ class RunRecorder:
                 send(f"{path}/link_visual", indexes=idx, columns=rr.Capsules3D.columns(colors=cols[:, i]))
 
     def end_run(self, root: str, metrics: dict) -> None:
+        self._send(root)
         text = "```json\n" + json.dumps(metrics, indent=2, default=str) + "\n```"
         self.rec.log(f"{root}metrics", rr.TextDocument(text, media_type="text/markdown"), static=True)
 

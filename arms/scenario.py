@@ -166,6 +166,13 @@ SCHEMA: dict[str, Field] = {
     "recording.every": Field(
         10, "int", "samples", ">= 1", lambda v: v >= 1, doc="log every k-th sample to the Rerun recording"
     ),
+    "simulation.backend": Field(
+        "auto",
+        "str",
+        choices=("auto", "numba", "numpy"),
+        doc="closed-loop kernel: compiled (numba) or the numpy reference; auto picks numba "
+        "where it supports the configuration",
+    ),
     "simulation.settle_start": Field(-1.0, "float", "s", "< duration; negative = duration/2"),
     # MuJoCo plant and reality effects (MuJoCo plant only; the analytic plant stays ideal)
     "mujoco.angle_disturbance": Field(
@@ -174,6 +181,7 @@ SCHEMA: dict[str, Field] = {
         choices=("equivalent_torque", "none"),
         doc="how the cos term of (49) enters the rigid body",
     ),
+    "mujoco.contacts": Field(False, "bool", doc="collision detection (the arms cannot touch anything; off saves ~1/3)"),
     "mujoco.integrator": Field("RK4", "str", choices=("RK4", "Euler", "implicitfast", "implicit")),
     "reality.physics_substeps": Field(
         1, "int", "", "1..1000", lambda v: 1 <= v <= 1000, doc="physics steps per control period"
@@ -370,16 +378,12 @@ class Scenario:
         except ValueError as exc:
             raise ScenarioError(f"controller: {exc}") from None
 
-    def leader(self):
-        """(y0(t), y0'(t)) of the sum of sines."""
+    def leader(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(y0(t), y0'(t)) of the sum of sines y0 = Σ a·sin(ω t + φ), for an array of times."""
         rows = np.asarray(self["leader.sines"], float)
         a, w, ph = rows[:, 0], rows[:, 1], rows[:, 2]
-
-        def y0(t: float) -> tuple[float, float]:
-            arg = w * t + ph
-            return float(np.sum(a * np.sin(arg))), float(np.sum(a * w * np.cos(arg)))
-
-        return y0
+        arg = np.multiply.outer(np.asarray(t, float), w) + ph
+        return np.sin(arg) @ a, np.cos(arg) @ (a * w)
 
     def check_plant(self, kind: str | None) -> str:
         """The plant kind to run (``kind`` or ``plant.default``), checked against the model."""

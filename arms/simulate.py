@@ -147,7 +147,7 @@ def simulate(
     N, n = graph.n_agents, scn.order
     dt, T = scn["simulation.dt"], scn["simulation.duration"]
     K = int(round(T / dt))
-    leader = scn.leader()
+    Y0, Y0D = scn.leader(np.arange(K) * dt)
     bounds = (scn["bounds.max_abs_state"], scn["bounds.max_abs_control"], scn["bounds.max_abs_weight"])
     use_euler_inverse = scn["controller.inverse"] == "euler"
     store_every = scn["simulation.store_every"]
@@ -159,8 +159,7 @@ def simulate(
     y = plant.output()
     if scn["initial.xhat"] == "measured":
         xhat0[:, 0] = y
-    y0, y0d = leader(0.0)
-    cs = bs.initial_state(cp, xhat0, W0, M10, D10, y, y, xhat0[:, 1], y0, y0d)
+    cs = bs.initial_state(cp, xhat0, W0, M10, D10, y, y, xhat0[:, 1], Y0[0], Y0D[0])
     inv, act = hyst_state(N), hyst_state(N)
     ud_prev = np.zeros(N)
 
@@ -190,61 +189,69 @@ def simulate(
         recorder.log_chunk(root, chunk)
         return time.perf_counter() - t_rec
 
+    kernel = _kernel(scn, cp, cs, hp_ctrl, hp_plant, bounds)  # compiles (or loads) before the clock starts
     failure: dict = {}
     bar = Progress(K, label=f"{scn.name} on {kind}", enabled=progress)
     t_start = time.perf_counter()
     k_done = 0
     j = 0
-    t = 0.0
+
+    def reference_loop():
+        """The closed loop on the numpy reference (controllers.backstepping + hysteresis)."""
+        nonlocal cs, inv, act, ud_prev
+        rec, j, k_done, t, failure = 0.0, 0, 0, 0.0, {}
+        try:
+            for k in range(K):
+                t = k * dt
+                y0, y0d = Y0[k], Y0D[k]
+                y_true = plant.output()
+                y = y_true + noise_rng.normal(0.0, noise_std, N) if noise_std > 0 else y_true
+                x = plant.state()
+                cs_new, u_d, info = bs.step(cp, cs, y, y, cs.xhat[:, 1], y0, y0d)
+                if use_euler_inverse:
+                    inv, v = inverse_step_euler(hp_ctrl, inv, u_d, ud_prev)
+                else:
+                    inv, v = inverse_step(hp_ctrl, inv, u_d)
+                act, u = bouc_wen_step(hp_plant, act, v)
+                buf["time"][j] = t
+                buf["y"][j] = y_true
+                buf["y0"][j] = y0
+                buf["y0dot"][j] = y0d
+                buf["x"][j] = x
+                buf["xhat"][j] = cs.xhat
+                buf["z"][j] = info.z
+                buf["u_d"][j] = u_d
+                buf["v"][j] = v
+                buf["u"][j] = u
+                buf["theta"][j] = act.theta
+                buf["Delta1"][j] = cs.Delta1
+                buf["W_norm"][j] = np.linalg.norm(cs.W, axis=2)
+                buf["M1_norm"][j] = np.linalg.norm(cs.M1, axis=1)
+                j += 1
+                k_done = k + 1
+                failure = _check(t, x, u_d, v, u, cs_new, bounds, plant)
+                if failure:
+                    break
+                plant.step(u, t, dt)
+                cs, ud_prev = cs_new, u_d
+                if j == C:
+                    rec += flush(k_done, j)
+                    j = 0
+                bar.update(k_done)
+        except (ArithmeticError, RuntimeError, ValueError, FloatingPointError) as exc:
+            failure = _exception_failure(exc, t)
+        return k_done, j, failure, rec
+
     try:
-        for k in range(K):
-            t = k * dt
-            y0, y0d = leader(t)
-            y_true = plant.output()
-            y = y_true + noise_rng.normal(0.0, noise_std, N) if noise_std > 0 else y_true
-            x = plant.state()
-            cs_new, u_d, info = bs.step(cp, cs, y, y, cs.xhat[:, 1], y0, y0d)
-            if use_euler_inverse:
-                inv, v = inverse_step_euler(hp_ctrl, inv, u_d, ud_prev)
-            else:
-                inv, v = inverse_step(hp_ctrl, inv, u_d)
-            act, u = bouc_wen_step(hp_plant, act, v)
-            buf["time"][j] = t
-            buf["y"][j] = y_true
-            buf["y0"][j] = y0
-            buf["y0dot"][j] = y0d
-            buf["x"][j] = x
-            buf["xhat"][j] = cs.xhat
-            buf["z"][j] = info.z
-            buf["u_d"][j] = u_d
-            buf["v"][j] = v
-            buf["u"][j] = u
-            buf["theta"][j] = act.theta
-            buf["Delta1"][j] = cs.Delta1
-            buf["W_norm"][j] = np.linalg.norm(cs.W, axis=2)
-            buf["M1_norm"][j] = np.linalg.norm(cs.M1, axis=1)
-            j += 1
-            k_done = k + 1
-            failure = _check(t, x, u_d, v, u, cs_new, bounds, plant)
-            if failure:
-                break
-            plant.step(u, t, dt)
-            cs, ud_prev = cs_new, u_d
-            if j == C:
-                rec_time += flush(k_done, j)
-                j = 0
-            bar.update(k_done)
+        if kernel is not None:
+            k_done, j, failure, rec_loop = _fast_loop(
+                kernel, plant, K, dt, Y0, Y0D, noise_std, noise_rng, buf, C, bounds, flush, bar
+            )
+        else:
+            k_done, j, failure, rec_loop = reference_loop()
+        rec_time += rec_loop
         if not failure:
             failure = _check_final(plant, T)
-    except (ArithmeticError, RuntimeError, ValueError, FloatingPointError) as exc:
-        # A numerical failure inside a step: stop like a divergence, keep what was done.
-        failure = {
-            "agent": None,
-            "signal": type(exc).__name__,
-            "value": float("nan"),
-            "time": t,
-            "reason": str(exc).splitlines()[0] if str(exc) else type(exc).__name__,
-        }
     finally:
         bar.close()
         if j:
@@ -261,19 +268,121 @@ def simulate(
     return res
 
 
+def _kernel(scn, cp, cs, hp_ctrl, hp_plant, bounds):
+    """The compiled loop kernel for this run, or None for the numpy reference."""
+    backend = scn["simulation.backend"]
+    if backend == "numpy":
+        return None
+    from controllers.kernel import KernelLoop, supported
+
+    why = supported(cp, hp_ctrl, hp_plant, scn["controller.inverse"])
+    if why is None:
+        return KernelLoop(cp, cs, hp_ctrl, hp_plant, bounds)
+    if backend == "numba":
+        raise ScenarioError(f"simulation.backend = 'numba': not available for this scenario ({why})")
+    return None
+
+
+def _fast_loop(kernel, plant, K, dt, Y0, Y0D, noise_std, noise_rng, buf, C, bounds, flush, bar):
+    """The closed loop with the compiled kernel: per sample, one kernel call and one plant step.
+
+    Returns (samples done, rows pending in the chunk buffer, failure, recording time).
+    """
+    N = kernel.N
+    kernel.bind(buf)
+    b_time, b_y, b_y0, b_y0d, b_x, b_u = buf["time"], buf["y"], buf["y0"], buf["y0dot"], buf["x"], buf["u"]
+    rec_time = 0.0
+    failure: dict = {}
+    j = k_done = 0
+    t = 0.0
+    try:
+        for k in range(K):
+            t = k * dt
+            y_true = plant.output()
+            y = y_true + noise_rng.normal(0.0, noise_std, N) if noise_std > 0 else y_true
+            x = plant.state(b_x[j])  # written into the chunk buffer
+            b_time[j] = t
+            b_y[j] = y_true
+            b_y0[j] = Y0[k]
+            b_y0d[j] = Y0D[k]
+            code = kernel.step(y, Y0[k], Y0D[k], j)
+            j += 1
+            k_done = k + 1
+            if code:
+                failure = _kernel_failure(kernel, code, buf, j - 1, bounds, t, x)
+                break
+            w = plant.warnings()
+            if w:
+                failure = _warning_failure(w, t)
+                break
+            plant.step(b_u[j - 1], t, dt)
+            if j == C:
+                rec_time += flush(k_done, j)
+                j = 0
+            bar.update(k_done)
+    except (ArithmeticError, RuntimeError, ValueError, FloatingPointError) as exc:
+        failure = _exception_failure(exc, t)
+    return k_done, j, failure, rec_time
+
+
+def _kernel_failure(kernel, code: int, buf: dict, row: int, bounds, t: float, x: np.ndarray) -> dict:
+    name, agent = kernel.decode(code)
+    arrays = {
+        "u_d": (buf["u_d"][row], 1),
+        "v": (buf["v"][row], 1),
+        "u": (buf["u"][row], 1),
+        "xhat": (kernel.xhat, 0),
+        "W": (kernel.W, 2),
+        "M1": (kernel.M1, 2),
+        "Delta1": (kernel.D1, 2),
+        "x": (x, 0),
+    }
+    arr, which = arrays[name]
+    vals = np.ravel(arr[agent - 1])
+    bad = ~(np.abs(vals) <= bounds[which])
+    val = float(vals[np.argmax(bad)])
+    return {
+        "agent": agent,
+        "signal": name,
+        "value": val,
+        "time": t,
+        "reason": "non-finite" if not np.isfinite(val) else f"|value| > bound {bounds[which]:g}",
+    }
+
+
+def _warning_failure(w: dict, t: float) -> dict:
+    name = next(iter(w))
+    return {
+        "agent": None,
+        "signal": f"mujoco warning {name}",
+        "value": float(w[name]),
+        "time": t,
+        "reason": "physics engine warning",
+    }
+
+
+def _exception_failure(exc: Exception, t: float) -> dict:
+    """A numerical failure inside a step: stop like a divergence, keep what was done."""
+    text = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+    return {"agent": None, "signal": type(exc).__name__, "value": float("nan"), "time": t, "reason": text}
+
+
 def _check(t, x, u_d, v, u, cs, bounds, plant) -> dict:
     """Stop reasons at one sample: non-finite or out-of-bound signals, engine warnings."""
     max_state, max_ctrl, max_weight = bounds
-    checks = (
+    checks = [
         ("x", x.reshape(x.shape[0], -1), max_state),
-        ("xhat", cs.xhat, max_state),
         ("u_d", u_d[:, None], max_ctrl),
         ("v", v[:, None], max_ctrl),
         ("u", u[:, None], max_ctrl),
-        ("W", cs.W.reshape(cs.W.shape[0], -1), max_weight),
-        ("M1", cs.M1, max_weight),
-        ("Delta1", cs.Delta1[:, None], max_weight),
-    )
+    ]
+    if cs is not None:
+        checks += [
+            ("xhat", cs.xhat, max_state),
+            ("W", cs.W.reshape(cs.W.shape[0], -1), max_weight),
+            ("M1", cs.M1, max_weight),
+            ("Delta1", cs.Delta1[:, None], max_weight),
+        ]
     for name, arr, bound in checks:
         bad = ~(np.abs(arr) <= bound)  # also true for NaN
         if bad.any():

@@ -3,7 +3,12 @@
   scene.xml adds twelve with <replicate>, and the simulator attaches N with MjSpec.
 -->
 <mujoco model="world">
-  <option gravity="0 0 -9.8" integrator="RK4" timestep="0.001"/>
+  <!-- Contacts are off: 1 m apart, 0.4 m links with axes 1 m above the floor cannot touch
+       anything, and collision detection would be a third of the cost of a step.
+       The simulator turns them on with mujoco.contacts = true. -->
+  <option gravity="0 0 -9.8" integrator="RK4" timestep="0.001">
+    <flag contact="disable"/>
+  </option>
 
   <visual>
     <headlight diffuse="0.6 0.6 0.6" ambient="0.3 0.3 0.3" specular="0 0 0"/>

@@ -27,7 +27,7 @@ from typing import NamedTuple
 import numpy as np
 
 from .graph import Graph
-from .observer import check_hurwitz, observer_rhs, zoh_matrices
+from .observer import check_hurwitz, observer_matrix, zoh_matrices
 from .rbf import RBFLayout, neighbour_basis, scalar_basis
 
 __all__ = ["ControllerParams", "ControllerState", "StepInfo", "initial_state", "step"]
@@ -108,7 +108,12 @@ class ControllerParams:
         g = self.graph
         db = g.degree + g.pinning
         idx, w = g.neighbours
-        ad, bd = zoh_matrices(np.asarray(self.l_gain, float), self.dt)
+        lg = np.asarray(self.l_gain, float)
+        if self.discretization == "zoh":
+            ad, bd = zoh_matrices(lg, self.dt)
+        else:  # forward Euler of (15): x̂ + dt·(A_i x̂ + w)
+            ad, bd = np.eye(n) + self.dt * observer_matrix(lg), self.dt * np.eye(n)
+        fac = lambda g, c: _factors(g, c, self.dt, self.discretization)  # noqa: E731
         derived = {
             "db": db,
             "d": g.degree,
@@ -119,6 +124,11 @@ class ControllerParams:
             "l": np.asarray(self.l_gain, float),
             "Ad_T": ad.T.copy(),
             "Bd_T": bd.T.copy(),
+            # one-sample factors (a, c) of every leaky law x' = g·(w − c·x): x ← a·x + c'·w
+            "f_M1": fac(self.gain[0], self.sigma[0]),
+            "f_D1": fac(self.eta1, self.gamma1),
+            "f_W": [fac(self.w1_gain, self.w1_sigma)] + [fac(self.gain[k], self.sigma[k]) for k in range(1, n)],
+            "f_abar": [fac(1.0 / t, 1.0) for t in self.tau],
         }
         object.__setattr__(self, "_derived", derived)
 
@@ -201,12 +211,21 @@ def _laws(p: ControllerParams, s: ControllerState, y, msg_y, msg_xhat2, y0, y0do
     return u_d, StepInfo(z, alpha, abar_dot, nn), psi, phi, th1, abar
 
 
-def _leaky(x, w, gain, leak, dt, method):
-    """One sample of x' = gain·(w − leak·x) with w held; exact or Euler."""
+def _factors(gain: float, leak: float, dt: float, method: str) -> tuple[float, float]:
+    """(a, c) with x_{k+1} = a·x_k + c·w_k for one sample of x' = gain·(w − leak·x), w held.
+
+    "zoh": a = e^{−gain·leak·dt}, c = (1 − a)/leak (exact); "euler": a = 1 − dt·gain·leak,
+    c = dt·gain.  Without leakage (σ = 0) both are a = 1, c = dt·gain.
+    """
     if method == "euler" or leak * gain == 0.0:
-        return x + dt * gain * (w - leak * x)
-    a = np.exp(-gain * leak * dt)
-    return a * x + (1.0 - a) / leak * w
+        return 1.0 - dt * gain * leak, dt * gain
+    a = float(np.exp(-gain * leak * dt))
+    return a, (1.0 - a) / leak
+
+
+def _leaky(x, w, f):
+    """One sample of a leaky law with factors f = (a, c) from :func:`_factors`."""
+    return f[0] * x + f[1] * w
 
 
 def initial_state(
@@ -262,32 +281,29 @@ def step(
     """
     u_d, info, psi, phi, th1, _ = _laws(p, s, y, msg_y, msg_xhat2, y0, y0dot, init=False)
     dv = p._derived
-    db, dt, meth = dv["db"], p.dt, p.discretization
+    db = dv["db"]
     z = info.z
     n = p.order
 
     # (23) M̂_{i,1}' = Γ_{i,1}[(d_i + b_i) z_{i,1} Φ_{i,1} − σ_{i,1} M̂_{i,1}]
-    M1 = _leaky(s.M1, (db * z[:, 0])[:, None] * phi, p.gain[0], p.sigma[0], dt, meth)
+    M1 = _leaky(s.M1, (db * z[:, 0])[:, None] * phi, dv["f_M1"])
     # (24) Δ̂_{i,1}' = η_{i,1}[(d_i + b_i) z_{i,1} tanh(z_{i,1}/ε) − γ_{i,1} Δ̂_{i,1}]
-    Delta1 = _leaky(s.Delta1, db * z[:, 0] * th1, p.eta1, p.gamma1, dt, meth)
+    Delta1 = _leaky(s.Delta1, db * z[:, 0] * th1, dv["f_D1"])
     W = np.empty_like(s.W)
     # (29), (35), (41): Ŵ_{i,k}' = Γ_{i,k}[z_{i,k} Ψ_{i,k} − σ_{i,k} Ŵ_{i,k}]
     for k in range(1, n):
-        W[:, k] = _leaky(s.W[:, k], z[:, k, None] * psi, p.gain[k], p.sigma[k], dt, meth)
+        W[:, k] = _leaky(s.W[:, k], z[:, k, None] * psi, dv["f_W"][k])
     if p.w1_law == "output_error":  # project's choice: gradient on y_i − x̂_{i,1}
         err = y - s.xhat[:, 0]
-        W[:, 0] = _leaky(s.W[:, 0], err[:, None] * psi, p.w1_gain, p.w1_sigma, dt, meth)
+        W[:, 0] = _leaky(s.W[:, 0], err[:, None] * psi, dv["f_W"][0])
     else:  # "zero" stays zero, "frozen" keeps its initial value
         W[:, 0] = s.W[:, 0]
     # (26), (32), (38) filters: ᾱ' = (α − ᾱ)/τ
     abar = np.empty_like(s.abar)
     for k in range(n - 1):
-        abar[:, k] = _leaky(s.abar[:, k], info.alpha[:, k], 1.0 / p.tau[k], 1.0, dt, meth)
-    # (12) observer
-    if meth == "zoh":
-        w_in = info.nn + np.outer(y, dv["l"])
-        w_in[:, -1] += u_d
-        xhat = s.xhat @ dv["Ad_T"] + w_in @ dv["Bd_T"]
-    else:
-        xhat = s.xhat + dt * observer_rhs(s.xhat, info.nn, u_d, y, dv["l"])
+        abar[:, k] = _leaky(s.abar[:, k], info.alpha[:, k], dv["f_abar"][k])
+    # (12)/(15) observer, x̂ ← A_d x̂ + B_d (Ŵᵀψ + l·y + b·u_d)
+    w_in = info.nn + np.outer(y, dv["l"])
+    w_in[:, -1] += u_d
+    xhat = s.xhat @ dv["Ad_T"] + w_in @ dv["Bd_T"]
     return ControllerState(xhat, W, M1, Delta1, abar), u_d, info

@@ -107,8 +107,11 @@ class AnalyticPlant:
     def output(self) -> np.ndarray:
         return self._x[:, 0].copy()
 
-    def state(self) -> np.ndarray:
-        return self._x.copy()
+    def state(self, out: np.ndarray | None = None) -> np.ndarray:
+        if out is None:
+            return self._x.copy()
+        out[...] = self._x
+        return out
 
     def applied_input(self) -> np.ndarray:
         return self._u

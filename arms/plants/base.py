@@ -29,8 +29,8 @@ class Plant(Protocol):
     def output(self) -> np.ndarray:
         """(N,) true outputs y_i = x_{i,1} at the current time."""
 
-    def state(self) -> np.ndarray:
-        """(N, n) state in the paper's coordinates at the current time."""
+    def state(self, out: np.ndarray | None = None) -> np.ndarray:
+        """(N, n) state in the paper's coordinates at the current time (written into ``out`` if given)."""
 
     def applied_input(self) -> np.ndarray:
         """(N,) the input the plant actually applied on the last step (after limits)."""

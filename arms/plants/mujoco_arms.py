@@ -20,6 +20,8 @@ period; sensor noise and a hysteresis mismatch are applied in the loop.
 
 from __future__ import annotations
 
+import math
+
 import mujoco
 import numpy as np
 
@@ -78,6 +80,7 @@ def build_scene(
     frictionloss: float = 0.0,
     torque_limit: float = 0.0,
     spacing: float = 1.0,
+    contacts: bool = False,
 ) -> mujoco.MjModel:
     """Compile a scene of ``n_arms`` prefixed copies of the arm (MjSpec attach)."""
     if n_arms < 1:
@@ -98,11 +101,23 @@ def build_scene(
     scene.option.gravity = [0.0, 0.0, -g]
     scene.option.timestep = timestep
     scene.option.integrator = getattr(mujoco.mjtIntegrator, f"mjINT_{integrator.upper()}")
+    if contacts:
+        scene.option.disableflags &= ~int(mujoco.mjtDisableBit.mjDSBL_CONTACT)
+    else:
+        scene.option.disableflags |= int(mujoco.mjtDisableBit.mjDSBL_CONTACT)
     width = max(2, len(str(n_arms - 1)))
     for i in range(n_arms):
         frame = scene.worldbody.add_frame(pos=[spacing * i, 0.0, 1.0])
         scene.attach(arm, prefix="arm/", suffix=f"/{i:0{width}d}", frame=frame)
     return scene.compile()
+
+
+def _as_slice(idx: np.ndarray):
+    """A slice equal to the index array ``idx`` when it is a contiguous run, else ``idx``."""
+    idx = np.asarray(idx)
+    if idx.size and np.array_equal(idx, np.arange(idx[0], idx[0] + idx.size)):
+        return slice(int(idx[0]), int(idx[0]) + idx.size)
+    return idx
 
 
 class MujocoArmPlant:
@@ -132,6 +147,8 @@ class MujocoArmPlant:
         self.qadr = np.array([m.joint(arm_name("hinge", i, n_agents)).qposadr[0] for i in range(n_agents)])
         self.dadr = np.array([m.joint(arm_name("hinge", i, n_agents)).dofadr[0] for i in range(n_agents)])
         self.aid = np.array([m.actuator(arm_name("motor", i, n_agents)).id for i in range(n_agents)])
+        # Arms compose to contiguous addresses: slices are much cheaper than index arrays.
+        self.qadr, self.dadr, self.aid = (_as_slice(a) for a in (self.qadr, self.dadr, self.aid))
         self._warn = self.data.warning.number  # live view of the warning counters
         self.t = 0.0
 
@@ -152,6 +169,7 @@ class MujocoArmPlant:
             damping=scn["reality.damping"],
             frictionloss=scn["reality.frictionloss"],
             torque_limit=scn["reality.torque_limit"],
+            contacts=scn["mujoco.contacts"],
         )
         return cls(
             model,
@@ -167,12 +185,12 @@ class MujocoArmPlant:
     # -- the disturbance of (49) in rigid-body form --------------------------------------
     def _velocity_offset(self, t: float) -> float:
         """q' − x2 = a·cos(ωt) in "equivalent_torque" mode, else 0."""
-        return self.a * np.cos(self.omega * t) if self.angle_mode == "equivalent_torque" else 0.0
+        return self.a * math.cos(self.omega * t) if self.angle_mode == "equivalent_torque" else 0.0
 
     def _disturbance_torque(self, t: float) -> float:
-        tau = self.c * np.sin(self.omega * t)
+        tau = self.c * math.sin(self.omega * t)
         if self.angle_mode == "equivalent_torque":
-            tau -= self.J * self.a * self.omega * np.sin(self.omega * t)
+            tau -= self.J * self.a * self.omega * math.sin(self.omega * t)
         return tau
 
     # -- Plant interface -------------------------------------------------------------------
@@ -197,9 +215,13 @@ class MujocoArmPlant:
     def output(self) -> np.ndarray:
         return self.data.qpos[self.qadr].copy()
 
-    def state(self) -> np.ndarray:
+    def state(self, out: np.ndarray | None = None) -> np.ndarray:
+        """(N, 2) state in the paper's coordinates (x2 = q' − a·cos(ωt)); into ``out`` if given."""
         d = self.data
-        return np.stack([d.qpos[self.qadr], d.qvel[self.dadr] - self._velocity_offset(self.t)], axis=1)
+        out = np.empty((self.n_agents, 2)) if out is None else out
+        out[:, 0] = d.qpos[self.qadr]
+        np.subtract(d.qvel[self.dadr], self._velocity_offset(self.t), out=out[:, 1])
+        return out
 
     def applied_input(self) -> np.ndarray:
         return self.data.actuator_force[self.aid].copy()
