@@ -39,7 +39,7 @@ def supported(p: ControllerParams, hc: BoucWenParams, hp: BoucWenParams, inverse
     return None
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, inline="always", error_model="numpy")
 def _flow(theta0, dv, a, b):
     """Exact m = 2 flow of θ over an input travel dv (either sign); see hysteresis._flow_up_m2."""  # (4)
     s = -1.0 if dv < 0.0 else 1.0
@@ -57,13 +57,13 @@ def _flow(theta0, dv, a, b):
     return s * val
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, inline="always", error_model="numpy")
 def _f(theta, s, beta, chi):
     """f(θ, s) of (5) for m = 2."""  # (5)
     return 1.0 - s * beta * abs(theta) * theta - chi * theta * theta
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _inverse(theta1, v_prev, ud, r1, r2, beta, chi, a, b):
     """Exact discrete inverse (6)–(7), one agent: returns (θ1_new, v)."""  # (6), (7)
     du = ud - (r1 * v_prev + r2 * theta1)
@@ -80,7 +80,7 @@ def _inverse(theta1, v_prev, ud, r1, r2, beta, chi, a, b):
     return _flow(theta1, dv, a, b), v
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def fused_step(
     db,
     b,

@@ -1,6 +1,6 @@
 """Regenerate the key table of docs/scenarios.md from arms.scenario.SCHEMA.
 
-    python scripts/schema_docs.py
+python scripts/schema_docs.py
 """
 
 from pathlib import Path

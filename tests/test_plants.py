@@ -176,3 +176,18 @@ def test_mujoco_plant_realises_eq49_open_loop():
     assert g1 < 2e-6
     assert 3.5 < g1 / g2 < 4.5  # O(h²)
     assert _open_loop_gap("none", 1e-3) > 0.05  # leaving the angle term out is a visible change
+
+
+@pytest.mark.parametrize("rhs, params, n", [(numerical_mas_rhs, None, 3), (robot_arm_rhs, RobotArmParams(), 2)])
+def test_compiled_plant_equals_numpy_plant(rhs, params, n):
+    rng = np.random.default_rng(5)
+    x0 = rng.normal(scale=0.5, size=(7, n))
+    fast, ref = AnalyticPlant(rhs, params, 7, n, 3), AnalyticPlant(rhs, params, 7, n, 3, compiled=False)
+    assert fast._nb is not None and ref._nb is None
+    fast.reset(x0)
+    ref.reset(x0)
+    for k in range(500):
+        u = np.sin(0.01 * k + np.arange(7))
+        fast.step(u, k * 1e-3, 1e-3)
+        ref.step(u, k * 1e-3, 1e-3)
+    np.testing.assert_allclose(fast.state(), ref.state(), rtol=1e-13, atol=1e-13)

@@ -9,10 +9,12 @@ order and the agreement with ``solve_ivp``).
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
+from numba import njit
 
 __all__ = [
     "RobotArmParams",
@@ -79,15 +81,77 @@ def rk4_step(rhs: Rhs, t: float, x: np.ndarray, u: np.ndarray, params, h: float)
     return x + (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
 
 
+# -- compiled twins of the right-hand sides and of RK4 (numba) --------------------------------
+# The numpy functions above are the reference; these compute the same expressions agent by
+# agent without allocating, and tests hold them to the reference (tests/test_plants.py).
+@njit(cache=True, error_model="numpy")
+def _mas_rhs_nb(t, x, u, p, out):  # (48)
+    for i in range(x.shape[0]):
+        y = x[i, 0]
+        out[i, 0] = x[i, 1] + math.sin(y) + math.exp(-t)
+        out[i, 1] = x[i, 2] + y * y + math.cos(t * t) * math.sin(3.0 * t)
+        out[i, 2] = u[i] + y * math.cos(y) + math.sin(-t)
+
+
+@njit(cache=True, error_model="numpy")
+def _arm_rhs_nb(t, x, u, p, out):  # (49); p = (J, K, g, w, a, c, ω)
+    ang = p[4] * math.cos(p[6] * t)
+    tq = p[5] * math.sin(p[6] * t)
+    kgw = p[1] * p[2] * p[3]
+    for i in range(x.shape[0]):
+        out[i, 0] = x[i, 1] + ang
+        out[i, 1] = (u[i] - kgw * math.sin(x[i, 0]) + tq) / p[0]
+
+
+@njit(cache=True, error_model="numpy")
+def _rk4_nb(rhs, t, x, u, p, h, substeps):
+    """``substeps`` classical RK4 steps of size h, in place on x."""
+    k1, k2, k3, k4, tmp = np.empty_like(x), np.empty_like(x), np.empty_like(x), np.empty_like(x), np.empty_like(x)
+    N, n = x.shape
+    for j in range(substeps):
+        tj = t + j * h
+        rhs(tj, x, u, p, k1)
+        for i in range(N):
+            for c in range(n):
+                tmp[i, c] = x[i, c] + 0.5 * h * k1[i, c]
+        rhs(tj + 0.5 * h, tmp, u, p, k2)
+        for i in range(N):
+            for c in range(n):
+                tmp[i, c] = x[i, c] + 0.5 * h * k2[i, c]
+        rhs(tj + 0.5 * h, tmp, u, p, k3)
+        for i in range(N):
+            for c in range(n):
+                tmp[i, c] = x[i, c] + h * k3[i, c]
+        rhs(tj + h, tmp, u, p, k4)
+        for i in range(N):
+            for c in range(n):
+                x[i, c] = x[i, c] + (h / 6.0) * (k1[i, c] + 2.0 * k2[i, c] + 2.0 * k3[i, c] + k4[i, c])
+
+
+_COMPILED = {"numerical_mas_rhs": _mas_rhs_nb, "robot_arm_rhs": _arm_rhs_nb}
+
+
+def _packed(params) -> np.ndarray:
+    if isinstance(params, RobotArmParams):
+        p = params
+        return np.array([p.J, p.K, p.g, p.w, p.angle_disturbance, p.torque_disturbance, p.frequency])
+    return np.zeros(1)
+
+
 class AnalyticPlant:
     """An ODE plant over N agents behind the :class:`~arms.plants.base.Plant` interface."""
 
     kind = "analytic"
 
-    def __init__(self, rhs: Rhs, params, n_agents: int, order: int, substeps: int = 1):
+    def __init__(self, rhs: Rhs, params, n_agents: int, order: int, substeps: int = 1, compiled: bool = True):
         if substeps < 1:
             raise ValueError(f"substeps must be >= 1, got {substeps}")
         self.rhs, self.params = rhs, params
+        # the compiled twin of rhs, when there is one (same equations, no allocation)
+        self._nb = _COMPILED.get(rhs.__name__) if compiled else None
+        self._p = _packed(params)
+        if self._nb is not None:  # compile (or load from cache) now, not inside a timed loop
+            _rk4_nb(self._nb, 0.0, np.zeros((1, order)), np.zeros(1), self._p, 1e-3, 1)
         self.n_agents, self.order, self.substeps = n_agents, order, int(substeps)
         self._x = np.zeros((n_agents, order))
         self._u = np.zeros(n_agents)
@@ -99,10 +163,15 @@ class AnalyticPlant:
 
     def step(self, u: np.ndarray, t: float, dt: float) -> None:
         h = dt / self.substeps
-        x = self._x
-        for j in range(self.substeps):
-            x = rk4_step(self.rhs, t + j * h, x, u, self.params, h)
-        self._x, self._u, self.t = x, np.asarray(u, float), t + dt
+        u = np.asarray(u, float)
+        if self._nb is not None:
+            x = self._x.copy()
+            _rk4_nb(self._nb, t, x, u, self._p, h, self.substeps)
+        else:
+            x = self._x
+            for j in range(self.substeps):
+                x = rk4_step(self.rhs, t + j * h, x, u, self.params, h)
+        self._x, self._u, self.t = x, u, t + dt
 
     def output(self) -> np.ndarray:
         return self._x[:, 0].copy()
