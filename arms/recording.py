@@ -35,6 +35,7 @@ __all__ = ["RunRecorder", "read_recording", "screenshot", "view"]
 
 TIMELINE = "sim_time"
 SCALAR_SIGNALS = ("y", "u_d", "v", "u", "theta", "Delta1", "M1_norm")
+MAX_ARM_VIEWS = 24  # per-arm plots in the blueprint's grid; all arms are recorded regardless
 
 
 def _pad(i: int, n: int) -> str:
@@ -74,14 +75,16 @@ def blueprint(
     )
     left.append(rrb.GraphView(name="communication graph", origin=f"/{roots[0]}graph"))
     per_arm = []
-    for i in range(n_agents):
+    shown = min(n_agents, MAX_ARM_VIEWS)  # beyond that a grid is unreadable (and slow to build)
+    for i in range(shown):
         nn = _pad(i, n_agents)
         contents = []
         for r in roots:
             contents += [f"/{r}arms/{nn}/y", f"/{r}leader/y0", f"/{r}tracking_error/{nn}"]
         per_arm.append(rrb.TimeSeriesView(name=f"arm {i + 1}", contents=contents))
-    cols = int(np.ceil(np.sqrt(n_agents * 4 / 3))) if n_agents else 1
-    grid = rrb.Grid(*per_arm, grid_columns=cols, name="per-arm outputs")
+    cols = int(np.ceil(np.sqrt(shown * 4 / 3))) if shown else 1
+    title = "per-arm outputs" if shown == n_agents else f"per-arm outputs (arms 1–{shown} of {n_agents})"
+    grid = rrb.Grid(*per_arm, grid_columns=cols, name=title)
     docs = rrb.Tabs(
         *[rrb.TextDocumentView(name=f"{names.get(r, r) or 'run'} parameters", origin=f"/{r}params") for r in roots],
         *[rrb.TextDocumentView(name=f"{names.get(r, r) or 'run'} metrics", origin=f"/{r}metrics") for r in roots],
@@ -248,6 +251,10 @@ class RunRecorder:
         st["pending_rows"] = st.get("pending_rows", 0) + int(keep.sum())
         if st["pending_rows"] >= self.flush_rows:
             self._send(root)
+
+    def flush(self, root: str) -> None:
+        """Send what is pending for ``root`` now."""
+        self._send(root)
 
     def _send(self, root: str) -> None:
         st = self._runs[root]

@@ -256,12 +256,17 @@ def simulate(
         bar.close()
         if j:
             rec_time += flush(k_done, j)
+        if recorder is not None:
+            t_rec = time.perf_counter()
+            recorder.flush(root)
+            rec_time += time.perf_counter() - t_rec
     wall = time.perf_counter() - t_start - rec_time
     sig = {name: (np.concatenate(parts) if parts else np.empty((0, *shapes[name]))) for name, parts in stored.items()}
     success = not failure
     message = "ok" if success else _failure_message(failure)
     metrics = compute_metrics(scn, kind, acc, k_done, wall, success, message, plant)
     metrics["recording_wall_time_s"] = rec_time + rec_setup
+    metrics["recording_setup_s"] = rec_setup
     res = RunResult(scn, kind, sig, metrics, success, message, failure)
     if recorder is not None:
         recorder.end_run(root, metrics)

@@ -1,0 +1,152 @@
+"""The robustness campaign (slow: run with ``pytest -m slow``); numbers in docs/reliability.md."""
+
+import csv
+import json
+import os
+
+import numpy as np
+import pytest
+
+from arms.cli import main
+from arms.recording import RunRecorder
+from arms.scenario import load_scenario
+from arms.simulate import simulate
+
+pytestmark = pytest.mark.slow
+
+CAMPAIGN = [
+    ("example1", "analytic"),
+    ("example2", "analytic"),
+    ("example2", "mujoco"),
+]
+
+
+@pytest.mark.parametrize("size", [5, 12, 30])
+@pytest.mark.parametrize("scenario, plant", CAMPAIGN)
+def test_random_topologies_stay_finite_and_bounded(scenario, plant, size, tmp_path):
+    out = tmp_path / f"{scenario}-{plant}-{size}"
+    rc = main(
+        [
+            "sweep",
+            scenario,
+            "--plant",
+            plant,
+            "--seeds",
+            "0:100",
+            "--topology",
+            f"random:{size}",
+            "--jobs",
+            str(os.cpu_count() or 1),
+            "--out",
+            str(out),
+            "--no-progress",
+        ]
+    )
+    assert rc == 0
+    rows = list(csv.DictReader(open(out / "sweep.csv")))
+    assert len(rows) == 100
+    failed = [(r["seed"], r["message"]) for r in rows if r["success"] != "True"]
+    assert not failed, failed
+    for r in rows:
+        assert np.isfinite(float(r["rms_tracking_error_settled"]))
+        assert float(r["max_abs_state"]) < 1e3
+    summary = json.loads((out / "summary.json").read_text())
+    print(scenario, plant, size, summary["rms_tracking_error_settled"])
+
+
+class _Probe:
+    """Wraps a RunRecorder; samples resident memory and the full-rate max ‖Ŵ‖ per chunk."""
+
+    def __init__(self, rec):
+        self.rec, self.rss, self.wmax, self.t = rec, [], [], []
+
+    def begin_run(self, *a):
+        self.rec.begin_run(*a)
+
+    def log_chunk(self, root, c):
+        self.rec.log_chunk(root, c)
+        with open("/proc/self/statm") as fh:
+            self.rss.append(int(fh.read().split()[1]) * os.sysconf("SC_PAGE_SIZE"))
+        self.wmax.append(float(c["W_norm"].max()))
+        self.t.append(float(c["time"][-1]))
+
+    def flush(self, root):
+        self.rec.flush(root)
+
+    def end_run(self, root, m):
+        self.rec.end_run(root, m)
+
+
+def _long_run(tmp_path, *sets, duration=600.0):
+    scn = load_scenario("example2", [f"simulation.duration={duration}", "simulation.store_every=100", *sets])
+    rec = RunRecorder(tmp_path / "long.rrd", [""], 12, every=scn["recording.every"])
+    probe = _Probe(rec)
+    try:
+        res = simulate(scn, "mujoco", progress=False, recorder=probe)
+    finally:
+        rec.close()
+    return res, probe
+
+
+def _quarters(probe):
+    w, t = np.array(probe.wmax), np.array(probe.t)
+    T = t[-1]
+    q3 = w[(t > T / 2) & (t <= 3 * T / 4)].max()
+    q4 = w[t > 3 * T / 4].max()
+    return q3, q4
+
+
+def test_600s_run_memory_flat_and_weights_do_not_drift(tmp_path):
+    res, probe = _long_run(tmp_path)
+    assert res.success, res.message
+    rss = np.array(probe.rss) / 2**20
+    # after the first tenth of the run (imports, buffers, caches warm), memory stays flat
+    start = rss[len(rss) // 10]
+    assert rss.max() - start < 30.0, (start, rss.max())
+    q3, q4 = _quarters(probe)
+    assert q4 <= 1.05 * q3, (q3, q4)
+    assert (tmp_path / "long.rrd").stat().st_size > 0
+    print(
+        "RSS MB start/max",
+        start,
+        rss.max(),
+        "max|W| q3/q4",
+        q3,
+        q4,
+        "RMS settled",
+        res.metrics["rms_tracking_error_settled"],
+    )
+
+
+def test_negative_control_sigma_zero_drifts(tmp_path):
+    """Without σ-modification the weights keep growing (the reason σ is there)."""
+    res, probe = _long_run(tmp_path, "controller.sigma=[0.0,0.0]", "controller.w1_sigma=0.0", "controller.gamma1=0.0")
+    q3, q4 = _quarters(probe)
+    assert (not res.success) or q4 > 1.05 * q3, (q3, q4)
+    print("sigma = 0: max|W| q3/q4", q3, q4, res.message)
+
+
+def test_negative_control_unstable_observer_gain_is_refused(capsys):
+    assert main(["run", "example2", "--set", "controller.l_gain=[-5.0,8.0]"]) == 2
+    assert "not Hurwitz" in capsys.readouterr().err
+
+
+def test_negative_control_forward_euler_inverse_diverges(tmp_path):
+    for plant in ("analytic", "mujoco"):
+        assert (
+            main(
+                [
+                    "run",
+                    "example2",
+                    "--plant",
+                    plant,
+                    "--set",
+                    "controller.inverse=euler",
+                    "--no-rrd",
+                    "--out",
+                    str(tmp_path / plant),
+                    "--no-progress",
+                ]
+            )
+            == 3
+        )
