@@ -123,7 +123,7 @@ class RunRecorder:
         application_id: str = "arms",
         recording_id: str | None = None,
         offsets: dict[str, float] | None = None,
-        flush_rows: int = 20000,
+        flush_rows: int = 2000,
     ):
         self.path = Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
@@ -288,6 +288,8 @@ class RunRecorder:
                 trans = np.repeat(kin["link_pos"][i][None, :], q.shape[0], axis=0)
                 send(path, indexes=idx, columns=rr.Transform3D.columns(translation=trans, quaternion=quats))
                 send(f"{path}/link_visual", indexes=idx, columns=rr.Capsules3D.columns(colors=cols[:, i]))
+        # Without a flush the stream keeps every sent chunk in memory until the file is closed.
+        self.rec.flush()
 
     def end_run(self, root: str, metrics: dict) -> None:
         self._send(root)
