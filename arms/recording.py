@@ -191,6 +191,9 @@ class RunRecorder:
         d = mujoco.MjData(m)
         mujoco.mj_kinematics(m, d)
         rec = self.rec
+        visual: dict[int, list[int]] = {}  # body id -> its visual geoms (group 2)
+        for g in np.flatnonzero(m.geom_group == 2):
+            visual.setdefault(int(m.geom_bodyid[g]), []).append(int(g))
         link_ids, axes = [], []
         for i in range(N):
             base = m.body(arm_name("base", i, N)).id
@@ -202,9 +205,8 @@ class RunRecorder:
             pos = d.xpos[base] + np.array([0.0, offset, 0.0])
             rec.log(bpath, rr.Transform3D(translation=pos, quaternion=_xyzw(d.xquat[base])), static=True)
             for body, path in ((base, bpath), (link, f"{bpath}/link")):
-                for g in range(m.ngeom):
-                    if m.geom_bodyid[g] == body and m.geom_group[g] == 2:
-                        self._log_geom(m, g, f"{path}/{m.geom(g).name.split('/')[1]}", colour=body == base)
+                for g in visual.get(body, ()):
+                    self._log_geom(m, g, f"{path}/{m.geom(g).name.split('/')[1]}", colour=body == base)
         return {
             "model": m,
             "link_pos": [m.body_pos[b].copy() for b in link_ids],

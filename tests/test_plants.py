@@ -191,3 +191,17 @@ def test_compiled_plant_equals_numpy_plant(rhs, params, n):
         fast.step(u, k * 1e-3, 1e-3)
         ref.step(u, k * 1e-3, 1e-3)
     np.testing.assert_allclose(fast.state(), ref.state(), rtol=1e-13, atol=1e-13)
+
+
+@pytest.mark.parametrize("n", [1, 5, 37, 300])
+def test_large_scenes_are_composed_in_order_with_consistent_names(n):
+    """The doubling composition gives arm i at x = i and wires its motor and sensors to its hinge."""
+    m = build_scene(n)
+    assert (m.njnt, m.nu, m.nsensor) == (n, n, 2 * n)
+    for i in range(n):
+        hinge = m.joint(arm_name("hinge", i, n)).id
+        assert m.body(arm_name("base", i, n)).pos[0] == pytest.approx(float(i))
+        assert m.actuator(arm_name("motor", i, n)).trnid[0] == hinge
+        assert m.sensor(arm_name("q", i, n)).objid[0] == hinge
+        assert m.sensor(arm_name("qdot", i, n)).objid[0] == hinge
+    np.testing.assert_allclose(m.dof_armature, 1.0 - 0.004 - 0.012, rtol=1e-12)

@@ -105,11 +105,49 @@ def build_scene(
         scene.option.disableflags &= ~int(mujoco.mjtDisableBit.mjDSBL_CONTACT)
     else:
         scene.option.disableflags |= int(mujoco.mjtDisableBit.mjDSBL_CONTACT)
+    # MjSpec.attach costs time proportional to what is already attached, so N single attaches
+    # are quadratic (16 s at N = 1000).  Compose blocks of 2^k arms by doubling instead, one block
+    # per binary digit of N, then give every element the <replicate> name "arm/NAME/i".
+    start = 0
+    for k in reversed(range(n_arms.bit_length())):
+        if n_arms >> k & 1:
+            frame = scene.worldbody.add_frame(pos=[spacing * start, 0.0, 1.0])
+            scene.attach(_doubled(arm, k, spacing), prefix=f"s{start}:", frame=frame)
+            start += 1 << k
     width = max(2, len(str(n_arms - 1)))
-    for i in range(n_arms):
-        frame = scene.worldbody.add_frame(pos=[spacing * i, 0.0, 1.0])
-        scene.attach(arm, prefix="arm/", suffix=f"/{i:0{width}d}", frame=frame)
+
+    def renamed(name: str) -> str:
+        if not (name.startswith("s") and ":" in name):
+            return name
+        head, rest = name[1:].split(":", 1)
+        digits, base = rest.split("a", 1)
+        return f"arm/{base}/{int(head) + (int(digits, 2) if digits else 0):0{width}d}"
+
+    for kind in ("bodies", "joints", "geoms", "actuators", "sensors", "materials"):
+        for el in getattr(scene, kind):
+            el.name = renamed(el.name)
+    for g in scene.geoms:  # references by name follow the renamed elements
+        g.material = renamed(g.material)
+    for a in scene.actuators:
+        a.target = renamed(a.target)
+    for sn in scene.sensors:
+        sn.objname = renamed(sn.objname)
     return scene.compile()
+
+
+def _doubled(arm: mujoco.MjSpec, k: int, spacing: float) -> mujoco.MjSpec:
+    """A spec of 2^k copies of ``arm`` in a row; copy j's names carry j in binary (MSB first)."""
+    block = mujoco.MjSpec()
+    block.copy_during_attach = True
+    block.attach(arm, prefix="a", frame=block.worldbody.add_frame(pos=[0.0, 0.0, 0.0]))
+    for level in range(k):
+        twice = mujoco.MjSpec()
+        twice.copy_during_attach = True
+        for j in range(2):
+            frame = twice.worldbody.add_frame(pos=[j * spacing * (1 << level), 0.0, 0.0])
+            twice.attach(block, prefix=str(j), frame=frame)
+        block = twice
+    return block
 
 
 def _as_slice(idx: np.ndarray):
