@@ -132,6 +132,21 @@ def _recorder(args, scn, out: Path, roots: list[str], offsets=None):
     )
 
 
+def _run_recorded(args, scn, kind: str, out: Path):
+    """One run into ``out``: recording (unless --no-rrd), signals, metrics, figures."""
+    from .simulate import simulate
+
+    out.mkdir(parents=True, exist_ok=True)
+    rec = _recorder(args, scn, out, [""])
+    try:
+        res = simulate(scn, kind, progress=not args.no_progress, recorder=rec)
+    finally:
+        if rec is not None:
+            rec.close()
+    _write_run(res, out)
+    return res
+
+
 def _summary(res) -> str:
     m = res.metrics
     return (
@@ -143,19 +158,11 @@ def _summary(res) -> str:
 
 
 def cmd_run(args) -> int:
-    from .simulate import simulate
 
     scn = _load(args)
     kind = scn.check_plant(args.plant)
     out = args.out or _default_out(scn, kind)
-    out.mkdir(parents=True, exist_ok=True)
-    rec = _recorder(args, scn, out, [""])
-    try:
-        res = simulate(scn, kind, progress=not args.no_progress, recorder=rec)
-    finally:
-        if rec is not None:
-            rec.close()
-    _write_run(res, out)
+    res = _run_recorded(args, scn, kind, out)
     print(_summary(res))
     print(f"outputs written to {out}")
     if not res.success:
@@ -237,19 +244,11 @@ def validation_rows(scn, res) -> list[tuple[str, float, float, bool]]:
 
 
 def cmd_validate(args) -> int:
-    from .simulate import simulate
 
     scn = _load(args)
     kind = scn.check_plant(args.plant or "mujoco")
     out = args.out or _default_out(scn, "validate")
-    out.mkdir(parents=True, exist_ok=True)
-    rec = _recorder(args, scn, out, [""])
-    try:
-        res = simulate(scn, kind, progress=not args.no_progress, recorder=rec)
-    finally:
-        if rec is not None:
-            rec.close()
-    _write_run(res, out)
+    res = _run_recorded(args, scn, kind, out)
     rows = validation_rows(scn, res)
     w = max(len(r[0]) for r in rows)
     print(f"validation of {scn.name} on {kind} ({res.metrics['steps']} steps, dt = {scn['simulation.dt']} s)")

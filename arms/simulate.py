@@ -401,29 +401,13 @@ def _check(t, x, u_d, v, u, cs, bounds, plant) -> dict:
                 "reason": "non-finite" if not np.isfinite(val) else f"|value| > bound {bound:g}",
             }
     w = plant.warnings()
-    if w:
-        name = next(iter(w))
-        return {
-            "agent": None,
-            "signal": f"mujoco warning {name}",
-            "value": float(w[name]),
-            "time": t,
-            "reason": "physics engine warning",
-        }
-    return {}
+    return _warning_failure(w, t) if w else {}
 
 
 def _check_final(plant, T: float) -> dict:
     w = plant.warnings()
     if w:
-        name = next(iter(w))
-        return {
-            "agent": None,
-            "signal": f"mujoco warning {name}",
-            "value": float(w[name]),
-            "time": T,
-            "reason": "physics engine warning",
-        }
+        return _warning_failure(w, T)
     if not np.all(np.isfinite(plant.state())):
         return {"agent": None, "signal": "x", "value": float("nan"), "time": T, "reason": "non-finite final state"}
     return {}

@@ -213,19 +213,16 @@ def inverse_step(
     theta1, v_prev = state
     du = u_d - bouc_wen_output(v_prev, theta1, p)
     s = np.where(du * np.sign(p.rho1) < 0.0, -1.0, 1.0)
-    dv = np.zeros_like(du)
-    scale = np.abs(u_d) + np.abs(du) + 1.0
+    tol = rtol * (np.abs(du) + 1.0)  # the residual is of the size of Δu, whatever |u_d|
+    dv = du / (p.rho1 + p.rho2 * bouc_wen_f(theta1, s, p))  # Newton's first step from Δv = 0
     for _ in range(max_iter):
         th = theta_flow(theta1, dv, p)
         resid = p.rho1 * dv + p.rho2 * (th - theta1) - du
-        slope = p.rho1 + p.rho2 * bouc_wen_f(th, s, p)
-        step = resid / slope
-        dv = dv - step
-        if np.all(np.abs(resid) <= rtol * scale):
+        if np.all(np.abs(resid) <= tol):
             break
+        dv = dv - resid / (p.rho1 + p.rho2 * bouc_wen_f(th, s, p))
     else:  # pragma: no cover - the monotone Newton iteration converges in a few steps
         raise RuntimeError("Bouc–Wen inverse did not converge")
-    th = theta_flow(theta1, dv, p)
     v = v_prev + dv
     return HysteresisState(th, v), v
 

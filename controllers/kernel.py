@@ -68,16 +68,16 @@ def _inverse(theta1, v_prev, ud, r1, r2, beta, chi, a, b):
     """Exact discrete inverse (6)–(7), one agent: returns (θ1_new, v)."""  # (6), (7)
     du = ud - (r1 * v_prev + r2 * theta1)
     s = -1.0 if du * (1.0 if r1 > 0 else -1.0) < 0.0 else 1.0
-    scale = abs(ud) + abs(du) + 1.0
-    dv = 0.0
+    tol = 1e-15 * (abs(du) + 1.0)
+    dv = du / (r1 + r2 * _f(theta1, s, beta, chi))  # Newton's first step from Δv = 0
+    th = theta1
     for _ in range(60):
         th = _flow(theta1, dv, a, b)
         resid = r1 * dv + r2 * (th - theta1) - du
-        dv -= resid / (r1 + r2 * _f(th, s, beta, chi))
-        if abs(resid) <= 1e-15 * scale:
+        if abs(resid) <= tol:
             break
-    v = v_prev + dv
-    return _flow(theta1, dv, a, b), v
+        dv -= resid / (r1 + r2 * _f(th, s, beta, chi))
+    return th, v_prev + dv
 
 
 @njit(cache=True, error_model="numpy")
@@ -327,19 +327,9 @@ class KernelLoop:
     def _warm_up(self) -> None:
         """Compile (or load from cache) the kernel on copies, so the first real sample is not slow."""
         N, n = self.N, self.n
-        shapes = {
-            "x": (N, n),
-            "z": (N, n),
-            "u_d": (N,),
-            "v": (N,),
-            "u": (N,),
-            "theta": (N,),
-            "Delta1": (N,),
-            "W_norm": (N, n),
-            "M1_norm": (N,),
-            "xhat": (N, n),
-        }
-        scratch = {k: np.zeros((1, *shape)) for k, shape in shapes.items()}
+        per_state = ("x", "z", "W_norm", "xhat")  # (N, n) per sample; the others (N,)
+        outputs = (*per_state, "u_d", "v", "u", "theta", "Delta1", "M1_norm")
+        scratch = {k: np.zeros((1, N, n) if k in per_state else (1, N)) for k in outputs}
         saved = [
             a.copy()
             for a in (self.xhat, self.W, self.M1, self.D1, self.abar, self.inv_th, self.inv_v, self.act_th, self.act_v)
