@@ -30,9 +30,7 @@ from .plants.analytic import AnalyticPlant, RobotArmParams, numerical_mas_rhs, r
 from .progress import Progress
 from .scenario import Scenario, ScenarioError
 
-__all__ = ["RunResult", "simulate", "make_plant", "MetricsAccumulator", "SIGNAL_NAMES"]
-
-SIGNAL_NAMES = ("time", "y", "y0", "y0dot", "x", "xhat", "z", "u_d", "v", "u", "theta", "Delta1", "W_norm", "M1_norm")
+__all__ = ["RunResult", "simulate", "make_plant", "MetricsAccumulator"]
 
 
 @dataclass
@@ -76,18 +74,15 @@ def arm_params(scn: Scenario) -> RobotArmParams:
 
 def make_plant(scn: Scenario, kind: str):
     """The plant of ``kind`` ("analytic" or "mujoco") for this scenario."""
+    kind = scn.check_plant(kind)
     n_agents = scn.graph().n_agents
-    if kind == "analytic":
-        if scn["plant.model"] == "numerical_mas":
-            return AnalyticPlant(numerical_mas_rhs, None, n_agents, 3, scn["plant.substeps"])
-        return AnalyticPlant(robot_arm_rhs, arm_params(scn), n_agents, 2, scn["plant.substeps"])
     if kind == "mujoco":
-        if scn["plant.model"] != "robot_arm":
-            raise ScenarioError(f"--plant mujoco needs plant.model = 'robot_arm', scenario has {scn['plant.model']!r}")
         from .plants.mujoco_arms import MujocoArmPlant
 
         return MujocoArmPlant.from_scenario(scn, n_agents)
-    raise ScenarioError(f"unknown plant {kind!r}: use 'analytic' or 'mujoco'")
+    if scn["plant.model"] == "numerical_mas":
+        return AnalyticPlant(numerical_mas_rhs, None, n_agents, 3, scn["plant.substeps"])
+    return AnalyticPlant(robot_arm_rhs, arm_params(scn), n_agents, 2, scn["plant.substeps"])
 
 
 def initial_conditions(scn: Scenario, n_agents: int):
@@ -99,7 +94,7 @@ def initial_conditions(scn: Scenario, n_agents: int):
     W0 = rng.normal(0.0, scn["initial.W_std"], size=(n_agents, n, p))
     M10 = rng.normal(0.0, scn["initial.M1_std"], size=(n_agents, p1))
     D10 = np.abs(rng.normal(0.0, scn["initial.Delta1_std"], size=n_agents))
-    return x0, W0, M10, D10, rng
+    return x0, W0, M10, D10
 
 
 def _signal_shapes(N: int, n: int) -> dict[str, tuple]:
@@ -152,7 +147,7 @@ def simulate(
     use_euler_inverse = scn["controller.inverse"] == "euler"
     store_every = scn["simulation.store_every"]
 
-    x0, W0, M10, D10, rng = initial_conditions(scn, N)
+    x0, W0, M10, D10 = initial_conditions(scn, N)
     noise_rng = np.random.default_rng([scn["simulation.seed"], 1])
     plant.reset(x0, 0.0)
     xhat0 = np.zeros((N, n))

@@ -30,7 +30,7 @@ def solve_ivp_closed_loop(scn, rtol: float, atol: float | None = None) -> dict:
     N, n = cp.n_agents, cp.order
     p, p1 = cp.psi.nodes, cp.phi.nodes
     T = scn["simulation.duration"]
-    x0, W0, M10, D10, _ = initial_conditions(scn, N)
+    x0, W0, M10, D10 = initial_conditions(scn, N)
     xhat0 = np.zeros((N, n))
     y00, y0d0 = (v[0] for v in scn.leader(np.array([0.0])))
     s0 = bs.initial_state(cp, xhat0, W0, M10, D10, x0[:, 0], x0[:, 0], xhat0[:, 1], y00, y0d0)
@@ -94,7 +94,7 @@ class PythonLoop:
         dt = scn["simulation.dt"]
         K = int(round(scn["simulation.duration"] / dt))
         plant = make_plant(scn, kind)
-        x0, W0, M10, D10, _ = initial_conditions(scn, N)
+        x0, W0, M10, D10 = initial_conditions(scn, N)
         plant.reset(x0)
         Y0, Y0D = scn.leader(np.arange(K) * dt)
         y = plant.output()
