@@ -69,8 +69,8 @@ def test_example2_on_both_plants_and_their_difference(example2_compare):
     assert (out / "comparison.png").stat().st_size > 10_000
 
 
-def test_validate_passes_on_default_and_names_a_failing_row(capsys):
-    assert main(["validate", "example2", "--no-progress"]) == 0
+def test_validate_passes_on_default_and_names_a_failing_row(capsys, tmp_path):
+    assert main(["validate", "example2", "--no-progress", "--out", str(tmp_path / "a")]) == 0
     text = capsys.readouterr().out
     assert "all criteria hold" in text and "FAIL" not in text
     assert (
@@ -81,6 +81,8 @@ def test_validate_passes_on_default_and_names_a_failing_row(capsys):
                 "--duration",
                 "4",
                 "--no-progress",
+                "--out",
+                str(tmp_path / "b"),
                 "--set",
                 "validate.max_rms_tracking_error_settled=1e-6",
             ]
