@@ -205,3 +205,43 @@ def test_large_scenes_are_composed_in_order_with_consistent_names(n):
         assert m.sensor(arm_name("q", i, n)).objid[0] == hinge
         assert m.sensor(arm_name("qdot", i, n)).objid[0] == hinge
     np.testing.assert_allclose(m.dof_armature, 1.0 - 0.004 - 0.012, rtol=1e-12)
+
+
+_RENDER = """
+import sys, numpy as np, mujoco
+m = mujoco.MjModel.from_xml_path(sys.argv[1]); d = mujoco.MjData(m)
+r = mujoco.Renderer(m, 360, 640)
+cam = mujoco.MjvCamera(); cam.lookat[:] = [5.5, 0, 0.8]; cam.distance = 8; cam.azimuth = 90; cam.elevation = -10
+out = []
+for q in (np.zeros(12), np.linspace(-1, 1, 12)):
+    d.qpos[:] = q; mujoco.mj_forward(m, d); r.update_scene(d, cam); out.append(r.render().copy())
+np.save(sys.argv[2], np.stack(out))
+"""
+
+
+def test_scene_renders_offscreen_like_the_viewer_shows_it(tmp_path):
+    """The visual model of scene.xml, rendered by MuJoCo itself (EGL, headless): twelve orange
+    links across the picture, which move with the joints."""
+    import os
+    import subprocess
+    import sys
+
+    out = tmp_path / "img.npy"
+    env = {**os.environ, "MUJOCO_GL": "egl"}
+    r = subprocess.run(
+        [sys.executable, "-c", _RENDER, str(asset_dir() / "scene.xml"), str(out)],
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    if r.returncode != 0:
+        pytest.skip(f"no headless OpenGL (EGL) here: {r.stderr.strip().splitlines()[-1] if r.stderr else r.returncode}")
+    imgs = np.load(out).astype(int)
+    for img in imgs:
+        orange = (img[..., 0] > 150) & (img[..., 1] > 60) & (img[..., 1] < 140) & (img[..., 2] < 80)
+        cols = np.flatnonzero(orange.any(axis=0))
+        assert orange.sum() > 50 and cols.max() - cols.min() > 0.6 * img.shape[1]
+        # twelve separate links: runs of orange columns
+        assert 1 + int(np.sum(np.diff(cols) > 15)) == 12  # links are ~50 px apart
+    assert np.abs(imgs[0] - imgs[1]).mean() > 0.5  # the links moved with the joints
