@@ -1,9 +1,9 @@
 """Each documented choice where the paper is silent is a key that really acts."""
 
+import mujoco
 import numpy as np
 import pytest
 
-import mujoco
 from arms.scenario import load_scenario
 from arms.simulate import make_plant, simulate
 from controllers.observer import lyapunov_P
