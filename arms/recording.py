@@ -208,7 +208,6 @@ class RunRecorder:
                 for g in visual.get(body, ()):
                     self._log_geom(m, g, f"{path}/{m.geom(g).name.split('/')[1]}", colour=body == base)
         return {
-            "model": m,
             "link_pos": [m.body_pos[b].copy() for b in link_ids],
             "link_quat": [m.body_quat[b].copy() for b in link_ids],
             "axes": axes,

@@ -42,7 +42,7 @@ class ScenarioError(ValueError):
 @dataclass(frozen=True)
 class Field:
     default: Any
-    kind: str  # "float", "int", "bool", "str", "floats", "sines", "edges"
+    kind: str  # "float", "int", "bool", "str", "floats", "sines"
     unit: str = ""
     rule: str = ""  # human text of the rule
     check: Callable[[Any], bool] | None = None
@@ -327,6 +327,10 @@ class Scenario:
 
     # -- builders of the frozen parameter objects ---------------------------------------
     def graph(self) -> Graph:
+        """The communication graph, read and checked once (a Graph is immutable, so it is shared)."""
+        cached = self.__dict__.get("_graph")
+        if cached is not None:
+            return cached
         ref = self["graph.file"]
         p = Path(ref)
         if not p.suffix:
@@ -338,6 +342,7 @@ class Scenario:
             g.check_spanning_tree()
         except (GraphError, KeyError, tomllib.TOMLDecodeError) as exc:
             raise ScenarioError(f"graph.file = {ref!r}: {exc}") from None
+        object.__setattr__(self, "_graph", g)
         return g
 
     def hysteresis(self, prefix: str = "hysteresis") -> BoucWenParams:
@@ -484,10 +489,9 @@ def load_scenario(name_or_path: str, overrides: list[str] | tuple = (), **direct
     _check_shapes(values)
     scn = Scenario(values, str(path))
     # Build once so that every error surfaces before anything runs.
-    ctrl = scn.controller()
+    scn.controller()
     scn.hysteresis()
     scn.plant_hysteresis()
-    del ctrl
     return scn
 
 
