@@ -194,62 +194,30 @@ def test_bitwise_determinism_in_one_process_and_across_processes(tmp_path):
     assert set(m["versions"]) == {"python", "numpy", "mujoco"}
 
 
+def _sweep(out, *args):
+    """Run ``arms sweep example2 ARGS --jobs 2 --out OUT``; return the CSV rows and the summary."""
+    assert main(["sweep", "example2", *args, "--jobs", "2", "--out", str(out), "--no-progress"]) == 0
+    with open(out / "sweep.csv") as fh:
+        rows = list(csv.DictReader(fh))
+    return rows, json.loads((out / "summary.json").read_text())
+
+
 def test_sweep_20_seeds_random_topologies(tmp_path):
     out = tmp_path / "sweep"
-    assert (
-        main(
-            [
-                "sweep",
-                "example2",
-                "--seeds",
-                "0:20",
-                "--topology",
-                "random:12",
-                "--jobs",
-                "2",
-                "--set",
-                "simulation.duration=2",
-                "--out",
-                str(out),
-                "--no-progress",
-            ]
-        )
-        == 0
-    )
-    rows = list(csv.DictReader(open(out / "sweep.csv")))
+    rows, s = _sweep(out, "--seeds", "0:20", "--topology", "random:12", "--set", "simulation.duration=2")
     assert len(rows) == 20
     assert [int(r["seed"]) for r in rows] == list(range(20))
     assert all(r["topology"] == "random:12" and r["success"] == "True" for r in rows)
     assert len({r["lemma2_min_real_part"] for r in rows}) == 20  # 20 different graphs
     assert all(float(r["lemma2_min_real_part"]) > 0 for r in rows)
-    s = json.loads((out / "summary.json").read_text())
     assert s["cases"] == 20 and s["failed"] == 0
     # each case can be rerun alone from its graph file
     assert len(list((out / "graphs").glob("*.toml"))) == 20
 
 
 def test_sweep_survives_failing_cases(tmp_path):
-    out = tmp_path / "sweep"
-    assert (
-        main(
-            [
-                "sweep",
-                "example2",
-                "--seeds",
-                "0:3",
-                "--jobs",
-                "2",
-                "--set",
-                "controller.rho=[1e5,1e5]",
-                "--set",
-                "simulation.duration=3",
-                "--out",
-                str(out),
-                "--no-progress",
-            ]
-        )
-        == 0
+    rows, s = _sweep(
+        tmp_path / "sweep", "--seeds", "0:3", "--set", "controller.rho=[1e5,1e5]", "--set", "simulation.duration=3"
     )
-    rows = list(csv.DictReader(open(out / "sweep.csv")))
     assert len(rows) == 3 and all(r["success"] == "False" and "diverged" in r["message"] for r in rows)
-    assert json.loads((out / "summary.json").read_text())["failed"] == 3
+    assert s["failed"] == 3
