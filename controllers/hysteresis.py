@@ -1,34 +1,42 @@
 """Bouc–Wen actuator hysteresis (3)–(5) and its right inverse (6)–(7).
 
-The model is rate independent: the internal state θ depends on the path of the
-input v, not on time.  Between two samples the input is taken to move
-monotonically from ``v_prev`` to ``v``, so one sample is the exact flow of
+The model is rate independent: the internal state θ depends on the path of the input v, not
+on time.  Between two samples the input is taken to move monotonically from ``v_prev`` to
+``v``, so one sample is the exact flow of
 
     dθ/dv = f(θ, sign(Δv)),   f(θ, s) = 1 − s·β·|θ|^(m−1)·θ − χ·|θ|^m     (5)
 
-over the interval Δv.  For m = 1 and m = 2 this flow has closed forms (linear
-and tan/tanh); for other m it is integrated with ``scipy.integrate.solve_ivp``
-at tight tolerances (slower, for studies only).
+over the interval Δv.  For m = 1 and m = 2 this flow has closed forms (exponential pieces;
+tan/tanh); for any other m it is integrated by ``scipy.integrate.solve_ivp`` at tight
+tolerances, called from the compiled code through numba's object mode: only this stage of the
+loop then runs at Python speed.
 
-The right inverse is the *exact discrete inverse*: for each sample it returns the
-v whose one-step update of the same map gives u = u_d to rounding error (Lemma 1).
-The continuous inverse (7) discretised by forward Euler is kept beside it as a
-negative control (it drives θ1 past its bound on large steps of u_d).
+The right inverse is the *exact discrete inverse*: for each sample it returns the v whose
+one-step update of the same map gives u = u_d to rounding error (Lemma 1).  The continuous
+inverse (7) discretised by forward Euler is kept beside it as a negative control (it drives θ1
+past its bound on large steps of u_d).
 
-State is explicit: ``HysteresisState(theta, v)`` arrays over the agent axis.
+Each law is one function of scalars, compiled with numba and run as plain Python with
+``NUMBA_DISABLE_JIT=1`` (:mod:`controllers._jit`); the array functions at the end apply them
+agent by agent.  Parameters may differ per agent: :class:`BoucWenParams` holds one value or one
+per agent for each of ρ1, ρ2, β, χ, m.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-from typing import NamedTuple
+import math
+from typing import Annotated, NamedTuple
 
 import numpy as np
-from scipy.integrate import solve_ivp
+from numba import objmode
+
+from ._jit import law
+from .section import FieldError, Section, doc
 
 __all__ = [
     "BoucWenParams",
     "HysteresisState",
+    "NumericalError",
     "bouc_wen_f",
     "theta_flow",
     "bouc_wen_output",
@@ -37,45 +45,76 @@ __all__ = [
     "inverse_step_euler",
     "inverse_rhs",
     "initial_state",
+    "INVERSES",
 ]
 
+INVERSES = ("exact", "euler", "none")  # the exact discrete inverse, (7) by forward Euler, v = u_d/ρ1
+NEWTON_MAX_ITER = 60
+PARAM_ORDER = ("rho1", "rho2", "beta", "chi", "m")
 
-@dataclass(frozen=True)
-class BoucWenParams:
-    """Parameters of u = H(v) = ρ1·v + ρ2·θ (3)–(5).
+
+class NumericalError(RuntimeError):
+    """A numerical method of the hysteresis stage failed (the run stops as diverged)."""
+
+
+PerAgent = float | list[float]
+
+
+class BoucWenParams(Section, frozen=True):
+    """Parameters of u = H(v) = ρ1·v + ρ2·θ (3)–(5), one value or one per agent each.
 
     Parameters
     ----------
-    rho1, rho2 : float
+    rho1, rho2 : float or (N,) array
         Linear and hysteretic gains [N·m per unit of v]; same sign (ρ1·ρ2 > 0).
-    beta, chi : float
+    beta, chi : float or (N,) array
         Shape parameters, β > |χ|.
-    m : float
+    m : float or (N,) array
         Smoothness exponent, m >= 1.
     """
 
-    rho1: float = 1.0
-    rho2: float = 1.0
-    beta: float = 1.0
-    chi: float = 0.5
-    m: float = 2.0
+    rho1: Annotated[PerAgent, doc("linear gain ρ1 (one value, or one per agent)", "N·m")] = 1.0
+    rho2: Annotated[PerAgent, doc("hysteretic gain ρ2, same sign as ρ1", "N·m")] = 1.0
+    beta: Annotated[PerAgent, doc("shape parameter β > |χ|")] = 1.0
+    chi: Annotated[PerAgent, doc("shape parameter χ, |χ| < β")] = 0.5
+    m: Annotated[PerAgent, doc("smoothness exponent m >= 1 (closed forms for 1 and 2; others by solve_ivp)")] = 2.0
 
     def __post_init__(self) -> None:
-        for name in ("rho1", "rho2", "beta", "chi", "m"):
-            value = getattr(self, name)
-            if not np.isfinite(value):
-                raise ValueError(f"Bouc–Wen {name} must be finite, got {value!r}")
-        if not self.beta > abs(self.chi):
-            raise ValueError(f"Bouc–Wen needs beta > |chi|, got beta={self.beta}, chi={self.chi}")
-        if not self.m >= 1.0:
-            raise ValueError(f"Bouc–Wen needs m >= 1, got m={self.m}")
-        if not self.rho1 * self.rho2 > 0.0:
-            raise ValueError(f"Bouc–Wen needs rho1*rho2 > 0 (same sign), got rho1={self.rho1}, rho2={self.rho2}")
+        for name in PARAM_ORDER:
+            if not np.all(np.isfinite(np.asarray(getattr(self, name), dtype=float))):
+                raise FieldError((name,), "must be a finite number")
+        self.check()
+
+    def check(self) -> None:
+        r1, r2, b, c, m = (np.asarray(getattr(self, k), float) for k in PARAM_ORDER)
+        if not np.all(b > np.abs(c)):
+            raise FieldError(("beta", "chi"), "must satisfy beta > |chi|")
+        if not np.all(m >= 1.0):
+            raise FieldError(("m",), "must satisfy m >= 1")
+        if not np.all(r1 * r2 > 0.0):
+            raise FieldError(("rho1", "rho2"), "must satisfy rho1*rho2 > 0 (same sign)")
 
     @property
-    def theta_bound(self) -> float:
+    def theta_bound(self) -> float | np.ndarray:
         """Bound |θ| <= (1/(β+χ))^(1/m) for θ(t0) = 0."""
-        return float((1.0 / (self.beta + self.chi)) ** (1.0 / self.m))
+        out = (1.0 / (np.asarray(self.beta, float) + self.chi)) ** (1.0 / np.asarray(self.m, float))
+        return float(out) if np.ndim(out) == 0 else out
+
+    def table(self, n_agents: int) -> np.ndarray:
+        """(N, 5) rows (ρ1, ρ2, β, χ, m), one per agent, for the compiled loop."""
+        cols = []
+        for k in PARAM_ORDER:
+            v = np.asarray(getattr(self, k), float)
+            if v.ndim and v.size != n_agents:
+                raise FieldError((k,), f"has {v.size} entries: give one value or one per agent ({n_agents})")
+            cols.append(np.broadcast_to(v, (n_agents,)))
+        return np.ascontiguousarray(np.stack(cols, axis=1))
+
+    @property
+    def uniform_m(self) -> float | None:
+        """The exponent m if every agent has the same, else None."""
+        m = np.unique(np.asarray(self.m, float))
+        return float(m[0]) if m.size == 1 else None
 
 
 class HysteresisState(NamedTuple):
@@ -94,155 +133,212 @@ def initial_state(n_agents: int) -> HysteresisState:
     return HysteresisState(np.zeros(n_agents), np.zeros(n_agents))
 
 
-def bouc_wen_f(theta: np.ndarray, s: np.ndarray, p: BoucWenParams) -> np.ndarray:
+# -- the laws, one scalar at a time ----------------------------------------------------------------
+@law
+def bouc_wen_f(theta, s, beta, chi, m):
     """f(θ, v̇) of (5) with s = sign(v̇)."""  # (5)
-    a = np.abs(theta)
-    return 1.0 - s * p.beta * a ** (p.m - 1.0) * theta - p.chi * a**p.m
+    a = abs(theta)
+    if m == 2.0:
+        return 1.0 - s * beta * a * theta - chi * a * a
+    return 1.0 - s * beta * a ** (m - 1.0) * theta - chi * a**m
 
 
-def _flow_up_m2(theta0: np.ndarray, dv: np.ndarray, p: BoucWenParams) -> np.ndarray:
+@law
+def _flow_up_m2(theta0, dv, beta, chi):
     """Exact flow of dθ/dv = f(θ, +1) over dv >= 0 for m = 2.
 
     θ >= 0: f = 1 − a²θ² (tanh branch, a² = β + χ); θ < 0: f = 1 + b²θ² (tan branch,
-    b² = β − χ) until θ reaches 0 after the travel dv* = arctan(b|θ0|)/b, then tanh.
-    Both branches use addition formulas, stable near saturation.
+    b² = β − χ) until θ reaches 0 after the travel dv* = arctan(b|θ0|)/b, then tanh.  Both
+    branches use addition formulas, stable near saturation.
     """
-    a = np.sqrt(p.beta + p.chi)
-    b = np.sqrt(p.beta - p.chi)
-    q = b * np.maximum(-theta0, 0.0)  # b|θ0| on the tan branch, 0 otherwise
-    dv_star = np.arctan(q) / b
-    w = np.clip(a * np.maximum(theta0, 0.0), 0.0, 1.0)  # aθ0 on the tanh branch
-    t = np.tanh(a * np.maximum(dv - dv_star, 0.0))
-    tanh_val = (t + w) / (1.0 + w * t) / a
-    tb = np.tan(b * np.minimum(dv, dv_star))
-    tan_val = np.minimum((tb - q) / (1.0 + q * tb) / b, 0.0)
-    return np.where(dv < dv_star, tan_val, tanh_val)
+    a = math.sqrt(beta + chi)
+    b = math.sqrt(beta - chi)
+    q = b * max(-theta0, 0.0)  # b|θ0| on the tan branch, 0 otherwise
+    dv_star = math.atan(q) / b
+    if dv < dv_star:
+        tb = math.tan(b * dv)
+        return min((tb - q) / (1.0 + q * tb) / b, 0.0)
+    w = min(max(a * max(theta0, 0.0), 0.0), 1.0)  # aθ0 on the tanh branch
+    t = math.tanh(a * max(dv - dv_star, 0.0))
+    return (t + w) / (1.0 + w * t) / a
 
 
-def _flow_up_m1(theta0: np.ndarray, dv: np.ndarray, p: BoucWenParams) -> np.ndarray:
+@law
+def _flow_up_m1(theta0, dv, beta, chi):
     """Exact flow of dθ/dv = f(θ, +1) over dv >= 0 for m = 1 (linear pieces)."""
-    a = p.beta + p.chi  # θ >= 0: f = 1 − aθ
-    b = p.beta - p.chi  # θ <  0: f = 1 − bθ (> 1)
-    out = np.empty_like(theta0)
-    pos = theta0 >= 0.0
-    out[pos] = 1.0 / a + (theta0[pos] - 1.0 / a) * np.exp(-a * dv[pos])
-    neg = ~pos
-    th = theta0[neg]
-    dv_n = dv[neg]
-    dv_star = np.log1p(-b * th) / b
-    lin = 1.0 / b + (th - 1.0 / b) * np.exp(-b * np.minimum(dv_n, dv_star))
-    up = (1.0 - np.exp(-a * np.maximum(dv_n - dv_star, 0.0))) / a
-    out[neg] = np.where(dv_n <= dv_star, np.minimum(lin, 0.0), up)
-    return out
+    a = beta + chi  # θ >= 0: f = 1 − aθ
+    b = beta - chi  # θ <  0: f = 1 − bθ (> 1)
+    if theta0 >= 0.0:
+        return 1.0 / a + (theta0 - 1.0 / a) * math.exp(-a * dv)
+    dv_star = math.log1p(-b * theta0) / b
+    if dv <= dv_star:
+        return min(1.0 / b + (theta0 - 1.0 / b) * math.exp(-b * dv), 0.0)
+    return (1.0 - math.exp(-a * (dv - dv_star))) / a
 
 
-def _flow_up_general(theta0: np.ndarray, dv: np.ndarray, p: BoucWenParams) -> np.ndarray:
-    """Flow of dθ/dv = f(θ, +1) for any m by solve_ivp (rtol 1e-12)."""
-    if theta0.size == 0:
-        return theta0.copy()
+def _flow_up_general(theta0: float, dv: float, beta: float, chi: float, m: float) -> float:
+    """Flow of dθ/dv = f(θ, +1) for any m by solve_ivp (DOP853, rtol 1e-13)."""
+    from scipy.integrate import solve_ivp
+
+    bound = (1.0 / (beta + chi)) ** (1.0 / m)
     # Past the fixed point θ* the flow has converged to rounding: cap the travel.
-    lam = p.m * (p.beta + p.chi) ** (1.0 / p.m)
-    cap = np.abs(theta0) + p.theta_bound + 60.0 / lam + 60.0
-    span = np.minimum(dv, cap)
-    ones = np.ones_like(theta0)
+    lam = m * (beta + chi) ** (1.0 / m)
+    span = min(dv, abs(theta0) + bound + 60.0 / lam + 60.0)
 
-    def rhs(s: float, th: np.ndarray) -> np.ndarray:
-        return span * bouc_wen_f(th, ones, p)
+    def rhs(s, th):
+        return span * (1.0 - beta * np.abs(th) ** (m - 1.0) * th - chi * np.abs(th) ** m)
 
-    sol = solve_ivp(rhs, (0.0, 1.0), theta0, method="DOP853", rtol=1e-12, atol=1e-14)
-    if not sol.success:  # pragma: no cover - solve_ivp reports instead of raising
-        raise RuntimeError(f"Bouc–Wen flow integration failed: {sol.message}")
-    # The exact flow never leaves [-max(|θ0|, θ*), max(|θ0|, θ*)]; remove the
-    # integrator's overshoot of that invariant.
-    lim = np.maximum(np.abs(theta0), p.theta_bound)
-    return np.clip(sol.y[:, -1], -lim, lim)
+    sol = solve_ivp(rhs, (0.0, 1.0), [theta0], method="DOP853", rtol=1e-13, atol=1e-15)
+    if not sol.success:  # solve_ivp reports instead of raising
+        raise NumericalError(f"Bouc–Wen flow integration failed: {sol.message}")
+    # The exact flow never leaves [-max(|θ0|, θ*), max(|θ0|, θ*)]: remove the overshoot.
+    lim = max(abs(theta0), bound)
+    return float(min(max(sol.y[0, -1], -lim), lim))
 
 
-def theta_flow(theta0: np.ndarray, dv: np.ndarray, p: BoucWenParams) -> np.ndarray:
+@law
+def theta_flow(theta0, dv, beta, chi, m):
     """θ after the input travels monotonically by ``dv`` from state ``theta0``.  # (4)
 
-    Uses the odd symmetry f(−θ, −s) = f(θ, s): a decreasing input is the
-    increasing flow of the mirrored state.
+    Uses the odd symmetry f(−θ, −s) = f(θ, s): a decreasing input is the increasing flow of
+    the mirrored state.
     """
-    theta0 = np.asarray(theta0, dtype=float)
-    dv = np.asarray(dv, dtype=float)
-    s = np.where(dv < 0.0, -1.0, 1.0)
+    s = -1.0 if dv < 0.0 else 1.0
     th = s * theta0
-    mag = np.abs(dv)
-    if p.m == 2.0:
-        return s * _flow_up_m2(th, mag, p)
-    th, mag = np.broadcast_arrays(th, mag)
-    flow = _flow_up_m1 if p.m == 1.0 else _flow_up_general
-    return s * flow(th.ravel(), mag.ravel(), p).reshape(th.shape)
+    mag = abs(dv)
+    if m == 2.0:
+        return s * _flow_up_m2(th, mag, beta, chi)
+    if m == 1.0:
+        return s * _flow_up_m1(th, mag, beta, chi)
+    with objmode(out="float64"):
+        out = _flow_up_general(th, mag, beta, chi, m)
+    return s * out
 
 
-def bouc_wen_output(v: np.ndarray, theta: np.ndarray, p: BoucWenParams) -> np.ndarray:
+@law
+def bouc_wen_output(v, theta, rho1, rho2):
     """u = ρ1·v + ρ2·θ (3)."""  # (3)
-    return p.rho1 * v + p.rho2 * theta
+    return rho1 * v + rho2 * theta
+
+
+@law
+def inverse_newton(theta1, v_prev, u_d, rho1, rho2, beta, chi, m):
+    """Exact discrete right inverse v = H^I(u_d) of one agent (6)–(7).  # (6), (7)
+
+    Solves ρ1·(v_prev + Δv) + ρ2·θ_flow(θ1, Δv) = u_d for Δv.  The left side is monotone in Δv
+    (du/dv = ρ1 + ρ2·f > 0) and, along the branch sign(Δv), concave towards the root, so Newton's
+    method converges monotonically from one side; it starts at its first step from Δv = 0.  The
+    residual tolerance is rounding, 1e-15·(|Δu| + 1), for the closed forms; for solve_ivp it is the
+    accuracy of its flow (residuals stall at ~1e-11: the adaptive integrator's output is not
+    smooth below that), 1e-10 + 1e-13·|Δu|.
+
+    Returns (θ1 after the sample, v, iterations); iterations > NEWTON_MAX_ITER means it failed.
+    """
+    du = u_d - bouc_wen_output(v_prev, theta1, rho1, rho2)
+    s = -1.0 if du * (1.0 if rho1 > 0 else -1.0) < 0.0 else 1.0
+    if m == 2.0 or m == 1.0:
+        tol = 1e-15 * (abs(du) + 1.0)
+    else:
+        tol = 1e-10 + 1e-13 * abs(du)
+    dv = du / (rho1 + rho2 * bouc_wen_f(theta1, s, beta, chi, m))  # Newton's first step from Δv = 0
+    th = theta1
+    for it in range(NEWTON_MAX_ITER):
+        th = theta_flow(theta1, dv, beta, chi, m)
+        resid = rho1 * dv + rho2 * (th - theta1) - du
+        if abs(resid) <= tol:
+            return th, v_prev + dv, it + 1
+        dv -= resid / (rho1 + rho2 * bouc_wen_f(th, s, beta, chi, m))
+    return th, v_prev + dv, NEWTON_MAX_ITER + 1
+
+
+@law
+def inverse_rhs(theta1, ud_dot, rho1, rho2, beta, chi, m):
+    """Continuous inverse (7): returns (θ1', v') for given u̇_d.  # (7)"""
+    x = ud_dot / rho1
+    s = 1.0 if x > 0 else (-1.0 if x < 0 else 0.0)
+    f = bouc_wen_f(theta1, s, beta, chi, m)
+    denom = rho1 + rho2 * f
+    return ud_dot * f / denom, ud_dot / denom
+
+
+@law
+def inverse_euler(theta1, v_prev, u_d, u_d_prev, rho1, rho2, beta, chi, m):
+    """(7) by forward Euler over one sample (the negative control of NOTES.md).
+
+    Rate independence makes the step dt cancel: Δθ1 = Δu_d·f/(ρ1 + ρ2 f), Δv = Δu_d/(ρ1 + ρ2 f),
+    with f evaluated at the start of the sample.  Returns (θ1, v).
+    """
+    dtheta, dv = inverse_rhs(theta1, u_d - u_d_prev, rho1, rho2, beta, chi, m)
+    return theta1 + dtheta, v_prev + dv
+
+
+# -- the same laws over the agent axis -------------------------------------------------------------
+@law
+def _bouc_wen_agents(table, theta, v_prev, v, theta_out, u_out):
+    for i in range(v.size):
+        r1, r2, be, ch, m = table[i, 0], table[i, 1], table[i, 2], table[i, 3], table[i, 4]
+        th = theta_flow(theta[i], v[i] - v_prev[i], be, ch, m)
+        theta_out[i] = th
+        u_out[i] = bouc_wen_output(v[i], th, r1, r2)
+
+
+@law
+def _inverse_agents(table, theta1, v_prev, u_d, theta_out, v_out):
+    worst = 0
+    for i in range(u_d.size):
+        th, v, it = inverse_newton(
+            theta1[i], v_prev[i], u_d[i], table[i, 0], table[i, 1], table[i, 2], table[i, 3], table[i, 4]
+        )
+        theta_out[i] = th
+        v_out[i] = v
+        worst = max(worst, it)
+    return worst
+
+
+@law
+def _euler_agents(table, theta1, v_prev, u_d, u_d_prev, theta_out, v_out):
+    for i in range(u_d.size):
+        th, v = inverse_euler(
+            theta1[i], v_prev[i], u_d[i], u_d_prev[i], table[i, 0], table[i, 1], table[i, 2], table[i, 3], table[i, 4]
+        )
+        theta_out[i] = th
+        v_out[i] = v
+
+
+def _f64(x, n: int | None = None) -> np.ndarray:
+    a = np.atleast_1d(np.asarray(x, dtype=float))
+    return np.ascontiguousarray(np.broadcast_to(a, (n,)) if n is not None else a)
 
 
 def bouc_wen_step(p: BoucWenParams, state: HysteresisState, v: np.ndarray) -> tuple[HysteresisState, np.ndarray]:
-    """Plant-side actuator: move the input to ``v`` and return (new state, u).  # (3)–(5)"""
-    v = np.asarray(v, dtype=float)
-    theta = theta_flow(state.theta, v - state.v, p)
-    return HysteresisState(theta, v), bouc_wen_output(v, theta, p)
+    """Plant-side actuator of every agent: move the input to ``v``; returns (new state, u)."""
+    v = _f64(v)
+    n = v.size
+    theta, u = np.empty(n), np.empty(n)
+    _bouc_wen_agents(p.table(n), _f64(state.theta, n), _f64(state.v, n), v, theta, u)
+    return HysteresisState(theta, v), u
 
 
-def inverse_step(
-    p: BoucWenParams,
-    state: HysteresisState,
-    u_d: np.ndarray,
-    *,
-    rtol: float | None = None,
-    max_iter: int = 60,
-) -> tuple[HysteresisState, np.ndarray]:
-    """Exact discrete right inverse v = H^I(u_d) (6)–(7).  # (6), (7)
+def inverse_step(p: BoucWenParams, state: HysteresisState, u_d: np.ndarray) -> tuple[HysteresisState, np.ndarray]:
+    """Exact discrete right inverse v = H^I(u_d) of every agent; returns (new state, v).
 
-    Solves, per agent, ρ1·(v_prev + Δv) + ρ2·θ_flow(θ1, Δv) = u_d for Δv.  The
-    left side is monotone in Δv (du/dv = ρ1 + ρ2·f > 0 for ρ1, ρ2 > 0) and, along
-    the branch sign(Δv), concave towards the root, so Newton's method started at
-    Δv = 0 converges monotonically from one side.
-
-    Returns the new inverse state (θ1, v) and v.  With the same ``p`` on the
-    plant side, ``bouc_wen_step(p, state, v)`` gives u = u_d to rounding error
-    (Lemma 1).
+    With the same ``p`` on the plant side, ``bouc_wen_step(p, state, v)`` gives u = u_d to
+    rounding error (Lemma 1).
     """
-    u_d = np.asarray(u_d, dtype=float)
-    if rtol is None:  # closed forms are smooth to rounding; solve_ivp to its tolerance
-        rtol = 1e-15 if p.m in (1.0, 2.0) else 1e-12
-    theta1, v_prev = state
-    du = u_d - bouc_wen_output(v_prev, theta1, p)
-    s = np.where(du * np.sign(p.rho1) < 0.0, -1.0, 1.0)
-    tol = rtol * (np.abs(du) + 1.0)  # the residual is of the size of Δu, whatever |u_d|
-    dv = du / (p.rho1 + p.rho2 * bouc_wen_f(theta1, s, p))  # Newton's first step from Δv = 0
-    for _ in range(max_iter):
-        th = theta_flow(theta1, dv, p)
-        resid = p.rho1 * dv + p.rho2 * (th - theta1) - du
-        if np.all(np.abs(resid) <= tol):
-            break
-        dv = dv - resid / (p.rho1 + p.rho2 * bouc_wen_f(th, s, p))
-    else:  # pragma: no cover - the monotone Newton iteration converges in a few steps
-        raise RuntimeError("Bouc–Wen inverse did not converge")
-    v = v_prev + dv
-    return HysteresisState(th, v), v
-
-
-def inverse_rhs(theta1: np.ndarray, ud_dot: np.ndarray, p: BoucWenParams):
-    """Continuous inverse (7): returns (θ1', v') for given u̇_d.  # (7)"""
-    s = np.sign(ud_dot / p.rho1)
-    f = bouc_wen_f(theta1, s, p)
-    denom = p.rho1 + p.rho2 * f
-    return ud_dot * f / denom, ud_dot / denom
+    u_d = _f64(u_d)
+    n = u_d.size
+    theta, v = np.empty(n), np.empty(n)
+    if _inverse_agents(p.table(n), _f64(state.theta, n), _f64(state.v, n), u_d, theta, v) > NEWTON_MAX_ITER:
+        raise NumericalError("Bouc–Wen inverse: Newton's method did not converge")
+    return HysteresisState(theta, v), v
 
 
 def inverse_step_euler(
     p: BoucWenParams, state: HysteresisState, u_d: np.ndarray, u_d_prev: np.ndarray
 ) -> tuple[HysteresisState, np.ndarray]:
-    """(7) by forward Euler over one sample (the negative control of NOTES.md).
-
-    Rate independence makes the step dt cancel: Δθ1 = Δu_d·f/(ρ1 + ρ2 f),
-    Δv = Δu_d/(ρ1 + ρ2 f), with f evaluated at the start of the sample.
-    """
-    dtheta, dv = inverse_rhs(state.theta, np.asarray(u_d) - u_d_prev, p)
-    v = state.v + dv
-    return HysteresisState(state.theta + dtheta, v), v
+    """(7) by forward Euler for every agent; returns (new state, v)."""
+    u_d = _f64(u_d)
+    n = u_d.size
+    theta, v = np.empty(n), np.empty(n)
+    _euler_agents(p.table(n), _f64(state.theta, n), _f64(state.v, n), u_d, _f64(u_d_prev, n), theta, v)
+    return HysteresisState(theta, v), v

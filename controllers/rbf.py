@@ -1,26 +1,32 @@
 """Gaussian RBF networks (1): h(z) = Wᵀ·Ψ(z), Ψ_j(z) = exp(−‖z − μ_j‖² / η_j²).
 
-Arrays run over the agent axis: ``basis(Z)`` with Z of shape (N, q) returns (N, p).
+The paper gives no centres or widths.  The project's choice (docs/paper-notes.md): p centres
+evenly spaced on [lo, hi] on every input coordinate ("diagonal" centres μ_j = c_j·1_q), one
+width η for all nodes.  For the neighbour network Φ_{i,1}(ȳ_i), ȳ_i = [y_i, y_j for j ∈ N_i],
+the input dimension q_i = 1 + |N_i| differs per agent; with diagonal centres the squared
+distance splits into a sum over the coordinates, computed per agent from its own output and
+the outputs in its neighbours' messages.
 
-The paper gives no centres or widths.  The project's choice (docs/paper-notes.md):
-p centres evenly spaced on [lo, hi] on every input coordinate ("diagonal"
-centres μ_j = c_j·1_q), one width η for all nodes.  For the neighbour network
-Φ_{i,1}(ȳ_i), ȳ_i = [y_i, y_j for j ∈ N_i], the input dimension q_i = 1 + |N_i|
-differs per agent; with diagonal centres the squared distance splits into sums
-that a gather over the neighbour table computes for all agents at once.
+:func:`psi_basis` and :func:`phi_basis` are the laws (one agent, compiled and plain);
+:func:`scalar_basis`, :func:`neighbour_basis` apply them over the agent axis, and
+:func:`gaussian_basis` is the general form of (1), kept for checks.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+import math
+from typing import Annotated
 
+import msgspec
 import numpy as np
 
-__all__ = ["RBFLayout", "gaussian_basis", "scalar_basis", "neighbour_basis"]
+from ._jit import law
+from .section import FieldError, Section, doc
+
+__all__ = ["RBFLayout", "gaussian_basis", "psi_basis", "phi_basis", "scalar_basis", "neighbour_basis"]
 
 
-@dataclass(frozen=True)
-class RBFLayout:
+class RBFLayout(Section, frozen=True):
     """p Gaussian nodes with diagonal centres on [lo, hi] and width η.
 
     Parameters
@@ -32,84 +38,85 @@ class RBFLayout:
     width : float
         Gaussian width η > 0.
     scale_width_with_dim : bool
-        For a q-dimensional input, use η·sqrt(q) so that the basis does not vanish
-        as q grows (used for Φ_{i,1}, whose q grows with |N_i|).
+        For a q-dimensional input, use η·sqrt(q) so that the basis does not vanish as q grows
+        (used for Φ_{i,1}, whose q grows with |N_i|).
     """
 
-    lo: float = -3.0
-    hi: float = 3.0
-    nodes: int = 12
-    width: float = 2.0
-    scale_width_with_dim: bool = True
+    lo: Annotated[float, doc("lowest centre (unit of the input)")] = -3.0
+    hi: Annotated[float, doc("highest centre (unit of the input)")] = 3.0
+    nodes: Annotated[int, doc("number of nodes p"), msgspec.Meta(ge=2)] = 12
+    width: Annotated[float, doc("Gaussian width η"), msgspec.Meta(gt=0)] = 2.0
+    scale_width_with_dim: Annotated[bool, doc("width η·sqrt(q) for a q-dimensional input")] = True
 
-    def __post_init__(self) -> None:
-        if not (np.isfinite(self.lo) and np.isfinite(self.hi) and self.hi > self.lo):
-            raise ValueError(f"RBF centre range needs lo < hi, got [{self.lo}, {self.hi}]")
+    def check(self) -> None:
+        if not self.hi > self.lo:
+            raise FieldError(("lo", "hi"), "must satisfy lo < hi")
         if int(self.nodes) < 2:
-            raise ValueError(f"RBF needs at least 2 nodes, got {self.nodes}")
+            raise FieldError(("nodes",), "must be >= 2")
         if not self.width > 0:
-            raise ValueError(f"RBF width must be > 0, got {self.width}")
+            raise FieldError(("width",), "must be > 0")
 
     @property
     def centres(self) -> np.ndarray:
         """(p,) centre coordinates c_j."""
         return np.linspace(self.lo, self.hi, int(self.nodes))
 
+    def width2(self, dims: np.ndarray) -> np.ndarray:
+        """η² per agent for inputs of dimension ``dims`` (η²·q if the width scales with q)."""
+        dims = np.asarray(dims, float)
+        return (self.width**2) * (dims if self.scale_width_with_dim else np.ones_like(dims))
+
 
 def gaussian_basis(z: np.ndarray, centres: np.ndarray, widths: np.ndarray) -> np.ndarray:
-    """Ψ(z) of (1) for general centres.  # (1)
-
-    Parameters
-    ----------
-    z : (N, q) inputs.
-    centres : (p, q) centres μ_j.
-    widths : (p,) widths η_j.
-
-    Returns
-    -------
-    (N, p) basis values.
-    """
+    """Ψ(z) of (1) for general centres: z (N, q), centres (p, q), widths (p,) -> (N, p)."""
     z = np.atleast_2d(z)
     d2 = ((z[:, None, :] - centres[None, :, :]) ** 2).sum(axis=-1)
     return np.exp(-d2 / widths**2)
 
 
+@law
+def psi_basis(y, centres, width2, out):
+    """Ψ(y_i) for a scalar input, into ``out`` (p,).  # (1), (10)"""
+    for j in range(centres.size):
+        d = y - centres[j]
+        out[j] = math.exp(-d * d / width2)
+
+
+@law
+def phi_basis(y, y_nbr, count, centres, width2, out):
+    """Φ_{i,1}(ȳ_i), ȳ_i = [y_i, y_nbr[0..count−1]], diagonal centres, into ``out`` (p1,).
+
+    ‖ȳ_i − c·1‖² = (y_i − c)² + Σ_k (y_nbr[k] − c)².
+    """
+    for j in range(centres.size):
+        d = y - centres[j]
+        d2 = d * d
+        for k in range(count):
+            e = y_nbr[k] - centres[j]
+            d2 += e * e
+        out[j] = math.exp(-d2 / width2)
+
+
 def scalar_basis(y: np.ndarray, layout: RBFLayout) -> np.ndarray:
-    """Ψ(y) for a scalar input per agent: (N,) -> (N, p).  # (1), (10)"""
+    """Ψ(y_i) for every agent: (N,) -> (N, p)."""
+    y = np.asarray(y, float)
+    out = np.empty((y.size, int(layout.nodes)))
     c = layout.centres
-    return np.exp(-((y[:, None] - c[None, :]) ** 2) / layout.width**2)
+    for i in range(y.size):
+        psi_basis(float(y[i]), c, float(layout.width**2), out[i])
+    return out
 
 
 def neighbour_basis(
-    y: np.ndarray,
-    msg_y: np.ndarray,
-    nbr_index: np.ndarray,
-    nbr_mask: np.ndarray,
-    layout: RBFLayout,
+    y: np.ndarray, msg_y: np.ndarray, nbr_index: np.ndarray, nbr_count: np.ndarray, layout: RBFLayout
 ) -> np.ndarray:
-    """Φ_{i,1}(ȳ_i) with ȳ_i = [y_i, y_j for j ∈ N_i] and diagonal centres.  # (17), (23)
-
-    ‖ȳ_i − c·1‖² = (y_i − c)² + Σ_{j∈N_i} (y_j − c)².
-
-    Parameters
-    ----------
-    y : (N,) own outputs.
-    msg_y : (N,) the outputs in the neighbours' messages (only rows in N_i are read).
-    nbr_index, nbr_mask : (N, K) padded neighbour table and its 0/1 mask.
-    layout : RBFLayout
-
-    Returns
-    -------
-    (N, p) basis values.
-    """
+    """Φ_{i,1}(ȳ_i) for every agent: own outputs y (N,), the outputs in the messages msg_y (N,),
+    the padded neighbour table (N, K) and the neighbour counts (N,) -> (N, p1)."""
+    y = np.asarray(y, float)
+    out = np.empty((y.size, int(layout.nodes)))
+    w2 = layout.width2(1.0 + np.asarray(nbr_count, float))
     c = layout.centres
-    yn = msg_y[nbr_index]  # (N, K), gathered from neighbours only
-    d2 = (y[:, None] - c[None, :]) ** 2
-    d2 = d2 + np.einsum("ik,ikp->ip", nbr_mask, (yn[:, :, None] - c[None, None, :]) ** 2)
-    width = layout.width
-    if layout.scale_width_with_dim:
-        q = 1.0 + nbr_mask.sum(axis=1)
-        width2 = (width**2) * q[:, None]
-    else:
-        width2 = width**2
-    return np.exp(-d2 / width2)
+    for i in range(y.size):
+        nb = np.ascontiguousarray(np.asarray(msg_y, float)[nbr_index[i]])
+        phi_basis(float(y[i]), nb, int(nbr_count[i]), c, float(w2[i]), out[i])
+    return out

@@ -1,0 +1,172 @@
+"""How the laws are compiled: one decorator, one cache, and two pointer helpers.
+
+Every law of the paper is written once, as a plain Python function over scalars and small
+arrays, and decorated with :func:`law`.  numba compiles it (``cache=True``); with
+``NUMBA_DISABLE_JIT=1`` the same function runs as ordinary Python, which is how the tests check
+the compiled source as plain Python too (``tests/test_plain_python.py``).
+
+The compiled code is cached on disk.  numba checks only the source file of each function, not
+the files of the functions it calls, so a change in ``controllers/hysteresis.py`` would leave a
+stale cached loop behind.  The cache therefore lives in a folder named by a hash of every source
+file of the project's compiled code: any edit gives a fresh cache
+(``$XDG_CACHE_HOME/arms-testbed/numba/<hash>``, or under ``NUMBA_CACHE_DIR`` if the user set it).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+import shutil
+from pathlib import Path
+
+_HERE = Path(__file__).resolve().parent
+_SOURCES = (_HERE, _HERE.parent / "arms")
+
+
+def _source_hash() -> str:
+    """Hash of every project source file with compiled code (those that use :func:`law` or :func:`entry`)."""
+    h = hashlib.sha1()
+    for folder in _SOURCES:
+        for path in sorted(folder.rglob("*.py")):
+            text = path.read_bytes()
+            if b"@law" in text or b"@entry" in text or path.name == "_jit.py":
+                h.update(path.name.encode())
+                h.update(text)
+    return h.hexdigest()[:16]
+
+
+def _cache_root() -> Path:
+    user = os.environ.get("NUMBA_CACHE_DIR")
+    if user:
+        return Path(user) / "arms-testbed"
+    base = os.environ.get("XDG_CACHE_HOME") or (Path.home() / ".cache")
+    return Path(base) / "arms-testbed" / "numba"
+
+
+def _set_cache_dir() -> Path:
+    root = _cache_root()
+    path = root / _source_hash()
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+        for old in root.iterdir():  # keep the cache of this source and a few recent others
+            if old.is_dir() and old != path and old.stat().st_mtime < path.stat().st_mtime - 7 * 86400:
+                shutil.rmtree(old, ignore_errors=True)
+    except OSError:  # read-only home: numba then compiles without caching
+        return path
+    os.environ["NUMBA_CACHE_DIR"] = str(path)
+    return path
+
+
+CACHE_DIR = _set_cache_dir()
+
+import numba  # noqa: E402  (after the cache folder is chosen)
+from numba import types  # noqa: E402
+from numba.core import cgutils  # noqa: E402
+from numba.extending import intrinsic  # noqa: E402
+
+numba.config.CACHE_DIR = str(CACHE_DIR)
+JIT_DISABLED = bool(numba.config.DISABLE_JIT)
+
+__all__ = ["law", "entry", "JIT_DISABLED", "CACHE_DIR", "f8_array", "i4_array", "voidptr"]
+
+
+def _cacheable(fn) -> bool:
+    """numba caches functions defined in a source file (not those of exec'd or interactive code)."""
+    path = fn.__code__.co_filename
+    return path.endswith(".py") and os.path.isfile(path)
+
+
+def law(fn=None, **kw):
+    """Compile ``fn`` with numba (cached, numpy error model: 1/0 gives inf, not an exception).
+
+    Under ``NUMBA_DISABLE_JIT=1`` the function stays plain Python.
+    """
+
+    def wrap(f):
+        opts = {"cache": _cacheable(f), "error_model": "numpy"}
+        opts.update(kw)
+        return numba.njit(**opts)(f)
+
+    return wrap if fn is None else wrap(fn)
+
+
+def entry(signature):
+    """Compile ``fn`` as a C-callable entry point of fixed ``signature`` (a numba ``cfunc``).
+
+    Plants, controllers and network models hand their step functions to the compiled loop this
+    way: the loop is compiled once against the signature and calls any of them through a
+    function pointer (:mod:`controllers.abi`).  Under ``NUMBA_DISABLE_JIT=1`` the function stays
+    plain Python.
+    """
+
+    def wrap(fn):
+        return fn if JIT_DISABLED else Entry(fn, signature)
+
+    return wrap
+
+
+class Entry:
+    """A function compiled as a ``cfunc`` of fixed signature on first use (not at import).
+
+    ``entry.compiled`` is what the compiled loop receives; calling the object runs the Python
+    function (as the loop does under ``NUMBA_DISABLE_JIT=1``).
+    """
+
+    def __init__(self, fn, signature):
+        self.py_func, self.signature = fn, signature
+        self.__name__, self.__doc__, self.__module__ = fn.__name__, fn.__doc__, fn.__module__
+        self._compiled = None
+
+    @property
+    def compiled(self):
+        if self._compiled is None:
+            self._compiled = numba.cfunc(self.signature, cache=_cacheable(self.py_func), error_model="numpy")(
+                self.py_func
+            )
+        return self._compiled
+
+    def __call__(self, *args):
+        return self.py_func(*args)
+
+
+# -- raw memory, for engines whose state lives in C structs (MuJoCo's mjData) --------------------
+@intrinsic
+def voidptr(typingctx, addr):
+    """An integer address as ``void*``."""
+    sig = types.voidptr(types.int64)
+
+    def codegen(context, builder, signature, args):
+        return builder.inttoptr(args[0], cgutils.voidptr_t)
+
+    return sig, codegen
+
+
+def _pointer_cast(item):
+    """An intrinsic that reinterprets an integer address as a pointer to ``item`` values."""
+
+    @intrinsic
+    def cast(typingctx, addr):
+        sig = types.CPointer(item)(types.int64)
+
+        def codegen(context, builder, signature, args):
+            return builder.inttoptr(args[0], context.get_value_type(types.CPointer(item)))
+
+        return sig, codegen
+
+    return cast
+
+
+_f8ptr = _pointer_cast(types.float64)
+_i4ptr = _pointer_cast(types.int32)
+
+
+@numba.njit(cache=True)
+def f8_array(addr, n):
+    """The n float64 values at address ``addr`` as an array (no copy)."""
+    return numba.carray(_f8ptr(addr), n)
+
+
+@numba.njit(cache=True)
+def i4_array(addr, n):
+    """The n int32 values at address ``addr`` as an array (no copy)."""
+    return numba.carray(_i4ptr(addr), n)

@@ -1,0 +1,580 @@
+"""The paper's controller: observer-based distributed adaptive NN backstepping, any order n >= 2.
+
+Registered as ``controller.kind = "paper"``.  One call of :func:`step` is one sample of every
+agent's controller.  Agent i reads only its own output and state, the messages it received on
+its in-links (``recv[i, k] = (y_j, x̂_{j,2})`` of neighbour j in slot k) and, if pinned, the
+leader's (y0, ẏ0): a non-neighbour's message never enters agent i's arithmetic.
+
+Equations (numbers as in the paper, see docs/paper-notes.md):
+
+- (16) z_{i,1} = Σ_j a_ij (y_i − y_j) + b_i (y_i − y0),  z_{i,k} = x̂_{i,k} − ᾱ_{i,k−1}
+- (23) α_{i,1} and M̂_{i,1}';  (24) Δ̂_{i,1}'
+- (26)/(32)/(38) τ_{i,k} ᾱ_{i,k}' + ᾱ_{i,k} = α_{i,k},  ᾱ_{i,k}(0) = α_{i,k}(0)
+- (29) α_{i,2}, Ŵ_{i,2}';  (35) α_{i,l}, Ŵ_{i,l}' for l = 3..n−1;  (41) u_{d,i}, Ŵ_{i,n}'
+- (12) the observer, with Ŵ_{i,1} handled as chosen in ``w1_law`` (the paper gives no law)
+
+Every continuous law here is linear in its own state with inputs held over the sample,
+x' = γ·(w − σ·x); ``discretization = "zoh"`` integrates each exactly under that hold (x ← a·x +
+c·w with a = e^{−γσ·dt}, c = (1 − a)/σ), ``"euler"`` uses forward Euler.  The laws are written
+once, as functions of one agent's scalars (compiled by numba, plain Python with
+``NUMBA_DISABLE_JIT=1``); :func:`step` applies them to every agent.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Annotated, ClassVar, Literal
+
+import msgspec
+import numpy as np
+
+from ._jit import entry, law
+from .abi import BROADCAST, STEP, failure_code
+from .built import BuiltController
+from .observer import check_hurwitz, observer_drive, observer_matrix, observer_update, zoh_matrices
+from .rbf import RBFLayout, phi_basis, psi_basis
+from .section import ControllerSection, FieldError, doc
+
+__all__ = ["PaperParams", "PaperController", "step", "broadcast"]
+
+W1_LAWS = ("output_error", "zero", "frozen")
+COUPLINGS = ("lyapunov", "paper")
+DISCRETIZATIONS = ("zoh", "euler")
+STATE_SIGNALS = ("xhat", "W", "M1", "Delta1")  # failure-code signal indices of this controller
+
+
+class PaperParams(ControllerSection, tag="paper"):
+    """``[controller]`` of ``kind = "paper"``: gains, networks and the choices the paper leaves open.
+
+    Vectors have n entries (the plant's order) unless stated; a scenario that leaves them out
+    takes the plant model's defaults (its example's values).
+    """
+
+    order_field: ClassVar[str] = "rho"  # its length is the controller's order n
+
+    rho: Annotated[list[float], doc("ρ_{i,k} > 0, backstepping gains")] = []
+    tau: Annotated[
+        list[float], doc("τ_{i,k} > 0, first-order filter constants (26), (32), (38); n−1 entries", "s")
+    ] = []
+    eps: Annotated[float, doc("ε of the tanh smoothing in (23), (24), (29), (35)"), msgspec.Meta(gt=0)] = 0.001
+    sigma: Annotated[list[float], doc("σ-modification: σ_{i,1} for M̂_{i,1}, σ_{i,k} for Ŵ_{i,k} (>= 0)")] = []
+    gain: Annotated[list[float], doc("Γ_{i,k} = gain[k]·I: Γ_{i,1} for M̂_{i,1}, Γ_{i,k} for Ŵ_{i,k} (> 0)")] = []
+    eta1: Annotated[float, doc("η_{i,1} of the Δ̂_{i,1} law (24)"), msgspec.Meta(gt=0)] = 1.5
+    gamma1: Annotated[float, doc("γ_{i,1} of the Δ̂_{i,1} law (24)"), msgspec.Meta(ge=0)] = 1.2
+    l_gain: Annotated[list[float], doc("observer gain l_i; A − l·cᵀ must be Hurwitz")] = []
+    delta0: Annotated[list[float], doc("δ_{i,k,0} of Assumption 1, used in (29), (35) for k = 2..n−1 (>= 0)")] = []
+    Q_diag: Annotated[list[float], doc("diagonal of Q_i of (13) (> 0)")] = []
+    lyapunov_form: Annotated[
+        Literal["eq13", "transposed"], doc("solve (13) as printed, or the transposed form the printed P satisfy")
+    ] = "eq13"
+    w1_law: Annotated[
+        Literal["output_error", "zero", "frozen"],
+        doc("Ŵ_{i,1} (no law in the paper): gradient on y − x̂_1, zero, or frozen at its initial value"),
+    ] = "output_error"
+    w1_gain: Annotated[float, doc("gain of the output_error law of Ŵ_{i,1}"), msgspec.Meta(ge=0)] = 1.0
+    w1_sigma: Annotated[float, doc("leakage of the output_error law of Ŵ_{i,1}"), msgspec.Meta(ge=0)] = 2.0
+    stepn_coupling: Annotated[
+        Literal["lyapunov", "paper"],
+        doc("n = 2 only: z_{i,1} coefficient in (41), −(d_i + b_i) (Lyapunov-consistent) or −1 as printed"),
+    ] = "lyapunov"
+    discretization: Annotated[Literal["zoh", "euler"], doc("exact zero-order hold or forward Euler of the laws")] = (
+        "zoh"
+    )
+    psi: Annotated[RBFLayout, doc("layout of the scalar-input networks Ψ_{i,k}(y_i)")] = RBFLayout()
+    phi: Annotated[RBFLayout, doc("layout of the neighbour network Φ_{i,1}(ȳ_i)")] = RBFLayout()
+
+    def check(self) -> None:
+        n = len(self.rho)
+        if n < 2:
+            raise FieldError(("rho",), f"needs n >= 2 entries, got {n}")
+        for name, length in (("tau", n - 1), ("sigma", n), ("gain", n), ("l_gain", n), ("delta0", n), ("Q_diag", n)):
+            if len(getattr(self, name)) != length:
+                raise FieldError((name,), f"needs {length} entries for n = {n} (len(rho))")
+        for name, ok, rule in (
+            ("rho", lambda v: v > 0, "entries > 0"),
+            ("tau", lambda v: v > 0, "entries > 0"),
+            ("sigma", lambda v: v >= 0, "entries >= 0"),
+            ("gain", lambda v: v > 0, "entries > 0"),
+            ("delta0", lambda v: v >= 0, "entries >= 0"),
+            ("Q_diag", lambda v: v > 0, "entries > 0"),
+        ):
+            if not all(ok(v) for v in getattr(self, name)):
+                raise FieldError((name,), f"must have {rule}")
+        try:
+            check_hurwitz(np.asarray(self.l_gain))
+        except ValueError:
+            eig = np.linalg.eigvals(observer_matrix(np.asarray(self.l_gain)))
+            shown = ", ".join(f"{e.real:+.4g}{e.imag:+.4g}j" for e in eig)
+            raise FieldError(("l_gain",), f"A - l c^T is not Hurwitz, eigenvalues {shown}") from None
+
+    @property
+    def order(self) -> int:
+        return len(self.rho)
+
+    def min_time_constant(self) -> float:
+        return min(self.tau)
+
+
+# ---------------------------------------------------------------------------------------------
+# The laws, for one agent
+# ---------------------------------------------------------------------------------------------
+@law
+def consensus_error(y, b, y0, w, y_nbr, count):  # (16)
+    """z_{i,1} = Σ_j a_ij (y_i − y_j) + b_i (y_i − y0), computed as (d_i + b_i)·y_i − Σ_j a_ij y_j − b_i y0
+    from the current link weights w (a_ij) and the outputs y_nbr in the messages; returns (z_{i,1}, d_i + b_i)."""
+    s = 0.0
+    d = 0.0
+    for k in range(count):
+        s += w[k] * y_nbr[k]
+        d += w[k]
+    db = d + b
+    return db * y - s - b * y0, db
+
+
+@law
+def virtual_control_1(z1, db, x2_nbr, b, y0dot, m1phi, delta1, th1, rho1):  # (23)
+    """α_{i,1} = [−(ρ_{i,1} + (1 + d_i + b_i)/2) z_{i,1} + Σ_j a_ij x̂_{j,2} + b_i ẏ0]/(d_i + b_i)
+    − M̂_{i,1}ᵀΦ_{i,1} − Δ̂_{i,1} tanh(z_{i,1}/ε), with x2_nbr = Σ_j a_ij x̂_{j,2}."""
+    return (-(rho1 + 0.5 * (1.0 + db)) * z1 + x2_nbr + b * y0dot) / db - m1phi - delta1 * th1
+
+
+@law
+def filter_rate(alpha, abar, tau):  # (26), (32), (38)
+    """ᾱ_{i,k}' = (α_{i,k} − ᾱ_{i,k})/τ_{i,k} of the first-order filter."""
+    return (alpha - abar) / tau
+
+
+@law
+def _backstep(rho_k, z_k, nn_k, abar_dot, l_k, obs_err):
+    """−ρ_{i,k} z_{i,k} − Ŵ_{i,k}ᵀΨ_{i,k} + ᾱ_{i,k−1}' + l_{i,k}(x̂_{i,1} − y_i), common to (29), (35), (41)."""
+    return -rho_k * z_k - nn_k + abar_dot + l_k * obs_err
+
+
+@law
+def robust_term(z_k, delta0, eps):
+    """δ_{i,k,0} tanh(z_{i,k} δ_{i,k,0}/ε) of (29), (35)."""
+    return delta0 * math.tanh(z_k * delta0 / eps)
+
+
+@law
+def virtual_control_2(rho2, z2, z1, db, nn2, abar_dot1, l2, obs_err, delta0, eps):  # (29)
+    """α_{i,2} = −ρ_{i,2}z_{i,2} − (d_i + b_i)z_{i,1} − Ŵ_{i,2}ᵀΨ_{i,2} + ᾱ_{i,1}'
+    − δ_{i,2,0}tanh(z_{i,2}δ_{i,2,0}/ε) + l_{i,2}x̂_{i,1} − l_{i,2}y_i."""
+    return _backstep(rho2, z2, nn2, abar_dot1, l2, obs_err) - db * z1 - robust_term(z2, delta0, eps)
+
+
+@law
+def virtual_control_l(rho_l, z_l, z_prev, nn_l, abar_dot, l_l, obs_err, delta0, eps):  # (35)
+    """α_{i,l} = −ρ_{i,l}z_{i,l} − z_{i,l−1} − Ŵ_{i,l}ᵀΨ_{i,l} + ᾱ_{i,l−1}'
+    − δ_{i,l,0}tanh(z_{i,l}δ_{i,l,0}/ε) + l_{i,l}x̂_{i,1} − l_{i,l}y_i, l = 3..n−1."""
+    return _backstep(rho_l, z_l, nn_l, abar_dot, l_l, obs_err) - z_prev - robust_term(z_l, delta0, eps)
+
+
+@law
+def actual_control(rho_n, z_n, coupling, nn_n, abar_dot, l_n, obs_err):  # (41)
+    """u_{d,i} = −ρ_{i,n}z_{i,n} − z_{i,n−1} − Ŵ_{i,n}ᵀΨ_{i,n} + l_{i,n}x̂_{i,1} − l_{i,n}y_i + ᾱ_{i,n−1}'
+    (``coupling`` = z_{i,n−1}; for n = 2 the project's default is (d_i + b_i)z_{i,1})."""
+    return _backstep(rho_n, z_n, nn_n, abar_dot, l_n, obs_err) - coupling
+
+
+@law
+def leaky_step(x, a, c, g, basis):
+    """One sample of x' = γ·(g·basis − σ·x) with factors (a, c) of :func:`leaky_factors`:
+    x ← a·x + (c·g)·basis.  Used by (23), (24), (29), (35), (41), the filters and Ŵ_{i,1}."""
+    return a * x + c * g * basis
+
+
+@law
+def update_M1(m1, phi, dz, a, c):  # (23)
+    """M̂_{i,1}' = Γ_{i,1}[(d_i + b_i) z_{i,1} Φ_{i,1} − σ_{i,1} M̂_{i,1}], one sample, in place
+    (dz = (d_i + b_i) z_{i,1})."""
+    for j in range(m1.size):
+        m1[j] = leaky_step(m1[j], a, c, dz, phi[j])
+
+
+@law
+def update_Delta1(delta1, dz, th1, a, c):  # (24)
+    """Δ̂_{i,1}' = η_{i,1}[(d_i + b_i) z_{i,1} tanh(z_{i,1}/ε) − γ_{i,1} Δ̂_{i,1}], one sample."""
+    return leaky_step(delta1, a, c, dz, th1)
+
+
+@law
+def update_W(w_k, psi, z_k, a, c):  # (29), (35), (41)
+    """Ŵ_{i,k}' = Γ_{i,k}[z_{i,k} Ψ_{i,k} − σ_{i,k} Ŵ_{i,k}], one sample, in place."""
+    for j in range(w_k.size):
+        w_k[j] = leaky_step(w_k[j], a, c, z_k, psi[j])
+
+
+def leaky_factors(gain: float, leak: float, dt: float, method: str) -> tuple[float, float]:
+    """(a, c) with x_{k+1} = a·x_k + c·w_k for one sample of x' = gain·(w − leak·x), w held.
+
+    "zoh": a = e^{−gain·leak·dt}, c = (1 − a)/leak (exact); "euler": a = 1 − dt·gain·leak,
+    c = dt·gain.  Without leakage (σ = 0) both are a = 1, c = dt·gain.
+    """
+    if method == "euler" or leak * gain == 0.0:
+        return 1.0 - dt * gain * leak, dt * gain
+    a = float(np.exp(-gain * leak * dt))
+    return a, (1.0 - a) / leak
+
+
+# ---------------------------------------------------------------------------------------------
+# Packing: parameters into P (float64) and IP (int64), state into S (float64)
+# ---------------------------------------------------------------------------------------------
+HEADER = 16  # IP[0:16]: sizes and switches; IP[16:16+N]: neighbour counts
+
+
+@law
+def _p_offsets(N, n, p, p1):
+    o_rho = 0
+    o_tau = o_rho + n
+    o_eps = o_tau + n - 1
+    o_l = o_eps + 1
+    o_d0 = o_l + n
+    o_ad = o_d0 + n
+    o_bd = o_ad + n * n
+    o_fac = o_bd + n * n
+    nf = 2 + n + n - 1
+    o_psic = o_fac + 2 * nf
+    o_psiw = o_psic + p
+    o_phic = o_psiw + 1
+    o_phiw = o_phic + p1
+    o_bnd = o_phiw + N
+    end = o_bnd + 2
+    return o_rho, o_tau, o_eps, o_l, o_d0, o_ad, o_bd, o_fac, o_psic, o_psiw, o_phic, o_phiw, o_bnd, end
+
+
+@law
+def _s_offsets(N, n, p, p1):
+    o_xhat = 0
+    o_w = o_xhat + N * n
+    o_m1 = o_w + N * n * p
+    o_d1 = o_m1 + N * p1
+    o_abar = o_d1 + N
+    end = o_abar + N * (n - 1)
+    return o_xhat, o_w, o_m1, o_d1, o_abar, end
+
+
+@law
+def _views(P, IP, S):
+    N, n, p, p1 = IP[0], IP[1], IP[2], IP[3]
+    o = _p_offsets(N, n, p, p1)
+    nf = 2 + n + n - 1
+    pv = (
+        P[o[0] : o[0] + n],  # rho
+        P[o[1] : o[1] + n - 1],  # tau
+        P[o[2]],  # eps
+        P[o[3] : o[3] + n],  # l
+        P[o[4] : o[4] + n],  # delta0
+        P[o[5] : o[5] + n * n].reshape((n, n)),  # A_d
+        P[o[6] : o[6] + n * n].reshape((n, n)),  # B_d
+        P[o[7] : o[7] + 2 * nf].reshape((nf, 2)),  # leaky factors
+        P[o[8] : o[8] + p],  # psi centres
+        P[o[9]],  # psi width²
+        P[o[10] : o[10] + p1],  # phi centres
+        P[o[11] : o[11] + N],  # phi width² per agent
+        P[o[12]],  # bound on x̂
+        P[o[12] + 1],  # bound on weights
+    )
+    s = _s_offsets(N, n, p, p1)
+    sv = (
+        S[s[0] : s[1]].reshape((N, n)),  # x̂
+        S[s[1] : s[2]].reshape((N, n, p)),  # Ŵ
+        S[s[2] : s[3]].reshape((N, p1)),  # M̂_1
+        S[s[3] : s[4]],  # Δ̂_1
+        S[s[4] : s[5]].reshape((N, n - 1)),  # ᾱ
+    )
+    return pv, sv
+
+
+# recorded per agent and sample: z (n), x̂ (n), ‖Ŵ_k‖ (n), Δ̂_1, ‖M̂_1‖ — before the update
+def signals(n: int) -> dict[str, int]:
+    return {"z": n, "xhat": n, "W_norm": n, "Delta1": 1, "M1_norm": 1}
+
+
+@entry(BROADCAST)
+def broadcast(P, IP, S, meas, sent):
+    """Every agent's message (y_i, x̂_{i,2}) at this sample (before any update)."""
+    N, n = IP[0], IP[1]
+    for i in range(N):
+        sent[i, 0] = meas[i, 0]
+        sent[i, 1] = S[i * n + 1]
+
+
+@law
+def agent_laws(i, yi, cnt, recv, w_i, b_i, lead_i, pv, xhat_i, W_i, M1_i, D1_i, abar_i, lyapunov, init, work):
+    """Agent i at one sample: Ψ, Φ, (16), (23), the filter rates, (29), (35), (41).
+
+    Fills ``work`` = (psi, phi, nn, z, alpha, abar_dot, y_nbr) and returns (u_d, z_{i,1}, d_i + b_i,
+    tanh(z_{i,1}/ε)).  With ``init`` it first sets ᾱ(0) = α(0), filter by filter.
+    """
+    rho, tau, eps, lg, delta0 = pv[0], pv[1], pv[2], pv[3], pv[4]
+    psi_c, psi_w2, phi_c, phi_w2 = pv[8], pv[9], pv[10], pv[11]
+    psi, phi, nn, z, alpha, abar_dot, y_nbr = work
+    n = xhat_i.size
+    for k in range(cnt):
+        y_nbr[k] = recv[i, k, 0]
+    psi_basis(yi, psi_c, psi_w2, psi)  # Ψ(y_i)
+    phi_basis(yi, y_nbr, cnt, phi_c, phi_w2[i], phi)  # Φ_{i,1}(ȳ_i)
+    for k in range(n):
+        acc = 0.0
+        for j in range(psi.size):
+            acc += W_i[k, j] * psi[j]
+        nn[k] = acc
+    z1, db = consensus_error(yi, b_i, lead_i[0], w_i, y_nbr, cnt)
+    z[0] = z1
+    sx = 0.0
+    for k in range(cnt):
+        sx += w_i[k] * recv[i, k, 1]
+    th1 = math.tanh(z1 / eps)
+    mphi = 0.0
+    for j in range(phi.size):
+        mphi += M1_i[j] * phi[j]
+    alpha[0] = virtual_control_1(z1, db, sx, b_i, lead_i[1], mphi, D1_i, th1, rho[0])
+    obs_err = xhat_i[0] - yi
+    ud = 0.0
+    for k in range(1, n):
+        if init:
+            abar_i[k - 1] = alpha[k - 1]  # ᾱ(0) = α(0)
+        ad_k = filter_rate(alpha[k - 1], abar_i[k - 1], tau[k - 1])
+        abar_dot[k - 1] = ad_k
+        zk = xhat_i[k] - abar_i[k - 1]  # z_{i,k} of (16)
+        z[k] = zk
+        if k < n - 1:
+            if k == 1:
+                alpha[k] = virtual_control_2(rho[k], zk, z1, db, nn[k], ad_k, lg[k], obs_err, delta0[k], eps)
+            else:
+                alpha[k] = virtual_control_l(rho[k], zk, z[k - 1], nn[k], ad_k, lg[k], obs_err, delta0[k], eps)
+        else:
+            coupling = db * z1 if (k == 1 and lyapunov) else z[k - 1]
+            ud = actual_control(rho[k], zk, coupling, nn[k], ad_k, lg[k], obs_err)
+    return ud, z1, db, th1
+
+
+@law
+def _work(n, p, p1, K):
+    return (np.empty(p), np.empty(p1), np.empty(n), np.empty(n), np.empty(n), np.empty(n), np.empty(max(K, 1)))
+
+
+@entry(STEP)
+def step(P, IP, S, t, meas, recv, age, w, b, lead, u_d, rec, init):
+    """One sample of every agent's controller: (16)–(41), the adaptive laws and the observer (12)."""
+    N, n, p, p1, K = IP[0], IP[1], IP[2], IP[3], IP[4]
+    w1_update, lyapunov = IP[5] == 1, IP[6] == 1
+    counts = IP[HEADER : HEADER + N]
+    pv, sv = _views(P, IP, S)
+    lg, ad, bd, fac, max_state, max_weight = pv[3], pv[5], pv[6], pv[7], pv[12], pv[13]
+    xhat, W, M1, D1, abar = sv
+    work = _work(n, p, p1, K)
+    psi, phi, nn, z, alpha = work[0], work[1], work[2], work[3], work[4]
+    wv = np.empty(n)
+    scratch = np.empty(n)
+    code = 0
+    for i in range(N):
+        yi = meas[i, 0]
+        ud, z1, db, th1 = agent_laws(
+            i,
+            yi,
+            counts[i],
+            recv,
+            w[i],
+            b[i],
+            lead[i],
+            pv,
+            xhat[i],
+            W[i],
+            M1[i],
+            D1[i],
+            abar[i],
+            lyapunov,
+            init,
+            work,
+        )
+        if init:
+            continue
+        u_d[i] = ud
+        # recorded: the state that computed u_d
+        for k in range(n):
+            rec[i, k] = z[k]
+            rec[i, n + k] = xhat[i, k]
+            acc = 0.0
+            for j in range(p):
+                acc += W[i, k, j] * W[i, k, j]
+            rec[i, 2 * n + k] = math.sqrt(acc)
+        rec[i, 3 * n] = D1[i]
+        acc = 0.0
+        for j in range(p1):
+            acc += M1[i, j] * M1[i, j]
+        rec[i, 3 * n + 1] = math.sqrt(acc)
+        # adaptive laws, one sample each
+        dz = db * z1
+        update_M1(M1[i], phi, dz, fac[0, 0], fac[0, 1])
+        D1[i] = update_Delta1(D1[i], dz, th1, fac[1, 0], fac[1, 1])
+        if w1_update:  # Ŵ_{i,1}: the project's law (gradient on y_i − x̂_{i,1}); else held
+            update_W(W[i, 0], psi, yi - xhat[i, 0], fac[2, 0], fac[2, 1])
+        for k in range(1, n):
+            update_W(W[i, k], psi, z[k], fac[2 + k, 0], fac[2 + k, 1])
+        for k in range(n - 1):  # filters: ᾱ' = (α − ᾱ)/τ
+            abar[i, k] = leaky_step(abar[i, k], fac[2 + n + k, 0], fac[2 + n + k, 1], alpha[k], 1.0)
+        # observer: x̂ ← A_d x̂ + B_d w
+        observer_drive(nn, lg, yi, ud, wv)
+        observer_update(ad, bd, xhat[i], wv, scratch)
+        if code == 0:  # "not <=" also catches NaN
+            for k in range(n):
+                if not abs(xhat[i, k]) <= max_state:
+                    code = failure_code(i, 0)
+            for k in range(n):
+                for j in range(p):
+                    if code == 0 and not abs(W[i, k, j]) <= max_weight:
+                        code = failure_code(i, 1)
+            for j in range(p1):
+                if code == 0 and not abs(M1[i, j]) <= max_weight:
+                    code = failure_code(i, 2)
+            if code == 0 and not abs(D1[i]) <= max_weight:
+                code = failure_code(i, 3)
+    return code
+
+
+@law
+def rates(P, IP, S, rates_table, meas, recv, w, b, lead, u_d, dS):
+    """The continuous-time laws: u_d and dS/dt (layout of S) of every agent, for an ODE solver.
+
+    ``rates_table`` (nf, 2) holds (γ, σ) of each law x' = γ·(g·basis − σ·x) in the order of the
+    leaky factors.  Used by the benchmark's closed loop in ``solve_ivp``.
+    """
+    N, n, p, p1, K = IP[0], IP[1], IP[2], IP[3], IP[4]
+    w1_update, lyapunov = IP[5] == 1, IP[6] == 1
+    counts = IP[HEADER : HEADER + N]
+    pv, sv = _views(P, IP, S)
+    lg = pv[3]
+    xhat, W, M1, D1, abar = sv
+    o = _s_offsets(N, n, p, p1)
+    dxhat = dS[o[0] : o[1]].reshape((N, n))
+    dW = dS[o[1] : o[2]].reshape((N, n, p))
+    dM1 = dS[o[2] : o[3]].reshape((N, p1))
+    dD1 = dS[o[3] : o[4]]
+    dabar = dS[o[4] : o[5]].reshape((N, n - 1))
+    work = _work(n, p, p1, K)
+    psi, phi, nn, z, abar_dot = work[0], work[1], work[2], work[3], work[5]
+    wv = np.empty(n)
+    for i in range(N):
+        yi = meas[i, 0]
+        ud, z1, db, th1 = agent_laws(
+            i, yi, counts[i], recv, w[i], b[i], lead[i], pv, xhat[i], W[i], M1[i], D1[i], abar[i], lyapunov, 0, work
+        )
+        u_d[i] = ud
+        g, sg = rates_table[0, 0], rates_table[0, 1]
+        for j in range(p1):
+            dM1[i, j] = g * (db * z1 * phi[j] - sg * M1[i, j])
+        dD1[i] = rates_table[1, 0] * (db * z1 * th1 - rates_table[1, 1] * D1[i])
+        for k in range(n):
+            drive = (yi - xhat[i, 0]) if k == 0 else z[k]
+            g, sg = rates_table[2 + k, 0], rates_table[2 + k, 1]
+            for j in range(p):
+                dW[i, k, j] = (g * (drive * psi[j] - sg * W[i, k, j])) if (k > 0 or w1_update) else 0.0
+        for k in range(n - 1):
+            dabar[i, k] = abar_dot[k]
+        observer_drive(nn, lg, yi, ud, wv)
+        for k in range(n):  # x̂' = A_i x̂ + w
+            dxhat[i, k] = (xhat[i, k + 1] if k < n - 1 else 0.0) - lg[k] * xhat[i, 0] + wv[k]
+
+
+# ---------------------------------------------------------------------------------------------
+# The registered controller kind
+# ---------------------------------------------------------------------------------------------
+class PaperController:
+    """``controller.kind = "paper"``: builds P, IP, S for a run (see :mod:`controllers.abi`)."""
+
+    name = "paper"
+    Params = PaperParams
+    message_size = 2  # (y_j, x̂_{j,2})
+    state_signals = STATE_SIGNALS
+    estimate = "xhat"  # recorded signal holding the estimate of x (observer-error metrics)
+
+    @staticmethod
+    def signals(n: int) -> dict[str, int]:
+        return signals(n)
+
+    @staticmethod
+    def entries():
+        return broadcast, step
+
+    def build(self, prm: PaperParams, setup) -> BuiltController:
+        """Pack ``prm`` for ``setup`` (a :class:`controllers.ControllerSetup`) and draw the initial state."""
+        N, n, dt = setup.n_agents, prm.order, setup.dt
+        if n != setup.order:
+            raise FieldError(("rho",), f"has {n} entries but the plant has order n = {setup.order}")
+        p, p1 = int(prm.psi.nodes), int(prm.phi.nodes)
+        lg = np.asarray(prm.l_gain, float)
+        if prm.discretization == "zoh":
+            ad, bd = zoh_matrices(lg, dt)
+        else:  # forward Euler of (15): x̂ + dt·(A_i x̂ + w)
+            ad, bd = np.eye(n) + dt * observer_matrix(lg), dt * np.eye(n)
+        fac = [leaky_factors(prm.gain[0], prm.sigma[0], dt, prm.discretization)]
+        fac.append(leaky_factors(prm.eta1, prm.gamma1, dt, prm.discretization))
+        fac.append(leaky_factors(prm.w1_gain, prm.w1_sigma, dt, prm.discretization))
+        fac += [leaky_factors(prm.gain[k], prm.sigma[k], dt, prm.discretization) for k in range(1, n)]
+        fac += [leaky_factors(1.0 / t, 1.0, dt, prm.discretization) for t in prm.tau]
+        counts = np.asarray(setup.nbr_count, np.int64)
+        P = np.concatenate(
+            [
+                prm.rho,
+                prm.tau,
+                [prm.eps],
+                lg,
+                prm.delta0,
+                ad.ravel(),
+                bd.ravel(),
+                np.asarray(fac, float).ravel(),
+                prm.psi.centres,
+                [float(prm.psi.width**2)],
+                prm.phi.centres,
+                prm.phi.width2(1.0 + counts),
+                [setup.bounds[0], setup.bounds[2]],
+            ]
+        ).astype(float)
+        assert P.size == _p_offsets(N, n, p, p1)[-1]
+        IP = np.zeros(HEADER + N, np.int64)
+        IP[:7] = [
+            N,
+            n,
+            p,
+            p1,
+            max(int(setup.n_slots), 1),
+            int(prm.w1_law == "output_error"),
+            int(prm.stepn_coupling == "lyapunov"),
+        ]
+        IP[HEADER:] = counts
+        S = np.zeros(_s_offsets(N, n, p, p1)[-1])
+        state = self.state_views(S, N, n, p, p1)
+        # initial conditions (Sect. 4): Ŵ_i(0), M̂_{i,1}(0) ~ N(0, std²), Δ̂_{i,1}(0) = |N(0, std²)|
+        init = setup.initial
+        state["W"][...] = setup.rng.normal(0.0, init.W_std, size=(N, n, p))
+        state["M1"][...] = setup.rng.normal(0.0, init.M1_std, size=(N, p1))
+        state["Delta1"][...] = np.abs(setup.rng.normal(0.0, init.Delta1_std, size=N))
+        if prm.w1_law == "zero":
+            state["W"][:, 0, :] = 0.0
+        if init.xhat == "measured":
+            state["xhat"][:, 0] = setup.y_initial
+        gains = [(prm.gain[0], prm.sigma[0]), (prm.eta1, prm.gamma1), (prm.w1_gain, prm.w1_sigma)]
+        gains += [(prm.gain[k], prm.sigma[k]) for k in range(1, n)] + [(1.0 / t, 1.0) for t in prm.tau]
+        return BuiltController(
+            self, P, IP, S, state, signals(n), message_size=2, extra={"rates_table": np.asarray(gains, float)}
+        )
+
+    @staticmethod
+    def state_views(S: np.ndarray, N: int, n: int, p: int, p1: int) -> dict[str, np.ndarray]:
+        o = _s_offsets(N, n, p, p1)
+        return {
+            "xhat": S[o[0] : o[1]].reshape(N, n),
+            "W": S[o[1] : o[2]].reshape(N, n, p),
+            "M1": S[o[2] : o[3]].reshape(N, p1),
+            "Delta1": S[o[3] : o[4]],
+            "abar": S[o[4] : o[5]].reshape(N, n - 1),
+        }
+
+    @staticmethod
+    def metrics(prm: PaperParams) -> dict:
+        """Extra entries of metrics.json: the P of (13) for the run's l and Q."""
+        from .observer import lyapunov_P
+
+        return {"lyapunov_P": lyapunov_P(np.asarray(prm.l_gain), np.diag(prm.Q_diag), prm.lyapunov_form).tolist()}

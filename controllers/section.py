@@ -1,0 +1,72 @@
+"""Typed, frozen parameter sections (msgspec Structs), validated once, where they are built.
+
+Every part of a scenario (the hysteresis, an RBF layout, a controller's gains, a plant's
+parameters) is a :class:`Section`: a frozen ``msgspec.Struct`` whose fields carry their type,
+unit, bounds and meaning (:func:`doc`).  msgspec checks types and bounds when a scenario is
+decoded; rules that involve several fields live in the section's :meth:`Section.check`, which
+runs on construction (so a section built in Python is checked the same way) and raises
+:class:`FieldError` naming the fields.  ``docs/scenarios.md`` and the JSON Schema for editors are
+generated from the same definitions (``arms/scenario.py``).
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Annotated, Any, Literal
+
+import msgspec
+
+__all__ = ["Section", "ControllerSection", "FieldError", "doc"]
+
+
+class FieldError(ValueError):
+    """A rule over the fields ``fields`` of a section is broken; ``rule`` says which."""
+
+    def __init__(self, fields: tuple[str, ...], rule: str):
+        super().__init__(f"{', '.join(fields)}: {rule}")
+        self.fields, self.rule = tuple(fields), rule
+
+
+def doc(text: str, unit: str = "", **schema: Any) -> msgspec.Meta:
+    """Field metadata: meaning and unit (shown in docs/scenarios.md and the JSON Schema)."""
+    extra = {"unit": unit} if unit else {}
+    return msgspec.Meta(description=text, extra=extra, extra_json_schema={**schema, **({"unit": unit} if unit else {})})
+
+
+def _finite(value: Any) -> bool:
+    if isinstance(value, float):
+        return math.isfinite(value)
+    if isinstance(value, list):
+        return all(_finite(v) for v in value)
+    return True
+
+
+class Section(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
+    """Base of every scenario section: finite numbers everywhere, then :meth:`check`."""
+
+    def __post_init__(self) -> None:
+        for name in self.__struct_fields__:
+            if not _finite(getattr(self, name)):
+                raise FieldError((name,), "must be a finite number")
+        self.check()
+
+    def check(self) -> None:
+        """Rules over several fields; raise :class:`FieldError`."""
+
+
+class ControllerSection(Section, frozen=True, tag_field="kind"):
+    """Base of the ``[controller]`` section of every registered controller (``kind`` selects it).
+
+    ``inverse`` is the controller-side hysteresis inverse, common to every controller: the exact
+    discrete inverse (6)–(7), (7) by forward Euler (a negative control), or none (v = u_d/ρ1).
+    """
+
+    inverse: Annotated[
+        Literal["exact", "euler", "none"],
+        doc("controller-side hysteresis inverse: exact discrete (6)–(7), (7) by forward Euler, or none (v = u_d/ρ1)"),
+    ] = "exact"
+
+    @property
+    def kind(self) -> str:
+        """The registry name of this controller (the section's msgspec tag)."""
+        return type(self).__struct_config__.tag
