@@ -1,53 +1,111 @@
-"""The sampled-data closed loop and its result object.
+"""A run: prepare it, loop over a backend chunk by chunk, write the chunks, return the result.
 
-Per control sample t_k = k·dt, for all agents at once:
+- :func:`prepare` builds everything a run needs from a scenario: the plant, the controller
+  (packed by its registered kind), the network model, the actuator, the leader's signal, the
+  chunk buffers.
+- A backend runs a chunk of samples: :class:`CompiledBackend` (:func:`arms.loop.run_chunk`, the
+  plant inside compiled code) when the plant has a compiled form, else :class:`StepwiseBackend`
+  (compiled samples, the plant's Python ``step`` between them; e.g. a plug-in plant written in
+  Python, or any plant under ``NUMBA_DISABLE_JIT=1``).  Each returns how many samples it did
+  and a :class:`Failure` or None.
+- Each chunk goes to the sinks: the running metrics (every sample), the stored signals
+  (decimated by ``simulation.store_every``), the recorder.
 
-1. measure y_i (the plant's output, plus sensor noise on the MuJoCo plant if set);
-2. every agent broadcasts its message (y_i, x̂_{i,2}); the controllers step (16)–(41)
-   and give u_d;
-3. the controller-side inverse gives v = H^I(u_d) (6)–(7);
-4. the plant-side Bouc–Wen element gives u = H(v) (3)–(5), the actuator torque;
-5. the plant advances to t_{k+1} with u held.
-
-A non-finite value, a value beyond the scenario's bounds or an engine warning
-stops the run; the samples up to then are kept and the result says why.
+Only numerical failures (a value beyond its bound or NaN, an engine warning, a numerical method
+that fails) end a run as "diverged"; a programming error raises.
 """
 
 from __future__ import annotations
 
-import sys
 import time
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
-from controllers import backstepping as bs
-from controllers.hysteresis import bouc_wen_step, inverse_step, inverse_step_euler
-from controllers.hysteresis import initial_state as hyst_state
-from controllers.observer import lyapunov_P
+from controllers._jit import JIT_DISABLED
+from controllers.abi import decode_failure
+from controllers.built import ControllerSetup
+from controllers.hysteresis import NumericalError
 
-from .plants.analytic import AnalyticPlant, RobotArmParams, numerical_mas_rhs, robot_arm_rhs
-from .progress import Progress
-from .scenario import Scenario, ScenarioError
+from .loop import (
+    CTRL0,
+    INV_EULER,
+    INV_EXACT,
+    INV_NONE,
+    LOOP_SIGNALS,
+    Actuator,
+    Chunk,
+    Controller,
+    Network,
+    Work,
+    initialise,
+    run_chunk,
+    sample,
+)
+from .metrics import MetricsAccumulator, compute_metrics
+from .scenario import Scenario
 
-__all__ = ["RunResult", "simulate", "make_plant", "MetricsAccumulator"]
+__all__ = ["RunResult", "Failure", "simulate", "prepare", "make_plant", "save_npz"]
+
+INVERSE_MODES = {"exact": INV_EXACT, "euler": INV_EULER, "none": INV_NONE}
+
+
+@dataclass(frozen=True)
+class Failure:
+    """Why a run stopped: at ``time`` [s], ``signal`` of ``agent`` (1-based; None for the plant
+    as a whole) had ``value``, for ``reason``."""
+
+    time: float
+    signal: str
+    agent: int | None
+    value: float
+    reason: str
+
+    @property
+    def message(self) -> str:
+        who = f"agent {self.agent}" if self.agent else "plant"
+        return f"diverged at t = {self.time:.4f} s: {who}, signal {self.signal} = {self.value:.6g} ({self.reason})"
+
+    def as_dict(self) -> dict:
+        return {
+            "time": self.time,
+            "signal": self.signal,
+            "agent": self.agent,
+            "value": self.value,
+            "reason": self.reason,
+        }
 
 
 @dataclass
 class RunResult:
-    """One run: signals by name (arrays over time × agents), metrics, success, message."""
+    """One run: signals by name (time first, then agents), metrics, success and message.
+
+    ``signals["y"][k, i]`` is agent i+1's output at ``time[k]``; see docs/cli.md for every name.
+    ``paths`` holds the files written for the run (by :func:`arms.run`), by kind.
+    """
 
     scenario: Scenario
     plant: str
     signals: dict[str, np.ndarray]
     metrics: dict
-    success: bool
-    message: str
-    failure: dict = field(default_factory=dict)
+    failure: Failure | None = None
+    paths: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def success(self) -> bool:
+        return self.failure is None
+
+    @property
+    def message(self) -> str:
+        return "ok" if self.failure is None else self.failure.message
 
     @property
     def time(self) -> np.ndarray:
         return self.signals["time"]
+
+    def __getitem__(self, name: str) -> np.ndarray:
+        return self.signals[name]
 
     def save_signals(self, path) -> None:
         """Write ``signals.npz`` byte for byte reproducibly (fixed zip timestamps)."""
@@ -55,8 +113,8 @@ class RunResult:
 
 
 def save_npz(path, arrays: dict[str, np.ndarray]) -> None:
-    """Like ``np.savez`` but deterministic: same arrays, same bytes (zip entries carry a
-    fixed date instead of the current time).  Readable by ``np.load``."""
+    """Like ``np.savez`` but deterministic: same arrays, same bytes (zip entries carry a fixed date
+    instead of the current time).  Readable by ``np.load``."""
     import zipfile
 
     with zipfile.ZipFile(path, "w", compression=zipfile.ZIP_STORED, allowZip64=True) as zf:
@@ -66,56 +124,236 @@ def save_npz(path, arrays: dict[str, np.ndarray]) -> None:
                 np.lib.format.write_array(fh, np.asanyarray(arr), allow_pickle=False)
 
 
-def arm_params(scn: Scenario) -> RobotArmParams:
-    s = scn.section("arm")
-    s.pop("link_length")
-    return RobotArmParams(**s)
-
-
-def make_plant(scn: Scenario, kind: str):
-    """The plant of ``kind`` ("analytic" or "mujoco") for this scenario."""
+def make_plant(scn: Scenario, kind: str | None = None):
+    """The plant of ``kind`` (default ``plant.default``) for this scenario."""
     kind = scn.check_plant(kind)
-    n_agents = scn.graph().n_agents
-    if kind == "mujoco":
-        from .plants.mujoco_arms import MujocoArmPlant
-
-        return MujocoArmPlant.from_scenario(scn, n_agents)
-    if scn["plant.model"] == "numerical_mas":
-        return AnalyticPlant(numerical_mas_rhs, None, n_agents, 3, scn["plant.substeps"])
-    return AnalyticPlant(robot_arm_rhs, arm_params(scn), n_agents, 2, scn["plant.substeps"])
+    return scn.plant_model.make(kind, scn, scn.graph().n_agents)
 
 
-def initial_conditions(scn: Scenario, n_agents: int):
-    """Seeded normal initial conditions x(0), Ŵ(0), M̂_1(0), Δ̂_1(0) (Sect. 4)."""
-    n = scn.order
-    rng = np.random.default_rng(scn["simulation.seed"])
-    p, p1 = scn["controller.psi.nodes"], scn["controller.phi.nodes"]
-    x0 = rng.normal(0.0, scn["initial.x_std"], size=(n_agents, n))
-    W0 = rng.normal(0.0, scn["initial.W_std"], size=(n_agents, n, p))
-    M10 = rng.normal(0.0, scn["initial.M1_std"], size=(n_agents, p1))
-    D10 = np.abs(rng.normal(0.0, scn["initial.Delta1_std"], size=n_agents))
-    return x0, W0, M10, D10
+# ---------------------------------------------------------------------------------------------
+@dataclass
+class Prepared:
+    """Everything a run needs, built from a scenario (see :func:`prepare`)."""
+
+    scn: Scenario
+    kind: str
+    plant: Any
+    built: Any  # controllers.built.BuiltController
+    network: Any  # arms.network.BuiltNetwork
+    ctrl: Controller
+    net: Network
+    act: Actuator
+    work: Work
+    Y0: np.ndarray
+    Y0D: np.ndarray
+    n_samples: int
+    chunk_rows: int
+    noise_std: float
+    noise_rng: np.random.Generator
+
+    @property
+    def n_agents(self) -> int:
+        return self.work.meas.shape[0]
 
 
-def _signal_shapes(N: int, n: int) -> dict[str, tuple]:
-    return {
-        "time": (),
-        "y": (N,),
-        "y0": (),
-        "y0dot": (),
-        "x": (N, n),
-        "xhat": (N, n),
-        "z": (N, n),
-        "u_d": (N,),
-        "v": (N,),
-        "u": (N,),
-        "theta": (N,),
-        "Delta1": (N,),
-        "W_norm": (N, n),
-        "M1_norm": (N,),
-    }
+def _fn(entry):
+    return entry if JIT_DISABLED else entry.compiled
 
 
+def prepare(scn: Scenario, plant_kind: str | None = None, chunk_steps: int = 2000) -> Prepared:
+    """Build the plant, controller, network and actuator of a run of ``scn`` on ``plant_kind``."""
+    kind = scn.check_plant(plant_kind)
+    graph = scn.graph()
+    N, n = graph.n_agents, scn.order
+    sim = scn.simulation
+    dt, T = sim.dt, sim.duration
+    K = int(round(T / dt))
+    Y0, Y0D = scn.leader_signal(np.arange(K) * dt)
+    bounds = (scn.bounds.max_abs_state, scn.bounds.max_abs_control, scn.bounds.max_abs_weight)
+
+    plant = scn.plant_model.make(kind, scn, N)
+    rng = np.random.default_rng(sim.seed)
+    x0 = rng.normal(0.0, scn.initial.x_std, size=(N, n))  # x_i(0) ~ N(0, x_std²) (Sect. 4)
+    plant.reset(x0, 0.0)
+    y_init = plant.output()
+
+    ckind = scn.controller_kind
+    network = scn.build_network(graph, ckind.message_size)
+    setup = ControllerSetup(
+        n_agents=N,
+        order=n,
+        dt=dt,
+        nbr_count=network.nbr_count,
+        n_slots=network.nbr_index.shape[1],
+        bounds=bounds,
+        initial=scn.initial,
+        rng=rng,
+        y_initial=y_init,
+    )
+    built = ckind.build(scn.controller, setup)
+    bcast, stp = ckind.entries()
+    ctrl = Controller(_fn(bcast), _fn(stp), built.P, built.IP, built.S)
+    net = Network(network.compiled_deliver, network.NP, network.INP, network.NS)
+
+    hc = scn.hysteresis.table(N)
+    hp = scn.plant_hysteresis(kind).table(N)
+    act = Actuator(INVERSE_MODES[scn.controller.inverse], hc, hp, *(np.zeros(N) for _ in range(5)))
+    Ks, m = network.nbr_index.shape[1], built.message_size
+    work = Work(
+        np.zeros((N, n)),
+        np.zeros((N, m)),
+        np.zeros((N, Ks, m)),
+        np.zeros((N, Ks)),
+        np.array(network.weights, float),
+        np.array(network.pinning, float),
+        np.zeros((N, 3)),
+        np.zeros(2),
+        np.zeros(N),
+        np.zeros(2, np.int64),
+        np.asarray(bounds, float),
+    )
+    # the first messages (t0) reach every receiver; the controller initialises on them (ᾱ(0) = α(0))
+    plant.state(work.meas)
+    initialise(ctrl, work, np.ascontiguousarray(network.nbr_index, np.int64), Y0[0], Y0D[0], built.width)
+    noise_std = scn.reality.sensor_noise_std if kind == "mujoco" else 0.0
+    rows = max(1, min(int(chunk_steps), K, max(100, 200_000 // max(N, 1))))
+    return Prepared(
+        scn,
+        kind,
+        plant,
+        built,
+        network,
+        ctrl,
+        net,
+        act,
+        work,
+        Y0,
+        Y0D,
+        K,
+        rows,
+        noise_std,
+        np.random.default_rng([sim.seed, 1]),
+    )
+
+
+# ---------------------------------------------------------------------------------------------
+class Chunks:
+    """The chunk buffers of a run (one :class:`arms.loop.Chunk`, reused)."""
+
+    def __init__(self, prep: Prepared):
+        C, N, n = prep.chunk_rows, prep.n_agents, prep.scn.order
+        R, S = prep.built.width, max(1, prep.network.stats_size)
+        self.ch = Chunk(
+            np.zeros(C),
+            np.zeros((C, N)),
+            np.zeros(C),
+            np.zeros(C),
+            np.zeros((C, N, n)),
+            np.zeros((C, N)),
+            np.zeros((C, N)),
+            np.zeros((C, N)),
+            np.zeros((C, N)),
+            np.zeros((C, N)),
+            np.zeros((C, N, R)),
+            np.zeros((C, S)),
+        )
+        self.signals = prep.built.signals
+
+    def view(self, rows: int) -> dict[str, np.ndarray]:
+        """The first ``rows`` rows as named signals (views)."""
+        ch = self.ch
+        out = {
+            "time": ch.time[:rows],
+            "y": ch.y[:rows],
+            "y0": ch.y0[:rows],
+            "y0dot": ch.y0dot[:rows],
+            "x": ch.x[:rows],
+            "u_d": ch.u_d[:rows],
+            "v": ch.v[:rows],
+            "u": ch.u[:rows],
+            "theta": ch.theta[:rows],
+            "applied": ch.applied[:rows],
+        }
+        col = 0
+        for name, width in self.signals.items():
+            block = ch.rec[:rows, :, col : col + width]
+            out[name] = block[:, :, 0] if width == 1 else block
+            col += width
+        return out
+
+
+class CompiledBackend:
+    """Chunks of samples in :func:`arms.loop.run_chunk`, the plant's compiled form inside."""
+
+    name = "compiled"
+
+    def __init__(self, prep: Prepared, chunks: Chunks):
+        self.prep, self.chunks = prep, chunks
+        self.plant = prep.plant.compiled()
+
+    def run(self, k0: int, rows: int, noise: np.ndarray) -> tuple[int, int, int]:
+        p = self.prep
+        dt = p.scn.simulation.dt
+        done, code, warn = run_chunk(
+            p.ctrl, p.net, p.act, self.plant, p.work, self.chunks.ch, k0, rows, dt, noise, p.noise_std > 0
+        )
+        advanced = done - 1 if (code or warn) else done  # the failing sample's step is not taken
+        p.plant.t = (k0 + advanced) * dt  # the plant's Python clock follows the compiled steps
+        return done, code, warn
+
+
+class StepwiseBackend:
+    """Compiled samples with the plant's Python ``step`` between them."""
+
+    name = "stepwise"
+
+    def __init__(self, prep: Prepared, chunks: Chunks):
+        self.prep, self.chunks = prep, chunks
+
+    def run(self, k0: int, rows: int, noise: np.ndarray) -> tuple[int, int, int]:
+        p, ch = self.prep, self.chunks.ch
+        dt = p.scn.simulation.dt
+        plant, work = p.plant, p.work
+        for j in range(rows):
+            k = k0 + j
+            t = k * dt
+            x = plant.state(ch.x[j])
+            ch.y[j] = x[:, 0]
+            work.meas[...] = x
+            if p.noise_std > 0:
+                work.meas[:, 0] += noise[j]
+            ch.time[j] = t
+            code = sample(p.ctrl, p.net, p.act, work, ch, j, k, t)
+            if code:
+                return j + 1, int(code), 0
+            w = plant.warnings()
+            if w:
+                return j + 1, 0, 1 + _warning_index(w)
+            plant.step(ch.u[j].copy(), t, dt)
+            ch.applied[j] = plant.applied_input()
+        return rows, 0, 0
+
+
+def _warning_index(w: dict) -> int:
+    from .plants.mujoco_arms import WARNING_NAMES
+
+    name = next(iter(w))
+    return next((i for i, nm in WARNING_NAMES.items() if nm == name), 0)
+
+
+def choose_backend(prep: Prepared, chunks: Chunks):
+    want = prep.scn.simulation.backend
+    compiled_ok = (not JIT_DISABLED) and hasattr(prep.plant, "compiled") and prep.plant.compiled() is not None
+    if want == "compiled" and not compiled_ok:
+        from .scenario import ScenarioError
+
+        raise ScenarioError("simulation.backend = 'compiled': this plant has no compiled form here")
+    if compiled_ok and want != "stepwise":
+        return CompiledBackend(prep, chunks)
+    return StepwiseBackend(prep, chunks)
+
+
+# ---------------------------------------------------------------------------------------------
 def simulate(
     scn: Scenario,
     plant_kind: str | None = None,
@@ -127,378 +365,124 @@ def simulate(
 ) -> RunResult:
     """Run the closed loop of ``scn`` on ``plant_kind`` and return a :class:`RunResult`.
 
-    Signals are produced in chunks of ``chunk_steps`` samples.  Each chunk updates the
-    metrics (at full rate), goes to ``recorder`` (an :class:`arms.recording.RunRecorder`,
-    under entity root ``root``) and is kept, decimated by ``simulation.store_every``, for
-    ``signals.npz``; memory therefore grows only with what is stored.
+    Signals come in chunks of samples.  Each chunk updates the metrics (at full rate), goes to
+    ``recorder`` (an :class:`arms.recording.RunRecorder`, under entity root ``root``) and is
+    kept, decimated by ``simulation.store_every``, for ``signals.npz``; memory therefore grows
+    only with what is stored.
     """
-    kind = plant_kind or scn["plant.default"]
-    graph = scn.graph()
-    cp = scn.controller(graph)
-    hp_ctrl = scn.hysteresis()
-    plant = make_plant(scn, kind)
-    hp_plant = scn.plant_hysteresis() if kind == "mujoco" else hp_ctrl
-    noise_std = scn["reality.sensor_noise_std"] if kind == "mujoco" else 0.0
-    N, n = graph.n_agents, scn.order
-    dt, T = scn["simulation.dt"], scn["simulation.duration"]
-    K = int(round(T / dt))
-    Y0, Y0D = scn.leader(np.arange(K) * dt)
-    bounds = (scn["bounds.max_abs_state"], scn["bounds.max_abs_control"], scn["bounds.max_abs_weight"])
-    use_euler_inverse = scn["controller.inverse"] == "euler"
-    store_every = scn["simulation.store_every"]
+    from .progress import progress_bar
 
-    x0, W0, M10, D10 = initial_conditions(scn, N)
-    noise_rng = np.random.default_rng([scn["simulation.seed"], 1])
-    plant.reset(x0, 0.0)
-    xhat0 = np.zeros((N, n))
-    y = plant.output()
-    if scn["initial.xhat"] == "measured":
-        xhat0[:, 0] = y
-    cs = bs.initial_state(cp, xhat0, W0, M10, D10, y, y, xhat0[:, 1], Y0[0], Y0D[0])
-    inv, act = hyst_state(N), hyst_state(N)
-    ud_prev = np.zeros(N)
-
-    C = max(1, min(int(chunk_steps), K))
-    shapes = _signal_shapes(N, n)
-    buf = {name: np.empty((C, *shape)) for name, shape in shapes.items()}
-    stored: dict[str, list] = {name: [] for name in shapes}
-    acc = MetricsAccumulator(scn.settle_window, N)
-    rec_time = 0.0
+    prep = prepare(scn, plant_kind, chunk_steps)
+    chunks = Chunks(prep)
+    backend = choose_backend(prep, chunks)
+    N, K, C = prep.n_agents, prep.n_samples, prep.chunk_rows
+    store_every = scn.simulation.store_every
+    acc = MetricsAccumulator(scn.settle_window, N, estimate=prep.built.kind.estimate)
+    stored: dict[str, list] = {}
+    rec_time = rec_setup = 0.0
     if recorder is not None:
         t_rec = time.perf_counter()
-        recorder.begin_run(root, scn, graph, kind)
+        recorder.begin_run(root, scn, scn.graph(), prep.kind)
         rec_setup = time.perf_counter() - t_rec
-    else:
-        rec_setup = 0.0
-
-    def flush(k_end: int, rows: int) -> float:
-        chunk = {name: b[:rows] for name, b in buf.items()}
-        acc.update(chunk)
-        k0 = k_end - rows
-        keep = (np.arange(k0, k_end) % store_every) == 0
-        for name, b in chunk.items():
-            stored[name].append(b[keep].copy())
-        if recorder is None:
-            return 0.0
-        t_rec = time.perf_counter()
-        recorder.log_chunk(root, chunk)
-        return time.perf_counter() - t_rec
-
-    kernel = _kernel(scn, cp, cs, hp_ctrl, hp_plant, bounds)  # compiles (or loads) before the clock starts
-    failure: dict = {}
-    bar = Progress(K, label=f"{scn.name} on {kind}", enabled=progress)
+    failure: Failure | None = None
+    k = 0
+    bar = progress_bar(K, f"{scn.name} on {prep.kind}", enabled=progress)
+    noise_zero = np.zeros((1, N))
     t_start = time.perf_counter()
-    k_done = 0
-    j = 0
-
-    def reference_loop():
-        """The closed loop on the numpy reference (controllers.backstepping + hysteresis)."""
-        nonlocal cs, inv, act, ud_prev
-        rec, j, k_done, t, failure = 0.0, 0, 0, 0.0, {}
-        try:
-            for k in range(K):
-                t = k * dt
-                y0, y0d = Y0[k], Y0D[k]
-                y_true = plant.output()
-                y = y_true + noise_rng.normal(0.0, noise_std, N) if noise_std > 0 else y_true
-                x = plant.state()
-                cs_new, u_d, info = bs.step(cp, cs, y, y, cs.xhat[:, 1], y0, y0d)
-                if use_euler_inverse:
-                    inv, v = inverse_step_euler(hp_ctrl, inv, u_d, ud_prev)
-                else:
-                    inv, v = inverse_step(hp_ctrl, inv, u_d)
-                act, u = bouc_wen_step(hp_plant, act, v)
-                buf["time"][j] = t
-                buf["y"][j] = y_true
-                buf["y0"][j] = y0
-                buf["y0dot"][j] = y0d
-                buf["x"][j] = x
-                buf["xhat"][j] = cs.xhat
-                buf["z"][j] = info.z
-                buf["u_d"][j] = u_d
-                buf["v"][j] = v
-                buf["u"][j] = u
-                buf["theta"][j] = act.theta
-                buf["Delta1"][j] = cs.Delta1
-                buf["W_norm"][j] = np.linalg.norm(cs.W, axis=2)
-                buf["M1_norm"][j] = np.linalg.norm(cs.M1, axis=1)
-                j += 1
-                k_done = k + 1
-                failure = _check(t, x, u_d, v, u, cs_new, bounds, plant)
-                if failure:
-                    break
-                plant.step(u, t, dt)
-                cs, ud_prev = cs_new, u_d
-                if j == C:
-                    rec += flush(k_done, j)
-                    j = 0
-                bar.update(k_done)
-        except (ArithmeticError, RuntimeError, ValueError, FloatingPointError) as exc:
-            failure = _exception_failure(exc, t)
-        return k_done, j, failure, rec
-
     try:
-        if kernel is not None:
-            k_done, j, failure, rec_loop = _fast_loop(
-                kernel, plant, K, dt, Y0, Y0D, noise_std, noise_rng, buf, C, bounds, flush, bar
-            )
-        else:
-            k_done, j, failure, rec_loop = reference_loop()
-        rec_time += rec_loop
-        if not failure:
-            failure = _check_final(plant, T)
+        while k < K and failure is None:
+            rows = min(C, K - k)
+            ch = chunks.ch
+            ch.y0[:rows] = prep.Y0[k : k + rows]
+            ch.y0dot[:rows] = prep.Y0D[k : k + rows]
+            if prep.network.refill is not None:
+                prep.network.refill(k, rows)
+            noise = prep.noise_rng.normal(0.0, prep.noise_std, (rows, N)) if prep.noise_std > 0 else noise_zero
+            try:
+                done, code, warn = backend.run(k, rows, noise)
+            except NumericalError as exc:  # e.g. the general-m Bouc–Wen flow (solve_ivp) failed
+                done, code, warn = 0, 0, 0
+                failure = Failure(k * scn.simulation.dt, type(exc).__name__, None, float("nan"), str(exc))
+            if code:
+                failure = _code_failure(prep, chunks, code, done - 1)
+            elif warn:
+                failure = _warning_failure(prep, warn, (k + done - 1) * scn.simulation.dt)
+            if done:
+                view = chunks.view(done)
+                acc.update(view)
+                keep = (np.arange(k, k + done) % store_every) == 0
+                for name, arr in view.items():
+                    stored.setdefault(name, []).append(arr[keep].copy())
+                if recorder is not None:
+                    t_rec = time.perf_counter()
+                    recorder.log_chunk(root, view)
+                    rec_time += time.perf_counter() - t_rec
+            k += done
+            if failure is None:
+                w = prep.plant.warnings()
+                if w:
+                    failure = _warning_failure(prep, w, k * scn.simulation.dt)
+            bar.update(k)
+        if failure is None:
+            failure = _final_check(prep, scn.simulation.duration)
     finally:
         bar.close()
-        if j:
-            rec_time += flush(k_done, j)
         if recorder is not None:
             t_rec = time.perf_counter()
             recorder.flush(root)
             rec_time += time.perf_counter() - t_rec
     wall = time.perf_counter() - t_start - rec_time
-    sig = {name: (np.concatenate(parts) if parts else np.empty((0, *shapes[name]))) for name, parts in stored.items()}
-    success = not failure
-    message = "ok" if success else _failure_message(failure)
-    metrics = compute_metrics(scn, kind, acc, k_done, wall, success, message, plant)
+    shapes = chunks.view(0)
+    sig = {name: (np.concatenate(stored[name]) if name in stored else np.empty(shapes[name].shape)) for name in shapes}
+    metrics = compute_metrics(scn, prep, acc, k, wall, failure)
+    metrics["backend"] = backend.name
     metrics["recording_wall_time_s"] = rec_time + rec_setup
     metrics["recording_setup_s"] = rec_setup
-    res = RunResult(scn, kind, sig, metrics, success, message, failure)
+    res = RunResult(scn, prep.kind, sig, metrics, failure)
     if recorder is not None:
         recorder.end_run(root, metrics)
     return res
 
 
-def _kernel(scn, cp, cs, hp_ctrl, hp_plant, bounds):
-    """The compiled loop kernel for this run, or None for the numpy reference."""
-    backend = scn["simulation.backend"]
-    if backend == "numpy":
-        return None
-    from controllers.kernel import KernelLoop, supported
-
-    why = supported(cp, hp_ctrl, hp_plant, scn["controller.inverse"])
-    if why is None:
-        return KernelLoop(cp, cs, hp_ctrl, hp_plant, bounds)
-    if backend == "numba":
-        raise ScenarioError(f"simulation.backend = 'numba': not available for this scenario ({why})")
-    return None
-
-
-def _fast_loop(kernel, plant, K, dt, Y0, Y0D, noise_std, noise_rng, buf, C, bounds, flush, bar):
-    """The closed loop with the compiled kernel: per sample, one kernel call and one plant step.
-
-    Returns (samples done, rows pending in the chunk buffer, failure, recording time).
-    """
-    N = kernel.N
-    kernel.bind(buf)
-    b_time, b_y, b_y0, b_y0d, b_x, b_u = buf["time"], buf["y"], buf["y0"], buf["y0dot"], buf["x"], buf["u"]
-    rec_time = 0.0
-    failure: dict = {}
-    j = k_done = 0
-    t = 0.0
-    try:
-        for k in range(K):
-            t = k * dt
-            y_true = plant.output()
-            y = y_true + noise_rng.normal(0.0, noise_std, N) if noise_std > 0 else y_true
-            x = plant.state(b_x[j])  # written into the chunk buffer
-            b_time[j] = t
-            b_y[j] = y_true
-            b_y0[j] = Y0[k]
-            b_y0d[j] = Y0D[k]
-            code = kernel.step(y, Y0[k], Y0D[k], j)
-            j += 1
-            k_done = k + 1
-            if code:
-                failure = _kernel_failure(kernel, code, buf, j - 1, bounds, t, x)
-                break
-            w = plant.warnings()
-            if w:
-                failure = _warning_failure(w, t)
-                break
-            plant.step(b_u[j - 1], t, dt)
-            if j == C:
-                rec_time += flush(k_done, j)
-                j = 0
-            bar.update(k_done)
-    except (ArithmeticError, RuntimeError, ValueError, FloatingPointError) as exc:
-        failure = _exception_failure(exc, t)
-    return k_done, j, failure, rec_time
+def _code_failure(prep: Prepared, chunks: Chunks, code: int, row: int) -> Failure:
+    agent, sig = decode_failure(int(code))
+    ch = chunks.ch
+    bounds = prep.work.bounds
+    t = float(ch.time[row])
+    if sig >= CTRL0:
+        name = prep.built.kind.state_signals[sig - CTRL0]
+        arr = np.ravel(prep.built.state[name][agent])
+        bound = bounds[0] if name == "xhat" else bounds[2]
+    elif sig == LOOP_SIGNALS.index("inverse"):
+        return Failure(
+            t, "v", agent + 1, float(ch.v[row, agent]), "the Bouc–Wen inverse's Newton iteration did not converge"
+        )
+    else:
+        name = LOOP_SIGNALS[sig]
+        arr = np.ravel({"u_d": ch.u_d, "v": ch.v, "u": ch.u, "x": ch.x}[name][row, agent])
+        bound = bounds[0] if name == "x" else bounds[1]
+    bad = ~(np.abs(arr) <= bound)
+    val = float(arr[np.argmax(bad)])
+    reason = "non-finite" if not np.isfinite(val) else f"|value| > bound {bound:g}"
+    return Failure(t, name, agent + 1, val, reason)
 
 
-def _kernel_failure(kernel, code: int, buf: dict, row: int, bounds, t: float, x: np.ndarray) -> dict:
-    name, agent = kernel.decode(code)
-    arrays = {
-        "u_d": (buf["u_d"][row], 1),
-        "v": (buf["v"][row], 1),
-        "u": (buf["u"][row], 1),
-        "xhat": (kernel.xhat, 0),
-        "W": (kernel.W, 2),
-        "M1": (kernel.M1, 2),
-        "Delta1": (kernel.D1, 2),
-        "x": (x, 0),
-    }
-    arr, which = arrays[name]
-    vals = np.ravel(arr[agent - 1])
-    bad = ~(np.abs(vals) <= bounds[which])
-    val = float(vals[np.argmax(bad)])
-    return {
-        "agent": agent,
-        "signal": name,
-        "value": val,
-        "time": t,
-        "reason": "non-finite" if not np.isfinite(val) else f"|value| > bound {bounds[which]:g}",
-    }
+def _warning_failure(prep: Prepared, warn, t: float) -> Failure:
+    if isinstance(warn, dict):
+        name = next(iter(warn))
+        count = float(warn[name])
+    else:
+        from .plants.mujoco_arms import WARNING_NAMES
+
+        name = WARNING_NAMES.get(int(warn) - 1, str(int(warn) - 1))
+        count = float(prep.plant.warnings().get(name, 1))
+    return Failure(t, f"mujoco warning {name}", None, count, "physics engine warning")
 
 
-def _warning_failure(w: dict, t: float) -> dict:
-    name = next(iter(w))
-    return {
-        "agent": None,
-        "signal": f"mujoco warning {name}",
-        "value": float(w[name]),
-        "time": t,
-        "reason": "physics engine warning",
-    }
-
-
-def _exception_failure(exc: Exception, t: float) -> dict:
-    """A numerical failure inside a step: stop like a divergence, keep what was done."""
-    text = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
-    return {"agent": None, "signal": type(exc).__name__, "value": float("nan"), "time": t, "reason": text}
-
-
-def _check(t, x, u_d, v, u, cs, bounds, plant) -> dict:
-    """Stop reasons at one sample: non-finite or out-of-bound signals, engine warnings."""
-    max_state, max_ctrl, max_weight = bounds
-    checks = [
-        ("x", x.reshape(x.shape[0], -1), max_state),
-        ("u_d", u_d[:, None], max_ctrl),
-        ("v", v[:, None], max_ctrl),
-        ("u", u[:, None], max_ctrl),
-    ]
-    if cs is not None:
-        checks += [
-            ("xhat", cs.xhat, max_state),
-            ("W", cs.W.reshape(cs.W.shape[0], -1), max_weight),
-            ("M1", cs.M1, max_weight),
-            ("Delta1", cs.Delta1[:, None], max_weight),
-        ]
-    for name, arr, bound in checks:
-        bad = ~(np.abs(arr) <= bound)  # also true for NaN
-        if bad.any():
-            i, jj = np.argwhere(bad)[0]
-            val = float(arr[i, jj])
-            return {
-                "agent": int(i) + 1,
-                "signal": name,
-                "value": val,
-                "time": t,
-                "reason": "non-finite" if not np.isfinite(val) else f"|value| > bound {bound:g}",
-            }
-    w = plant.warnings()
-    return _warning_failure(w, t) if w else {}
-
-
-def _check_final(plant, T: float) -> dict:
-    w = plant.warnings()
+def _final_check(prep: Prepared, T: float) -> Failure | None:
+    w = prep.plant.warnings()
     if w:
-        return _warning_failure(w, T)
-    if not np.all(np.isfinite(plant.state())):
-        return {"agent": None, "signal": "x", "value": float("nan"), "time": T, "reason": "non-finite final state"}
-    return {}
-
-
-def _failure_message(f: dict) -> str:
-    who = f"agent {f['agent']}" if f.get("agent") else "plant"
-    return f"diverged at t = {f['time']:.4f} s: {who}, signal {f['signal']} = {f['value']:.6g} ({f['reason']})"
-
-
-class MetricsAccumulator:
-    """Running metrics over chunks of signals, at full rate (independent of storage)."""
-
-    def __init__(self, window: tuple[float, float], n_agents: int):
-        self.t0, self.t1 = window
-        z = np.zeros(n_agents)
-        self.sq_win, self.n_win, self.max_win = z.copy(), 0, 0.0
-        self.sq_tot, self.n_tot = z.copy(), 0
-        self.obs_win = 0.0
-        self.max_ud = self.max_u = self.max_inv = self.max_x = self.max_w = 0.0
-        self.tv = z.copy()
-        self.last_ud = None
-
-    def update(self, c: dict) -> None:
-        if c["time"].size == 0:
-            return
-        err = c["y"] - c["y0"][:, None]
-        win = (c["time"] >= self.t0) & (c["time"] <= self.t1)
-        self.sq_tot += np.sum(err**2, axis=0)
-        self.n_tot += err.shape[0]
-        if win.any():
-            e = err[win]
-            self.sq_win += np.sum(e**2, axis=0)
-            self.n_win += e.shape[0]
-            self.max_win = max(self.max_win, float(np.max(np.abs(e))))
-            self.obs_win = max(self.obs_win, float(np.max(np.abs(c["x"][win] - c["xhat"][win]))))
-        ud = c["u_d"]
-        self.max_ud = max(self.max_ud, float(np.max(np.abs(ud))))
-        self.max_u = max(self.max_u, float(np.max(np.abs(c["u"]))))
-        self.max_inv = max(self.max_inv, float(np.max(np.abs(c["u"] - ud))))
-        self.max_x = max(self.max_x, float(np.max(np.abs(c["x"]))))
-        self.max_w = max(self.max_w, float(np.max(c["W_norm"])))
-        if self.last_ud is not None:
-            self.tv += np.abs(ud[0] - self.last_ud)
-        self.tv += np.sum(np.abs(np.diff(ud, axis=0)), axis=0)
-        self.last_ud = ud[-1].copy()
-
-
-def compute_metrics(
-    scn: Scenario, kind: str, acc: MetricsAccumulator, steps: int, wall: float, success: bool, message: str, plant
-) -> dict:
-    """The metrics of ``metrics.json`` (see docs/cli.md)."""
-    import platform
-
-    import mujoco
-
-    dt, T = scn["simulation.dt"], scn["simulation.duration"]
-    nan = float("nan")
-    sim_time = steps * dt
-    have = steps > 0
-    win = acc.n_win > 0
-    P = lyapunov_P(
-        np.asarray(scn["controller.l_gain"]), np.diag(scn["controller.Q_diag"]), scn["controller.lyapunov_form"]
-    )
-    return {
-        "scenario": scn.name,
-        "scenario_file": scn.source,
-        "plant": kind,
-        "seed": scn["simulation.seed"],
-        "dt": dt,
-        "duration": T,
-        "steps": steps,
-        "simulated_time": sim_time,
-        "n_agents": int(acc.sq_tot.size),
-        "order": scn.order,
-        "settle_window": [acc.t0, acc.t1],
-        "rms_tracking_error_settled": float(np.max(np.sqrt(acc.sq_win / acc.n_win))) if win else nan,
-        "max_abs_tracking_error_settled": acc.max_win if win else nan,
-        "rms_tracking_error_total": float(np.max(np.sqrt(acc.sq_tot / acc.n_tot))) if have else nan,
-        "max_observer_error_settled": acc.obs_win if win else nan,
-        "max_abs_control": acc.max_ud if have else nan,
-        "max_abs_torque": acc.max_u if have else nan,
-        "control_total_variation_per_s": float(np.max(acc.tv)) / sim_time if have else nan,
-        "hysteresis_inverse_max_error": acc.max_inv if have else nan,
-        "max_abs_state": acc.max_x if have else nan,
-        "max_W_norm": acc.max_w if have else nan,
-        "lyapunov_P": P.tolist(),
-        "engine_warnings": plant.warnings(),
-        "wall_time_s": wall,
-        "real_time_factor": sim_time / wall if wall > 0 else float("inf"),
-        "success": bool(success),
-        "message": message,
-        "versions": {
-            "python": platform.python_version(),
-            "numpy": np.__version__,
-            "mujoco": mujoco.__version__,
-        },
-        "argv": sys.argv[1:],
-    }
+        return _warning_failure(prep, w, T)
+    if not np.all(np.isfinite(prep.plant.state())):
+        return Failure(T, "x", None, float("nan"), "non-finite final state")
+    return None

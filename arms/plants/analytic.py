@@ -1,177 +1,195 @@
 """Analytic (ideal ODE) plants: Example 1 (48) and the robot-arm twin of Example 2 (49).
 
-Right-hand sides share one signature, ``rhs(t, x, u, params) -> x'`` with x of
-shape (N, n) and u of shape (N,), so any stepper can integrate them.  Between
-two control samples the input is held and the ODE is integrated by classical
-RK4 with ``substeps`` steps per sample (fourth order; see tests for the measured
-order and the agreement with ``solve_ivp``).
+Each model is one right-hand side ``rhs(PP, t, x, dx)`` over all agents (x of shape (N, n),
+u of shape (N,)), compiled as an entry point of :mod:`controllers.abi` and plain Python with
+``NUMBA_DISABLE_JIT=1``.  Between two control samples the input is held and the ODE is
+integrated by classical RK4 with ``plant.substeps`` steps per sample (fourth order; the tests
+measure the order and the agreement with ``solve_ivp``).  The same :func:`rk4` serves the
+compiled loop and :class:`AnalyticPlant`'s Python methods.
 """
 
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
-from dataclasses import dataclass
+from typing import Annotated
 
+import msgspec
 import numpy as np
-from numba import njit
+
+from controllers._jit import JIT_DISABLED, entry, law
+from controllers.abi import RHS
+from controllers.section import FieldError, Section, doc
+
+from .base import ANALYTIC, CompiledPlant
 
 __all__ = [
-    "RobotArmParams",
+    "RobotArm",
+    "AnalyticPlant",
     "numerical_mas_rhs",
     "robot_arm_rhs",
-    "rk4_step",
-    "AnalyticPlant",
+    "rk4",
+    "mas_rhs",
+    "arm_rhs",
+    "PAPER_EXAMPLE1_GAINS",
+    "PAPER_EXAMPLE2_GAINS",
 ]
 
-Rhs = Callable[[float, np.ndarray, np.ndarray, object], np.ndarray]
+PerArm = float | list[float]
 
 
-def numerical_mas_rhs(t: float, x: np.ndarray, u: np.ndarray, params: object = None) -> np.ndarray:
-    """Example 1 (48): n = 3 output-feedback MAS.  # (48)
+class RobotArm(Section, frozen=True):
+    """``[arm]``: the single-link arm of (49).  J, K and w take one value or one per arm."""
 
-    x1' = x2 + sin(y) + e^(−t);  x2' = x3 + y² + cos(t²)·sin(3t);  x3' = u + y·cos(y) + sin(−t)
-    """
-    y = x[:, 0]
-    d = np.empty_like(x)
-    d[:, 0] = x[:, 1] + np.sin(y) + np.exp(-t)
-    d[:, 1] = x[:, 2] + y * y + np.cos(t * t) * np.sin(3.0 * t)
-    d[:, 2] = u + y * np.cos(y) + np.sin(-t)
-    return d
+    J: Annotated[PerArm, doc("total inertia about the axis, link and motor", "kg·m²")] = 1.0
+    K: Annotated[PerArm, doc("link mass", "kg")] = 0.3
+    g: Annotated[float, doc("gravitational acceleration", "m/s²"), msgspec.Meta(ge=0)] = 9.8
+    w: Annotated[PerArm, doc("axis to the link's centre of mass", "m")] = 0.2
+    link_length: Annotated[float, doc("visual/collision length of the link (MJCF)", "m"), msgspec.Meta(gt=0)] = 0.4
+    angle_disturbance: Annotated[float, doc("amplitude of the cos(ωt) term on the angle equation", "rad/s")] = 0.3
+    torque_disturbance: Annotated[float, doc("amplitude of the sin(ωt) torque", "N·m")] = 0.1
+    frequency: Annotated[float, doc("ω of both disturbances", "rad/s")] = math.pi
 
+    def check(self) -> None:
+        for name in ("J", "K", "w"):
+            if not np.all(np.asarray(getattr(self, name), float) > 0):
+                raise FieldError((name,), "must be > 0")
+        J, K, w = (np.asarray(getattr(self, k), float) for k in ("J", "K", "w"))
+        own = K * self.link_length**2 / 12 + K * w**2
+        if np.any(J < own):
+            raise FieldError(("J",), f"smaller than the link's own inertia about the axis {float(np.max(own)):.6g}")
 
-@dataclass(frozen=True)
-class RobotArmParams:
-    """Single-link arm of (49).
+    def per_arm(self, name: str, n_agents: int) -> np.ndarray:
+        v = np.asarray(getattr(self, name), float)
+        if v.ndim and v.size != n_agents:
+            raise FieldError((name,), f"has {v.size} entries: give one value or one per arm ({n_agents})")
+        return np.ascontiguousarray(np.broadcast_to(v, (n_agents,)))
 
-    J : total inertia about the axis, link and motor [kg·m²] (> 0).
-    K : link mass [kg];  g : gravity [m/s²];  w : axis to centre of mass [m].
-    angle_disturbance : amplitude of the 0.3·cos(πt) term on the angle equation [rad/s].
-    torque_disturbance : amplitude of the 0.1·sin(πt) torque [N·m].
-    frequency : ω of both disturbances [rad/s] (π in the paper).
-    """
-
-    J: float = 1.0
-    K: float = 0.3
-    g: float = 9.8
-    w: float = 0.2
-    angle_disturbance: float = 0.3
-    torque_disturbance: float = 0.1
-    frequency: float = float(np.pi)
-
-    def __post_init__(self) -> None:
-        if not self.J > 0:
-            raise ValueError(f"robot arm J must be > 0, got {self.J}")
+    def packed(self, n_agents: int) -> np.ndarray:
+        """PP of :func:`arm_rhs`: (a, c, ω, g, J_1..J_N, K_1..K_N, w_1..w_N)."""
+        head = [self.angle_disturbance, self.torque_disturbance, self.frequency, self.g]
+        return np.concatenate([head, *(self.per_arm(k, n_agents) for k in ("J", "K", "w"))])
 
 
-def robot_arm_rhs(t: float, x: np.ndarray, u: np.ndarray, p: RobotArmParams) -> np.ndarray:
-    """Example 2 (49): x1' = x2 + 0.3cos(πt), x2' = (u − K g w sin x1 + 0.1 sin(πt)) / J.  # (49)"""
-    d = np.empty_like(x)
-    d[:, 0] = x[:, 1] + p.angle_disturbance * np.cos(p.frequency * t)
-    d[:, 1] = (u - p.K * p.g * p.w * np.sin(x[:, 0]) + p.torque_disturbance * np.sin(p.frequency * t)) / p.J
-    return d
-
-
-def rk4_step(rhs: Rhs, t: float, x: np.ndarray, u: np.ndarray, params, h: float) -> np.ndarray:
-    """One classical Runge–Kutta step of size h [s] with u held."""
-    k1 = rhs(t, x, u, params)
-    k2 = rhs(t + 0.5 * h, x + 0.5 * h * k1, u, params)
-    k3 = rhs(t + 0.5 * h, x + 0.5 * h * k2, u, params)
-    k4 = rhs(t + h, x + h * k3, u, params)
-    return x + (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
-
-
-# -- compiled twins of the right-hand sides and of RK4 (numba) --------------------------------
-# The numpy functions above are the reference; these compute the same expressions agent by
-# agent without allocating, and tests hold them to the reference (tests/test_plants.py).
-@njit(cache=True, error_model="numpy")
-def _mas_rhs_nb(t, x, u, p, out):  # (48)
+# -- the right-hand sides ----------------------------------------------------------------------------
+@entry(RHS)
+def mas_rhs(PP, t, x, u, dx):  # (48)
+    """Example 1: x1' = x2 + sin(y) + e^(−t);  x2' = x3 + y² + cos(t²)·sin(3t);  x3' = u + y·cos(y) + sin(−t)."""
     for i in range(x.shape[0]):
         y = x[i, 0]
-        out[i, 0] = x[i, 1] + math.sin(y) + math.exp(-t)
-        out[i, 1] = x[i, 2] + y * y + math.cos(t * t) * math.sin(3.0 * t)
-        out[i, 2] = u[i] + y * math.cos(y) + math.sin(-t)
+        dx[i, 0] = x[i, 1] + math.sin(y) + math.exp(-t)
+        dx[i, 1] = x[i, 2] + y * y + math.cos(t * t) * math.sin(3.0 * t)
+        dx[i, 2] = u[i] + y * math.cos(y) + math.sin(-t)
 
 
-@njit(cache=True, error_model="numpy")
-def _arm_rhs_nb(t, x, u, p, out):  # (49); p = (J, K, g, w, a, c, ω)
-    ang = p[4] * math.cos(p[6] * t)
-    tq = p[5] * math.sin(p[6] * t)
-    kgw = p[1] * p[2] * p[3]
-    for i in range(x.shape[0]):
-        out[i, 0] = x[i, 1] + ang
-        out[i, 1] = (u[i] - kgw * math.sin(x[i, 0]) + tq) / p[0]
+@entry(RHS)
+def arm_rhs(PP, t, x, u, dx):  # (49)
+    """Example 2: x1' = x2 + a·cos(ωt), x2' = (u − K g w sin x1 + c·sin(ωt)) / J, per arm."""
+    N = x.shape[0]
+    ang = PP[0] * math.cos(PP[2] * t)
+    tq = PP[1] * math.sin(PP[2] * t)
+    g = PP[3]
+    for i in range(N):
+        kgw = PP[4 + N + i] * g * PP[4 + 2 * N + i]
+        dx[i, 0] = x[i, 1] + ang
+        dx[i, 1] = (u[i] - kgw * math.sin(x[i, 0]) + tq) / PP[4 + i]
 
 
-@njit(cache=True, error_model="numpy")
-def _rk4_nb(rhs, t, x, u, p, h, substeps):
-    """``substeps`` classical RK4 steps of size h, in place on x."""
-    k1, k2, k3, k4, tmp = np.empty_like(x), np.empty_like(x), np.empty_like(x), np.empty_like(x), np.empty_like(x)
+@law
+def rk4(rhs, PP, t, x, u, h, substeps, work):
+    """``substeps`` classical RK4 steps of size h [s] with u held, in place on x (N, n).
+
+    ``work`` (5, N, n) is scratch space.
+    """
+    k1, k2, k3, k4, tmp = work[0], work[1], work[2], work[3], work[4]
     N, n = x.shape
     for j in range(substeps):
         tj = t + j * h
-        rhs(tj, x, u, p, k1)
+        rhs(PP, tj, x, u, k1)
         for i in range(N):
             for c in range(n):
                 tmp[i, c] = x[i, c] + 0.5 * h * k1[i, c]
-        rhs(tj + 0.5 * h, tmp, u, p, k2)
+        rhs(PP, tj + 0.5 * h, tmp, u, k2)
         for i in range(N):
             for c in range(n):
                 tmp[i, c] = x[i, c] + 0.5 * h * k2[i, c]
-        rhs(tj + 0.5 * h, tmp, u, p, k3)
+        rhs(PP, tj + 0.5 * h, tmp, u, k3)
         for i in range(N):
             for c in range(n):
                 tmp[i, c] = x[i, c] + h * k3[i, c]
-        rhs(tj + h, tmp, u, p, k4)
+        rhs(PP, tj + h, tmp, u, k4)
         for i in range(N):
             for c in range(n):
                 x[i, c] = x[i, c] + (h / 6.0) * (k1[i, c] + 2.0 * k2[i, c] + 2.0 * k3[i, c] + k4[i, c])
 
 
-_COMPILED = {"numerical_mas_rhs": _mas_rhs_nb, "robot_arm_rhs": _arm_rhs_nb}
+@law
+def _eval(rhs, PP, t, x, u, dx):
+    rhs(PP, t, x, u, dx)
 
 
-def _packed(params) -> np.ndarray:
-    if isinstance(params, RobotArmParams):
-        p = params
-        return np.array([p.J, p.K, p.g, p.w, p.angle_disturbance, p.torque_disturbance, p.frequency])
-    return np.zeros(1)
+def _fn(e):
+    """What numba code receives for an entry point (its cfunc, or the Python function)."""
+    return e if JIT_DISABLED else e.compiled
+
+
+def eval_rhs(rhs, PP: np.ndarray, t: float, x: np.ndarray, u: np.ndarray) -> np.ndarray:
+    """The right-hand side ``rhs`` evaluated once from Python: (N, n) derivatives."""
+    x = np.ascontiguousarray(x, dtype=float).reshape(np.shape(x)[0], -1)
+    dx = np.empty_like(x)
+    _eval(_fn(rhs), PP, float(t), x, np.ascontiguousarray(u, dtype=float), dx)
+    return dx
+
+
+def numerical_mas_rhs(t: float, x: np.ndarray, u: np.ndarray, params: object = None) -> np.ndarray:
+    """(48) for every agent in the ``rhs(t, x, u, params)`` form (for ``solve_ivp`` and checks)."""
+    return eval_rhs(mas_rhs, np.zeros(1), t, x, u)
+
+
+def robot_arm_rhs(t: float, x: np.ndarray, u: np.ndarray, p: RobotArm) -> np.ndarray:
+    """(49) for every arm in the ``rhs(t, x, u, params)`` form (for ``solve_ivp`` and checks)."""
+    return eval_rhs(arm_rhs, p.packed(np.shape(x)[0]), t, x, u)
 
 
 class AnalyticPlant:
-    """An ODE plant over N agents behind the :class:`~arms.plants.base.Plant` interface."""
+    """An ODE plant over N agents: one compiled right-hand side integrated by RK4."""
 
     kind = "analytic"
 
-    def __init__(self, rhs: Rhs, params, n_agents: int, order: int, substeps: int = 1, compiled: bool = True):
+    def __init__(self, rhs, PP: np.ndarray, n_agents: int, order: int, substeps: int = 1):
         if substeps < 1:
             raise ValueError(f"substeps must be >= 1, got {substeps}")
-        self.rhs, self.params = rhs, params
-        # the compiled twin of rhs, when there is one (same equations, no allocation)
-        self._nb = _COMPILED.get(rhs.__name__) if compiled else None
-        self._p = _packed(params)
-        if self._nb is not None:  # compile (or load from cache) now, not inside a timed loop
-            _rk4_nb(self._nb, 0.0, np.zeros((1, order)), np.zeros(1), self._p, 1e-3, 1)
+        self.rhs, self.PP = rhs, np.ascontiguousarray(PP, dtype=float)
         self.n_agents, self.order, self.substeps = n_agents, order, int(substeps)
-        self._x = np.zeros((n_agents, order))
+        self.PS = np.zeros(n_agents * order)
+        self._x = self.PS.reshape(n_agents, order)
         self._u = np.zeros(n_agents)
+        self._work = np.zeros((5, n_agents, order))
         self.t = 0.0
 
+    def compiled(self) -> CompiledPlant:
+        from . import NONE_ADVANCE, NONE_MEASURE
+
+        return CompiledPlant(
+            ANALYTIC,
+            _fn(self.rhs),
+            NONE_MEASURE,
+            NONE_ADVANCE,
+            self.PP,
+            np.zeros(1, np.int64),
+            self.PS,
+            self._x,
+            self.substeps,
+            self._work,
+        )
+
     def reset(self, x0: np.ndarray, t0: float = 0.0) -> None:
-        self._x = np.array(x0, dtype=float).reshape(self.n_agents, self.order)
+        self._x[...] = np.asarray(x0, dtype=float).reshape(self.n_agents, self.order)
         self.t = float(t0)
 
     def step(self, u: np.ndarray, t: float, dt: float) -> None:
-        h = dt / self.substeps
-        u = np.asarray(u, float)
-        if self._nb is not None:
-            x = self._x.copy()
-            _rk4_nb(self._nb, t, x, u, self._p, h, self.substeps)
-        else:
-            x = self._x
-            for j in range(self.substeps):
-                x = rk4_step(self.rhs, t + j * h, x, u, self.params, h)
-        self._x, self._u, self.t = x, u, t + dt
+        self._u = np.ascontiguousarray(u, dtype=float)
+        rk4(_fn(self.rhs), self.PP, float(t), self._x, self._u, dt / self.substeps, self.substeps, self._work)
+        self.t = t + dt
 
     def output(self) -> np.ndarray:
         return self._x[:, 0].copy()
@@ -187,3 +205,42 @@ class AnalyticPlant:
 
     def warnings(self) -> dict[str, int]:
         return {}
+
+
+# -- the gains of the paper's examples: the defaults of a scenario of each model ----------------------
+PAPER_EXAMPLE1_GAINS = {  # Example 1 (Sect. 4); delta0 and Γ_3 are the project's choices
+    "rho": [12.0, 15.0, 13.0],
+    "tau": [0.01, 0.01],
+    "eps": 0.001,
+    "sigma": [2.0, 2.0, 2.0],
+    "gain": [1.0, 1.0, 1.0],
+    "eta1": 1.5,
+    "gamma1": 1.2,
+    "l_gain": [5.0, 8.0, 4.0],
+    "delta0": [0.1, 0.1, 0.1],
+    "Q_diag": [1.0, 1.0, 1.0],
+}
+PAPER_EXAMPLE2_GAINS = {  # Example 2 (Sect. 4); delta0 is unused for n = 2
+    "rho": [12.0, 18.0],
+    "tau": [0.01],
+    "eps": 0.001,
+    "sigma": [2.0, 2.0],
+    "gain": [1.0, 1.0],
+    "eta1": 1.5,
+    "gamma1": 1.2,
+    "l_gain": [5.0, 8.0],
+    "delta0": [0.1, 0.1],
+    "Q_diag": [1.0, 1.0],
+}
+
+
+def make_numerical_mas(kind: str, scn, n_agents: int) -> AnalyticPlant:
+    return AnalyticPlant(mas_rhs, np.zeros(1), n_agents, 3, scn.plant.substeps)
+
+
+def make_robot_arm(kind: str, scn, n_agents: int):
+    if kind == "mujoco":
+        from .mujoco_arms import MujocoArmPlant
+
+        return MujocoArmPlant.from_scenario(scn, n_agents)
+    return AnalyticPlant(arm_rhs, scn.arm.packed(n_agents), n_agents, 2, scn.plant.substeps)

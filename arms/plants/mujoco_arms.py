@@ -1,64 +1,90 @@
 """The MuJoCo plant: N single-link arms of ``assets/arm.xml`` composed with MjSpec.
 
-Each arm's Bouc–Wen output u_i (computed in the loop, :mod:`arms.simulate`) is
+Agent i (1-based, as in the paper) is the arm with the prefix ``armNN/`` (``arm01/hinge``,
+``arm01/motor``, ``arm01/q``; three digits from N = 100 on).  Each arm's Bouc–Wen output u_i is
 the control of its torque motor (gear 1).  The disturbances of (49):
 
 - 0.1·sin(πt) is a joint torque (``qfrc_applied``);
-- 0.3·cos(πt) acts on the angle equation, x1' = x2 + 0.3·cos(πt), which a rigid
-  body cannot take as a force.  ``mujoco.angle_disturbance = "equivalent_torque"``
-  realises it exactly: with q the joint angle and q' = x2 + a·cos(ωt), (49) is
-  J·q'' = u − K·g·w·sin q + c·sin(ωt) − J·a·ω·sin(ωt); so the body gets the extra
-  torque −J·a·ω·sin(ωt) and the initial velocity q'(0) = x2(0) + a.  Then q(t) is
-  the y(t) of (49), and x2 = q' − a·cos(ωt).  ``"none"`` leaves the term out of
-  the physics plant (the analytic twin keeps it), to measure what it is worth.
+- 0.3·cos(πt) acts on the angle equation, x1' = x2 + 0.3·cos(πt), which a rigid body cannot
+  take as a force.  ``mujoco.angle_disturbance = "equivalent_torque"`` realises it exactly: with
+  q the joint angle and q' = x2 + a·cos(ωt), (49) is J·q'' = u − K·g·w·sin q + c·sin(ωt) −
+  J·a·ω·sin(ωt); so the body gets the extra torque −J·a·ω·sin(ωt) and the initial velocity
+  q'(0) = x2(0) + a.  Then q(t) is the y(t) of (49), and x2 = q' − a·cos(ωt).  ``"none"`` leaves
+  the term out of the physics plant (the analytic twin keeps it), to measure what it is worth.
 
-Time-varying applied torques are evaluated at the middle of each physics step.
-Reality effects (``[reality]`` of the scenario): joint damping, Coulomb friction
-(frictionloss), a torque limit (actuator forcerange), physics steps per control
-period; sensor noise and a hysteresis mismatch are applied in the loop.
+Time-varying applied torques are evaluated at the middle of each physics step.  Reality
+effects (``[reality]`` of the scenario): joint damping, Coulomb friction (frictionloss), a
+torque limit (actuator forcerange), physics steps per control period; sensor noise and a
+hysteresis mismatch are applied in the loop.
+
+The compiled loop steps the engine without Python: :func:`advance` writes the controls and
+calls MuJoCo's C function ``mj_step`` directly (numba links it from ``libmujoco``), reading and
+writing ``mjData`` through the addresses of its arrays.
 """
 
 from __future__ import annotations
 
+import glob
 import math
+import os
+from typing import Annotated, Literal
 
+import llvmlite.binding as llvm
 import mujoco
 import numpy as np
+from numba import types
+
+from controllers._jit import JIT_DISABLED, entry, f8_array, i4_array, voidptr
+from controllers.abi import ADVANCE, MEASURE
+from controllers.section import Section, doc
 
 from ..paths import asset_dir
+from .base import ENGINE, CompiledPlant
 
-__all__ = ["MujocoArmPlant", "build_arm_spec", "build_scene", "arm_name"]
+__all__ = ["MujocoArmPlant", "MujocoOptions", "build_arm_spec", "build_scene", "arm_name", "arm_prefix"]
 
 WARNING_NAMES = {
     int(getattr(mujoco.mjtWarning, n)): n[len("mjWARN_") :].lower()
     for n in dir(mujoco.mjtWarning)
     if n.startswith("mjWARN_")
 }
+N_WARNINGS = len(WARNING_NAMES)
+
+_LIB = sorted(glob.glob(os.path.join(os.path.dirname(mujoco.__file__), "libmujoco.so*")))
+if _LIB:
+    llvm.load_library_permanently(_LIB[0])
+mj_step_c = types.ExternalFunction("mj_step", types.void(types.voidptr, types.voidptr))
+
+
+class MujocoOptions(Section, frozen=True):
+    """``[mujoco]``: how the physics engine realises (49)."""
+
+    angle_disturbance: Annotated[
+        Literal["equivalent_torque", "none"], doc("how the cos term of (49) enters the rigid body")
+    ] = "equivalent_torque"
+    contacts: Annotated[bool, doc("collision detection (the arms cannot touch anything; off saves ~1/3)")] = False
+    integrator: Annotated[Literal["RK4", "Euler", "implicitfast", "implicit"], doc("MuJoCo integrator")] = "RK4"
+
+
+def arm_prefix(i: int, n_arms: int) -> str:
+    """The prefix of agent i (1-based): ``arm07/`` (``arm007/`` from 100 arms on)."""
+    return f"arm{i:0{max(2, len(str(n_arms)))}d}/"
 
 
 def arm_name(kind: str, i: int, n_arms: int) -> str:
-    """MuJoCo name of element ``kind`` of arm i (0-based), as ``<replicate sep="/">`` names it."""
-    width = max(2, len(str(n_arms - 1)))
-    return f"arm/{kind}/{i:0{width}d}"
+    """MuJoCo name of element ``kind`` ("hinge", "motor", "q", "link", ...) of agent i (1-based)."""
+    return arm_prefix(i, n_arms) + kind
 
 
 def build_arm_spec(J: float = 1.0, K: float = 0.3, w: float = 0.2, link_length: float = 0.4) -> mujoco.MjSpec:
     """``assets/arm.xml`` with its inertial data set for (J, K, w).
 
-    The link is a thin rod of length ``link_length`` with its centre of mass at w; the
-    motor's share of the inertia is the joint armature, J − I_com − K·w².
+    The link is a thin rod of length ``link_length`` with its centre of mass at w; the motor's
+    share of the inertia is the joint armature, J − I_com − K·w².
     """
     spec = mujoco.MjSpec.from_file(str(asset_dir() / "arm.xml"))
-    link = spec.body("link")
-    i_com = K * link_length**2 / 12.0
-    armature = J - i_com - K * w**2
-    if armature < 0:
-        raise ValueError(f"J = {J} is smaller than the link's own inertia {i_com + K * w**2:.6g}")
-    link.mass = K
-    link.ipos = [0.0, 0.0, -w]
-    link.inertia = [i_com, i_com, 1e-4]
-    spec.joint("hinge").armature = armature
-    for g in link.geoms:
+    _set_inertia(spec.body("link"), spec.joint("hinge"), J, K, w, link_length)
+    for g in spec.body("link").geoms:
         if g.type == mujoco.mjtGeom.mjGEOM_CAPSULE:
             g.fromto = [0.0, 0.0, 0.0, 0.0, 0.0, -link_length]
         elif g.type == mujoco.mjtGeom.mjGEOM_SPHERE:
@@ -66,13 +92,24 @@ def build_arm_spec(J: float = 1.0, K: float = 0.3, w: float = 0.2, link_length: 
     return spec
 
 
+def _set_inertia(link, hinge, J: float, K: float, w: float, link_length: float) -> None:
+    i_com = K * link_length**2 / 12.0
+    armature = J - i_com - K * w**2
+    if armature < 0:
+        raise ValueError(f"J = {J} is smaller than the link's own inertia {i_com + K * w**2:.6g}")
+    link.mass = K
+    link.ipos = [0.0, 0.0, -w]
+    link.inertia = [i_com, i_com, 1e-4]
+    hinge.armature = armature
+
+
 def build_scene(
     n_arms: int,
     *,
-    J: float = 1.0,
-    K: float = 0.3,
+    J: float | np.ndarray = 1.0,
+    K: float | np.ndarray = 0.3,
     g: float = 9.8,
-    w: float = 0.2,
+    w: float | np.ndarray = 0.2,
     link_length: float = 0.4,
     timestep: float = 0.001,
     integrator: str = "RK4",
@@ -82,12 +119,16 @@ def build_scene(
     spacing: float = 1.0,
     contacts: bool = False,
 ) -> mujoco.MjModel:
-    """Compile a scene of ``n_arms`` prefixed copies of the arm (MjSpec attach)."""
+    """Compile a scene of ``n_arms`` prefixed copies of the arm (MjSpec attach).
+
+    J, K and w take one value or one per arm.
+    """
     if n_arms < 1:
         raise ValueError(f"n_arms must be >= 1, got {n_arms}")
     if not timestep > 0:
         raise ValueError(f"timestep must be > 0, got {timestep}")
-    arm = build_arm_spec(J, K, w, link_length)
+    per = {k: np.broadcast_to(np.asarray(v, float), (n_arms,)) for k, v in (("J", J), ("K", K), ("w", w))}
+    arm = build_arm_spec(float(per["J"][0]), float(per["K"][0]), float(per["w"][0]), link_length)
     j = arm.joint("hinge")
     j.damping = [damping, 0.0, 0.0]  # mujoco 4: [linear, higher-order terms]
     j.frictionloss = frictionloss
@@ -107,31 +148,40 @@ def build_scene(
         scene.option.disableflags |= int(mujoco.mjtDisableBit.mjDSBL_CONTACT)
     # MjSpec.attach costs time proportional to what is already attached, so N single attaches
     # are quadratic (16 s at N = 1000).  Compose blocks of 2^k arms by doubling instead, one block
-    # per binary digit of N, then give every element the <replicate> name "arm/NAME/i".
+    # per binary digit of N, then give every element the name "armNN/NAME" (agent NN = 1..N).
     start = 0
     for k in reversed(range(n_arms.bit_length())):
         if n_arms >> k & 1:
             frame = scene.worldbody.add_frame(pos=[spacing * start, 0.0, 1.0])
             scene.attach(_doubled(arm, k, spacing), prefix=f"s{start}:", frame=frame)
             start += 1 << k
-    width = max(2, len(str(n_arms - 1)))
 
     def renamed(name: str) -> str:
         if not (name.startswith("s") and ":" in name):
             return name
         head, rest = name[1:].split(":", 1)
         digits, base = rest.split("a", 1)
-        return f"arm/{base}/{int(head) + (int(digits, 2) if digits else 0):0{width}d}"
+        return arm_name(base, 1 + int(head) + (int(digits, 2) if digits else 0), n_arms)
 
     for kind in ("bodies", "joints", "geoms", "actuators", "sensors", "materials"):
         for el in getattr(scene, kind):
             el.name = renamed(el.name)
-    for g in scene.geoms:  # references by name follow the renamed elements
-        g.material = renamed(g.material)
+    for geom in scene.geoms:  # references by name follow the renamed elements
+        geom.material = renamed(geom.material)
     for a in scene.actuators:
         a.target = renamed(a.target)
     for sn in scene.sensors:
         sn.objname = renamed(sn.objname)
+    if any(np.any(v != v[0]) for v in per.values()):  # arms that differ from each other
+        for i in range(1, n_arms + 1):
+            _set_inertia(
+                scene.body(arm_name("link", i, n_arms)),
+                scene.joint(arm_name("hinge", i, n_arms)),
+                float(per["J"][i - 1]),
+                float(per["K"][i - 1]),
+                float(per["w"][i - 1]),
+                link_length,
+            )
     return scene.compile()
 
 
@@ -150,12 +200,52 @@ def _doubled(arm: mujoco.MjSpec, k: int, spacing: float) -> mujoco.MjSpec:
     return block
 
 
-def _as_slice(idx: np.ndarray):
-    """A slice equal to the index array ``idx`` when it is a contiguous run, else ``idx``."""
-    idx = np.asarray(idx)
-    if idx.size and np.array_equal(idx, np.arange(idx[0], idx[0] + idx.size)):
-        return slice(int(idx[0]), int(idx[0]) + idx.size)
-    return idx
+# -- the compiled engine step ---------------------------------------------------------------------
+# IPP: [m, d, qpos, qvel, ctrl, qfrc_applied, actuator_force, warning counters (addresses),
+#       nq, nv, nu, N, substeps, equivalent_torque, qadr[N], dadr[N], aid[N]]
+# PP:  [a, c, ω, J_1..J_N]
+_HEAD = 14
+
+
+@entry(MEASURE)
+def measure(PP, IPP, PS, t, x):
+    """x_{i,1} = q_i, x_{i,2} = q_i' − a·cos(ωt) (the paper's coordinates)."""
+    N = IPP[11]
+    qpos = f8_array(IPP[2], IPP[8])
+    qvel = f8_array(IPP[3], IPP[9])
+    off = PP[0] * math.cos(PP[2] * t) if IPP[13] == 1 else 0.0
+    for i in range(N):
+        x[i, 0] = qpos[IPP[_HEAD + i]]
+        x[i, 1] = qvel[IPP[_HEAD + N + i]] - off
+
+
+@entry(ADVANCE)
+def advance(PP, IPP, PS, u, t, dt, applied):
+    """Apply u, step the physics ``substeps`` times over dt; returns 1 + the first warning raised, or 0."""
+    N, sub = IPP[11], IPP[12]
+    m, d = voidptr(IPP[0]), voidptr(IPP[1])
+    ctrl = f8_array(IPP[4], IPP[10])
+    qfrc = f8_array(IPP[5], IPP[9])
+    force = f8_array(IPP[6], IPP[10])
+    warn = i4_array(IPP[7], 2 * N_WARNINGS)
+    for i in range(N):
+        ctrl[IPP[_HEAD + 2 * N + i]] = u[i]
+    h = dt / sub
+    a, c, om = PP[0], PP[1], PP[2]
+    for j in range(sub):
+        s = math.sin(om * (t + (j + 0.5) * h))
+        for i in range(N):
+            tau = c * s
+            if IPP[13] == 1:
+                tau -= PP[3 + i] * a * om * s
+            qfrc[IPP[_HEAD + N + i]] = tau
+        mj_step_c(m, d)
+    for i in range(N):
+        applied[i] = force[IPP[_HEAD + 2 * N + i]]
+    for k in range(N_WARNINGS):
+        if warn[2 * k + 1] != 0:  # mjWarningStat = {lastinfo, number}
+            return k + 1
+    return 0
 
 
 class MujocoArmPlant:
@@ -169,7 +259,7 @@ class MujocoArmPlant:
         model: mujoco.MjModel,
         n_agents: int,
         *,
-        J: float,
+        J: float | np.ndarray,
         angle_disturbance: float,
         torque_disturbance: float,
         frequency: float,
@@ -178,60 +268,92 @@ class MujocoArmPlant:
     ):
         self.model, self.data = model, mujoco.MjData(model)
         self.n_agents = n_agents
-        self.J, self.a, self.c, self.omega = J, angle_disturbance, torque_disturbance, frequency
+        self.J = np.ascontiguousarray(np.broadcast_to(np.asarray(J, float), (n_agents,)))
+        self.a, self.c, self.omega = angle_disturbance, torque_disturbance, frequency
         self.substeps = int(physics_substeps)
         self.angle_mode = angle_mode
         m = model
-        self.qadr = np.array([m.joint(arm_name("hinge", i, n_agents)).qposadr[0] for i in range(n_agents)])
-        self.dadr = np.array([m.joint(arm_name("hinge", i, n_agents)).dofadr[0] for i in range(n_agents)])
-        self.aid = np.array([m.actuator(arm_name("motor", i, n_agents)).id for i in range(n_agents)])
-        # Arms compose to contiguous addresses: slices are much cheaper than index arrays.
-        self.qadr, self.dadr, self.aid = (_as_slice(a) for a in (self.qadr, self.dadr, self.aid))
+        arms = range(1, n_agents + 1)
+        self.qadr = np.array([m.joint(arm_name("hinge", i, n_agents)).qposadr[0] for i in arms])
+        self.dadr = np.array([m.joint(arm_name("hinge", i, n_agents)).dofadr[0] for i in arms])
+        self.aid = np.array([m.actuator(arm_name("motor", i, n_agents)).id for i in arms])
         self._warn = self.data.warning.number  # live view of the warning counters
         self.t = 0.0
+        d = self.data
+        self.PP = np.concatenate([[self.a, self.c, self.omega], self.J])
+        equivalent = 1 if angle_mode == "equivalent_torque" else 0
+        head = [
+            m._address,
+            d._address,
+            d.qpos.ctypes.data,
+            d.qvel.ctypes.data,
+            d.ctrl.ctypes.data,
+            d.qfrc_applied.ctypes.data,
+            d.actuator_force.ctypes.data,
+            self._warn.ctypes.data - 4,
+            m.nq,
+            m.nv,
+            m.nu,
+            n_agents,
+            self.substeps,
+            equivalent,
+        ]
+        self.IPP = np.array([*head, *self.qadr, *self.dadr, *self.aid], dtype=np.int64)
+        assert len(head) == _HEAD and self._warn.strides == (8,) and self._warn.size == N_WARNINGS
 
     @classmethod
     def from_scenario(cls, scn, n_agents: int) -> MujocoArmPlant:
-        arm = scn.section("arm")
-        dt = scn["simulation.dt"]
-        sub = scn["reality.physics_substeps"]
+        arm, dt, sub = scn.arm, scn.simulation.dt, scn.reality.physics_substeps
         model = build_scene(
             n_agents,
-            J=arm["J"],
-            K=arm["K"],
-            g=arm["g"],
-            w=arm["w"],
-            link_length=arm["link_length"],
+            J=arm.per_arm("J", n_agents),
+            K=arm.per_arm("K", n_agents),
+            g=arm.g,
+            w=arm.per_arm("w", n_agents),
+            link_length=arm.link_length,
             timestep=dt / sub,
-            integrator=scn["mujoco.integrator"],
-            damping=scn["reality.damping"],
-            frictionloss=scn["reality.frictionloss"],
-            torque_limit=scn["reality.torque_limit"],
-            contacts=scn["mujoco.contacts"],
+            integrator=scn.mujoco.integrator,
+            damping=scn.reality.damping,
+            frictionloss=scn.reality.frictionloss,
+            torque_limit=scn.reality.torque_limit,
+            contacts=scn.mujoco.contacts,
         )
         return cls(
             model,
             n_agents,
-            J=arm["J"],
-            angle_disturbance=arm["angle_disturbance"],
-            torque_disturbance=arm["torque_disturbance"],
-            frequency=arm["frequency"],
+            J=arm.per_arm("J", n_agents),
+            angle_disturbance=arm.angle_disturbance,
+            torque_disturbance=arm.torque_disturbance,
+            frequency=arm.frequency,
             physics_substeps=sub,
-            angle_mode=scn["mujoco.angle_disturbance"],
+            angle_mode=scn.mujoco.angle_disturbance,
         )
 
-    # -- the disturbance of (49) in rigid-body form --------------------------------------
+    def compiled(self) -> CompiledPlant | None:
+        """The compiled form (None under NUMBA_DISABLE_JIT: the Python methods step the engine)."""
+        if JIT_DISABLED:
+            return None
+        from . import NONE_RHS
+
+        scratch = np.zeros((self.n_agents, 2))
+        return CompiledPlant(
+            ENGINE,
+            NONE_RHS,
+            measure.compiled,
+            advance.compiled,
+            self.PP,
+            self.IPP,
+            np.zeros(1),
+            scratch,
+            1,
+            np.zeros((5, 1, 1)),
+        )
+
+    # -- Plant interface (Python) ------------------------------------------------------------
     def _velocity_offset(self, t: float) -> float:
         """q' − x2 = a·cos(ωt) in "equivalent_torque" mode, else 0."""
         return self.a * math.cos(self.omega * t) if self.angle_mode == "equivalent_torque" else 0.0
 
-    def _disturbance_torque(self, t: float) -> float:
-        tau = self.c * math.sin(self.omega * t)
-        if self.angle_mode == "equivalent_torque":
-            tau -= self.J * self.a * self.omega * math.sin(self.omega * t)
-        return tau
-
-    # -- Plant interface -------------------------------------------------------------------
     def reset(self, x0: np.ndarray, t0: float = 0.0) -> None:
         x0 = np.asarray(x0, float).reshape(self.n_agents, 2)
         mujoco.mj_resetData(self.model, self.data)
@@ -246,7 +368,11 @@ class MujocoArmPlant:
         d.ctrl[self.aid] = u
         h = dt / self.substeps
         for j in range(self.substeps):
-            d.qfrc_applied[self.dadr] = self._disturbance_torque(t + (j + 0.5) * h)
+            s = math.sin(self.omega * (t + (j + 0.5) * h))
+            tau = self.c * s
+            if self.angle_mode == "equivalent_torque":
+                tau = tau - self.J * self.a * self.omega * s
+            d.qfrc_applied[self.dadr] = tau
             mujoco.mj_step(self.model, d)
         self.t = t + dt
 
@@ -265,8 +391,8 @@ class MujocoArmPlant:
         return self.data.actuator_force[self.aid].copy()
 
     def warnings(self) -> dict[str, int]:
-        """Non-zero MuJoCo warning counters, and ``state_reset`` if the engine reset the
-        state (its clock no longer matches the loop's: MuJoCo resets silently on a bad qacc)."""
+        """Non-zero MuJoCo warning counters, and ``state_reset`` if the engine reset the state
+        (its clock no longer matches the loop's: MuJoCo resets silently on a bad qacc)."""
         out = {}
         if self._warn.any():
             out = {WARNING_NAMES.get(i, str(i)): int(c) for i, c in enumerate(self._warn) if c}

@@ -1,0 +1,256 @@
+"""The sampled-data closed loop, compiled: one sample, and one chunk of samples.
+
+Per control sample t_k = k·dt, for all agents at once:
+
+1. measure the state x (paper coordinates); y_i = x_{i,1}, plus sensor noise if set;
+2. every agent broadcasts its message; the network model delivers what each receiver gets;
+3. the controller steps and gives u_d (:mod:`controllers.abi`);
+4. the controller-side inverse gives v = H^I(u_d) (6)–(7) (or (7) by Euler, or v = u_d/ρ1);
+5. the plant-side Bouc–Wen element gives u = H(v) (3)–(5), the actuator torque;
+6. the plant advances to t_{k+1} with u held: RK4 of an analytic right-hand side, or the
+   engine's own step (MuJoCo's ``mj_step``, called from compiled code).
+
+:func:`sample` is steps 2–5 and the checks; :func:`run_chunk` loops over samples with the
+plant inside.  Both are compiled once for every plant, controller and network model: those
+arrive as function pointers with their packed arrays (:class:`Controller`, :class:`Network`,
+:class:`arms.plants.CompiledPlant`).  A value beyond its bound (or NaN) stops the chunk at that sample with a
+failure code; the caller (:mod:`arms.simulate`) turns it into a :class:`arms.simulate.Failure`.
+"""
+
+from __future__ import annotations
+
+from typing import Any, NamedTuple
+
+import numpy as np
+
+from controllers._jit import law
+from controllers.abi import failure_code
+from controllers.hysteresis import NEWTON_MAX_ITER, bouc_wen_output, inverse_euler, inverse_newton, theta_flow
+
+from .plants.analytic import rk4
+
+__all__ = [
+    "Controller",
+    "Network",
+    "Actuator",
+    "Work",
+    "Chunk",
+    "initialise",
+    "sample",
+    "run_chunk",
+    "LOOP_SIGNALS",
+]
+
+# signal indices of the loop's own failure codes; a controller's state signals come after CTRL0
+LOOP_SIGNALS = ("u_d", "v", "u", "x", "inverse")
+SIG_UD, SIG_V, SIG_U, SIG_X, SIG_INV = range(5)
+CTRL0 = 8
+INV_EXACT, INV_EULER, INV_NONE = 0, 1, 2
+
+
+class Controller(NamedTuple):
+    broadcast: Any
+    step: Any
+    P: np.ndarray
+    IP: np.ndarray
+    S: np.ndarray
+
+
+class Network(NamedTuple):
+    deliver: Any
+    NP: np.ndarray
+    INP: np.ndarray
+    NS: np.ndarray
+
+
+class Actuator(NamedTuple):
+    """Controller-side inverse (mode, parameters hc) and plant-side Bouc–Wen element (hp);
+    each state (θ, v); ud_prev for the Euler inverse."""
+
+    mode: int
+    hc: np.ndarray  # (N, 5) ρ1, ρ2, β, χ, m per agent
+    hp: np.ndarray
+    inv_theta: np.ndarray
+    inv_v: np.ndarray
+    act_theta: np.ndarray
+    act_v: np.ndarray
+    ud_prev: np.ndarray
+
+
+class Work(NamedTuple):
+    """Per-sample work arrays and loop flags."""
+
+    meas: np.ndarray  # (N, n) the measured state the controllers see (y_i = meas[i, 0], with sensor noise)
+    sent: np.ndarray  # (N, m)
+    recv: np.ndarray  # (N, K, m)
+    age: np.ndarray  # (N, K)
+    w: np.ndarray  # (N, K)
+    b: np.ndarray  # (N,)
+    lead: np.ndarray  # (N, 3)
+    lead_sent: np.ndarray  # (2,)
+    applied: np.ndarray  # (N,)
+    flags: np.ndarray  # int64 (2,): [0] engine warning pending from the last advance
+    bounds: np.ndarray  # (3,) max |x|, max |u|, max |weight|
+
+
+class Chunk(NamedTuple):
+    """The chunk buffers, time first (row j = sample k0 + j)."""
+
+    time: np.ndarray  # (C,)
+    y: np.ndarray  # (C, N) true outputs
+    y0: np.ndarray  # (C,)
+    y0dot: np.ndarray  # (C,)
+    x: np.ndarray  # (C, N, n) plant state before the step
+    u_d: np.ndarray  # (C, N)
+    v: np.ndarray  # (C, N)
+    u: np.ndarray  # (C, N) Bouc–Wen output, the torque command
+    theta: np.ndarray  # (C, N) plant-side θ
+    applied: np.ndarray  # (C, N) torque the plant applied (after its limits)
+    rec: np.ndarray  # (C, N, R) the controller's recorded signals
+    net: np.ndarray  # (C, S) the network model's statistics
+
+
+@law
+def actuate(a, u_d, v_out, u_out, th_out):
+    """Steps 4–5 for every agent: the inverse, then the plant-side Bouc–Wen element.
+
+    Returns 0, or the failure code of the first agent whose Newton iteration did not converge.
+    """
+    code = 0
+    hc, hp = a.hc, a.hp
+    for i in range(u_d.size):
+        if a.mode == INV_EXACT:
+            th1, v, it = inverse_newton(
+                a.inv_theta[i], a.inv_v[i], u_d[i], hc[i, 0], hc[i, 1], hc[i, 2], hc[i, 3], hc[i, 4]
+            )
+            if it > NEWTON_MAX_ITER and code == 0:
+                code = failure_code(i, SIG_INV)
+        elif a.mode == INV_EULER:
+            th1, v = inverse_euler(
+                a.inv_theta[i], a.inv_v[i], u_d[i], a.ud_prev[i], hc[i, 0], hc[i, 1], hc[i, 2], hc[i, 3], hc[i, 4]
+            )
+        else:  # no inverse: v = u_d/ρ1
+            th1, v = 0.0, u_d[i] / hc[i, 0]
+        a.inv_theta[i] = th1
+        a.inv_v[i] = v
+        a.ud_prev[i] = u_d[i]
+        th = theta_flow(a.act_theta[i], v - a.act_v[i], hp[i, 2], hp[i, 3], hp[i, 4])
+        a.act_theta[i] = th
+        a.act_v[i] = v
+        v_out[i] = v
+        u_out[i] = bouc_wen_output(v, th, hp[i, 0], hp[i, 1])
+        th_out[i] = th
+    return code
+
+
+@law
+def sample(ctrl, net, act, work, ch, j, k, t):
+    """One sample (steps 2–5) on the measured work.meas; writes row j of the chunk.
+
+    Returns 0 or the failure code of the first agent with a value beyond its bound; signals
+    are checked agent by agent in the order u_d, v, u, the controller's state, x.
+    """
+    ctrl.broadcast(ctrl.P, ctrl.IP, ctrl.S, work.meas, work.sent)
+    work.lead_sent[0] = ch.y0[j]
+    work.lead_sent[1] = ch.y0dot[j]
+    net.deliver(
+        net.NP,
+        net.INP,
+        net.NS,
+        k,
+        t,
+        work.sent,
+        work.lead_sent,
+        work.recv,
+        work.age,
+        work.w,
+        work.b,
+        work.lead,
+        ch.net[j],
+    )
+    u_d = ch.u_d[j]
+    code_c = ctrl.step(
+        ctrl.P, ctrl.IP, ctrl.S, t, work.meas, work.recv, work.age, work.w, work.b, work.lead, u_d, ch.rec[j], 0
+    )
+    code_a = actuate(act, u_d, ch.v[j], ch.u[j], ch.theta[j])
+    if code_c != 0:
+        code_c += CTRL0  # the controller's signal indices follow the loop's
+    # the first agent with a value beyond its bound: u_d, v, u, then the controller's, then x
+    N = u_d.size
+    ctrl_agent = code_c // 64 - 1 if code_c != 0 else N
+    bmax_x, bmax_u = work.bounds[0], work.bounds[1]
+    x = ch.x[j]
+    for i in range(N):
+        if i > ctrl_agent:
+            break
+        if not abs(u_d[i]) <= bmax_u:
+            return failure_code(i, SIG_UD)
+        if not abs(ch.v[j, i]) <= bmax_u:
+            return failure_code(i, SIG_V)
+        if not abs(ch.u[j, i]) <= bmax_u:
+            return failure_code(i, SIG_U)
+        if code_a != 0 and code_a // 64 - 1 == i:
+            return code_a
+        if i == ctrl_agent:
+            return code_c
+        for c in range(x.shape[1]):
+            if not abs(x[i, c]) <= bmax_x:
+                return failure_code(i, SIG_X)
+    return 0
+
+
+@law
+def initialise(ctrl, work, nbr_index, y0, y0dot, width):
+    """The controller's state at t0 from the first messages, which reach every receiver."""
+    ctrl.broadcast(ctrl.P, ctrl.IP, ctrl.S, work.meas, work.sent)
+    N, K = nbr_index.shape
+    for i in range(N):
+        for s in range(K):
+            for c in range(work.sent.shape[1]):
+                work.recv[i, s, c] = work.sent[nbr_index[i, s], c]
+            work.age[i, s] = 0.0
+        work.lead[i, 0] = y0
+        work.lead[i, 1] = y0dot
+        work.lead[i, 2] = 0.0
+    u_d = np.zeros(N)
+    rec = np.zeros((N, max(width, 1)))
+    ctrl.step(ctrl.P, ctrl.IP, ctrl.S, 0.0, work.meas, work.recv, work.age, work.w, work.b, work.lead, u_d, rec, 1)
+
+
+@law
+def run_chunk(ctrl, net, act, plant, work, ch, k0, rows, dt, noise, noisy):
+    """``rows`` samples from sample k0 with the plant in the loop.
+
+    Returns (rows written, failure code, engine warning): the row of a failing sample is
+    written, and the plant is not advanced past it.
+    """
+    N = work.meas.shape[0]
+    for j in range(rows):
+        k = k0 + j
+        t = k * dt
+        x = ch.x[j]
+        if plant.mode == 0:
+            x[:, :] = plant.x
+        else:
+            plant.measure(plant.PP, plant.IPP, plant.PS, t, x)
+        work.meas[:, :] = x
+        for i in range(N):
+            ch.y[j, i] = x[i, 0]
+            if noisy:
+                work.meas[i, 0] = x[i, 0] + noise[j, i]
+        ch.time[j] = t
+        code = sample(ctrl, net, act, work, ch, j, k, t)
+        if code != 0:
+            return j + 1, code, 0
+        if work.flags[0] != 0:  # the engine warned on the previous step
+            return j + 1, 0, work.flags[0]
+        u = ch.u[j]
+        if plant.mode == 0:
+            rk4(plant.rhs, plant.PP, t, plant.x, u, dt / plant.substeps, plant.substeps, plant.work)
+            for i in range(N):
+                ch.applied[j, i] = u[i]
+        else:
+            work.flags[0] = plant.advance(plant.PP, plant.IPP, plant.PS, u, t, dt, work.applied)
+            for i in range(N):
+                ch.applied[j, i] = work.applied[i]
+    return rows, 0, 0

@@ -1,0 +1,118 @@
+"""The metrics of a run (``metrics.json``, docs/cli.md), accumulated chunk by chunk at full rate."""
+
+from __future__ import annotations
+
+import sys
+
+import numpy as np
+
+__all__ = ["MetricsAccumulator", "compute_metrics"]
+
+
+class MetricsAccumulator:
+    """Running metrics over chunks of signals, at full rate (independent of what is stored).
+
+    ``estimate`` names the controller's recorded estimate of x (for the observer error), or None.
+    """
+
+    def __init__(self, window: tuple[float, float], n_agents: int, estimate: str | None = "xhat"):
+        self.t0, self.t1 = window
+        self.estimate = estimate
+        z = np.zeros(n_agents)
+        self.sq_win, self.n_win, self.max_win = z.copy(), 0, 0.0
+        self.sq_tot, self.n_tot = z.copy(), 0
+        self.obs_win = 0.0
+        self.max_ud = self.max_u = self.max_inv = self.max_x = self.max_w = 0.0
+        self.max_u_win = self.max_applied_win = 0.0
+        self.tv = z.copy()
+        self.last_ud = None
+
+    def update(self, c: dict) -> None:
+        if c["time"].size == 0:
+            return
+        err = c["y"] - c["y0"][:, None]
+        win = (c["time"] >= self.t0) & (c["time"] <= self.t1)
+        self.sq_tot += np.sum(err**2, axis=0)
+        self.n_tot += err.shape[0]
+        if win.any():
+            e = err[win]
+            self.sq_win += np.sum(e**2, axis=0)
+            self.n_win += e.shape[0]
+            self.max_win = max(self.max_win, float(np.max(np.abs(e))))
+            if self.estimate is not None:
+                self.obs_win = max(self.obs_win, float(np.max(np.abs(c["x"][win] - c[self.estimate][win]))))
+            self.max_u_win = max(self.max_u_win, float(np.max(np.abs(c["u"][win]))))
+            self.max_applied_win = max(self.max_applied_win, float(np.max(np.abs(c["applied"][win]))))
+        ud = c["u_d"]
+        self.max_ud = max(self.max_ud, float(np.max(np.abs(ud))))
+        self.max_u = max(self.max_u, float(np.max(np.abs(c["u"]))))
+        self.max_inv = max(self.max_inv, float(np.max(np.abs(c["u"] - ud))))
+        self.max_x = max(self.max_x, float(np.max(np.abs(c["x"]))))
+        if "W_norm" in c:
+            self.max_w = max(self.max_w, float(np.max(c["W_norm"])))
+        if self.last_ud is not None:
+            self.tv += np.abs(ud[0] - self.last_ud)
+        self.tv += np.sum(np.abs(np.diff(ud, axis=0)), axis=0)
+        self.last_ud = ud[-1].copy()
+
+
+def compute_metrics(scn, prep, acc: MetricsAccumulator, steps: int, wall: float, failure) -> dict:
+    """The metrics of ``metrics.json`` (see docs/cli.md)."""
+    import platform
+
+    import mujoco
+
+    from . import __version__
+
+    dt, T = scn.simulation.dt, scn.simulation.duration
+    nan = float("nan")
+    sim_time = steps * dt
+    have = steps > 0
+    win = acc.n_win > 0
+    out = {
+        "scenario": scn.name,
+        "scenario_file": scn.source,
+        "plant": prep.kind,
+        "controller": scn.controller_ref,
+        "seed": scn.simulation.seed,
+        "dt": dt,
+        "duration": T,
+        "steps": steps,
+        "simulated_time": sim_time,
+        "n_agents": int(acc.sq_tot.size),
+        "order": scn.order,
+        "settle_window": [acc.t0, acc.t1],
+        "rms_tracking_error_settled": float(np.max(np.sqrt(acc.sq_win / acc.n_win))) if win else nan,
+        "max_abs_tracking_error_settled": acc.max_win if win else nan,
+        "rms_tracking_error_total": float(np.max(np.sqrt(acc.sq_tot / acc.n_tot))) if have else nan,
+        "max_observer_error_settled": acc.obs_win if (win and acc.estimate) else nan,
+        "max_abs_control": acc.max_ud if have else nan,
+        "max_abs_torque": acc.max_u if have else nan,
+        "max_abs_torque_settled": acc.max_u_win if win else nan,
+        "max_abs_applied_torque_settled": acc.max_applied_win if win else nan,
+        "control_total_variation_per_s": float(np.max(acc.tv)) / sim_time if have else nan,
+        "hysteresis_inverse_max_error": acc.max_inv if have else nan,
+        "max_abs_state": acc.max_x if have else nan,
+        "max_W_norm": acc.max_w if have else nan,
+    }
+    extra = getattr(prep.built.kind, "metrics", None)
+    if extra is not None:
+        out.update(extra(scn.controller))
+    out.update(
+        {
+            "engine_warnings": prep.plant.warnings(),
+            "wall_time_s": wall,
+            "real_time_factor": sim_time / wall if wall > 0 else float("inf"),
+            "success": failure is None,
+            "message": "ok" if failure is None else failure.message,
+            "failure": None if failure is None else failure.as_dict(),
+            "versions": {
+                "arms": __version__,
+                "python": platform.python_version(),
+                "numpy": np.__version__,
+                "mujoco": mujoco.__version__,
+            },
+            "argv": sys.argv[1:],
+        }
+    )
+    return out
