@@ -1,212 +1,393 @@
-"""Scenarios: TOML files of parameters, the schema they follow, and ``--set`` overrides.
+"""Scenarios: typed, frozen, validated once on load.
 
-A scenario file gives values for keys of :data:`SCHEMA`; every key it leaves out
-takes the schema default.  Unknown keys, wrong types and values outside a key's
-rule raise :class:`ScenarioError` with one line naming the key, the value and the
-rule (the command line turns it into exit status 2).  Bundled scenarios live in
-``assets/scenarios/NAME.toml``.
+A scenario is a TOML file of sections (``[plant]``, ``[arm]``, ``[controller]``, ...), each a
+frozen :class:`controllers.section.Section` (a ``msgspec.Struct``) defined next to the code it
+parameterises: the hysteresis in :mod:`controllers.hysteresis`, a controller's gains in its
+module, a plant model's parameters in its plant module; the sections of the run itself are
+below.  :func:`load_scenario` reads the file, applies ``--set`` overrides, fills what the file
+leaves out from the plant model's defaults (its example's gains), converts every section with
+msgspec (types and bounds) and runs each section's rules, then the rules across sections.  Any
+violation raises :class:`ScenarioError` with one line naming the key, the value and the rule
+(the command line turns it into exit status 2).
+
+Bundled scenarios live in ``assets/scenarios/NAME-vK.toml`` and carry a version: a published
+scenario is never changed; new numbers make a new version, and ``NAME`` alone is an alias of
+its newest version (Gymnasium's convention).  ``docs/scenarios.md`` and
+``docs/scenario.schema.json`` (a JSON Schema for editors) are generated from the same types
+(``scripts/schema_docs.py``).
 """
 
 from __future__ import annotations
 
 import copy
 import difflib
-import math
+import re
 import tomllib
-from collections.abc import Callable
-from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Annotated, Any, Literal
 
+import msgspec
 import numpy as np
 
-from controllers.backstepping import COUPLINGS, DISCRETIZATIONS, W1_LAWS, ControllerParams
+from controllers import CONTROLLERS
+from controllers.abi import RegistryError
 from controllers.graph import Graph, GraphError
 from controllers.hysteresis import BoucWenParams
-from controllers.observer import observer_matrix
-from controllers.rbf import RBFLayout
+from controllers.section import FieldError, Section, doc
 
 from .paths import asset_dir
+from .plants import PLANTS
+from .plants.mujoco_arms import MujocoOptions
 
-__all__ = ["Scenario", "ScenarioError", "SCHEMA", "load_scenario", "bundled_scenarios"]
+__all__ = [
+    "Scenario",
+    "ScenarioError",
+    "load_scenario",
+    "bundled_scenarios",
+    "schema_markdown",
+    "json_schema",
+    "known_keys",
+]
 
 
 class ScenarioError(ValueError):
     """A scenario or override that cannot be run; the message is one line."""
 
 
-# ---------------------------------------------------------------------------------------
-# The schema: key -> Field(default, type, unit, rule).  Vector lengths that depend on the
-# order n are checked after the merge (see _check_shapes).
-# ---------------------------------------------------------------------------------------
-@dataclass(frozen=True)
-class Field:
-    default: Any
-    kind: str  # "float", "int", "bool", "str", "floats", "sines"
-    unit: str = ""
-    rule: str = ""  # human text of the rule
-    check: Callable[[Any], bool] | None = None
-    choices: tuple = ()
-    doc: str = ""
+# ---------------------------------------------------------------------------------------------
+# The sections of a run
+# ---------------------------------------------------------------------------------------------
+class PlantSection(Section, frozen=True):
+    """``[plant]``: which dynamics, on which plant by default."""
+
+    model: Annotated[str, doc("plant model: numerical_mas (48), robot_arm (49), or a registered/dotted one")] = (
+        "numerical_mas"
+    )
+    default: Annotated[str, doc("plant kind when --plant is not given (default: the model's first)")] = ""
+    substeps: Annotated[int, doc("RK4 steps per control sample of the analytic plant"), msgspec.Meta(ge=1, le=1000)] = 4
 
 
-def _pos(x) -> bool:
-    return x > 0
+class Leader(Section, frozen=True):
+    """``[leader]``: y0 = Σ a·sin(ω t + φ)."""
+
+    sines: Annotated[list[list[float]], doc("list of [amplitude, rad/s, phase rad]")] = msgspec.field(
+        default_factory=lambda: [[1.0, 1.0, 0.0]]
+    )
+
+    def check(self) -> None:
+        if not self.sines or any(len(r) != 3 for r in self.sines):
+            raise FieldError(("sines",), "expected a non-empty list of [amplitude, rad/s, phase]")
 
 
-def _nonneg(x) -> bool:
-    return x >= 0
+class GraphSection(Section, frozen=True):
+    """``[graph]``: the communication digraph."""
+
+    file: Annotated[str, doc("bundled graph name, or a graph TOML path (relative to the scenario file's folder)")] = (
+        "fig4_reconstruction"
+    )
 
 
-def _all_pos(xs) -> bool:
-    return all(v > 0 for v in xs)
+class Initial(Section, frozen=True):
+    """``[initial]``: initial conditions, drawn from ``simulation.seed``."""
+
+    x_std: Annotated[float, doc("x_i(0) ~ N(0, x_std²)"), msgspec.Meta(ge=0)] = 0.5
+    W_std: Annotated[float, doc("Ŵ_i(0) ~ N(0, W_std²)"), msgspec.Meta(ge=0)] = 0.1
+    M1_std: Annotated[float, doc("M̂_{i,1}(0) ~ N(0, M1_std²)"), msgspec.Meta(ge=0)] = 0.1
+    Delta1_std: Annotated[float, doc("Δ̂_{i,1}(0) = |N(0, Delta1_std²)|"), msgspec.Meta(ge=0)] = 0.1
+    xhat: Annotated[Literal["zero", "measured"], doc("x̂_i(0) = 0, or x̂_{i,1}(0) = y_i(0) and the rest 0")] = "zero"
 
 
-def _all_nonneg(xs) -> bool:
-    return all(v >= 0 for v in xs)
+class Simulation(Section, frozen=True):
+    """``[simulation]``: time, seed, storage and the loop's backend."""
+
+    duration: Annotated[float, doc("simulated time", "s"), msgspec.Meta(gt=0)] = 20.0
+    dt: Annotated[float, doc("control sample time", "s"), msgspec.Meta(gt=0)] = 0.001
+    seed: Annotated[int, doc("seed of every random draw of the run"), msgspec.Meta(ge=0)] = 0
+    store_every: Annotated[
+        int, doc("keep every k-th sample in signals.npz (metrics use every sample)", "samples"), msgspec.Meta(ge=1)
+    ] = 1
+    backend: Annotated[
+        Literal["auto", "compiled", "stepwise"],
+        doc("closed loop: plant inside compiled code, or the plant's Python step between compiled samples"),
+    ] = "auto"
+    settle_start: Annotated[float, doc("start of the settled window; negative = duration/2", "s")] = -1.0
 
 
-SCHEMA: dict[str, Field] = {
-    "name": Field("unnamed", "str", doc="scenario name"),
-    "description": Field("", "str", doc="free text"),
-    # plant
-    "plant.model": Field(
-        "numerical_mas",
-        "str",
-        choices=("numerical_mas", "robot_arm"),
-        doc="dynamics: (48) numerical MAS, n = 3; (49) single-link arm, n = 2",
-    ),
-    "plant.default": Field("analytic", "str", choices=("analytic", "mujoco"), doc="plant when --plant is not given"),
-    "plant.substeps": Field(
-        4,
-        "int",
-        rule="1 <= substeps <= 1000",
-        check=lambda v: 1 <= v <= 1000,
-        doc="RK4 steps per control sample of the analytic plant",
-    ),
-    # robot arm (49)
-    "arm.J": Field(1.0, "float", "kg·m²", "> 0", _pos, doc="total inertia about the axis (link + motor)"),
-    "arm.K": Field(0.3, "float", "kg", "> 0", _pos, doc="link mass"),
-    "arm.g": Field(9.8, "float", "m/s²", ">= 0", _nonneg, doc="gravitational acceleration"),
-    "arm.w": Field(0.2, "float", "m", "> 0", _pos, doc="axis to link centre of mass"),
-    "arm.link_length": Field(0.4, "float", "m", "> 0", _pos, doc="visual/collision length of the link (MJCF)"),
-    "arm.angle_disturbance": Field(0.3, "float", "rad/s", doc="amplitude of the cos(ωt) term on the angle equation"),
-    "arm.torque_disturbance": Field(0.1, "float", "N·m", doc="amplitude of the sin(ωt) torque"),
-    "arm.frequency": Field(math.pi, "float", "rad/s", doc="ω of both disturbances"),
-    # leader
-    "leader.sines": Field(
-        [[1.0, 1.0, 0.0]], "sines", rule="list of [amplitude, rad/s, phase rad]", doc="y0 = Σ a·sin(ω t + φ)"
-    ),
-    # graph
-    "graph.file": Field("fig4_reconstruction", "str", doc="bundled graph name or path to a graph TOML"),
-    # hysteresis the controller's inverse assumes (and the ideal plant has)
-    "hysteresis.rho1": Field(1.0, "float", "", "rho1*rho2 > 0"),
-    "hysteresis.rho2": Field(1.0, "float", "", "rho1*rho2 > 0"),
-    "hysteresis.beta": Field(1.0, "float", "", "beta > |chi|"),
-    "hysteresis.chi": Field(0.5, "float", "", "beta > |chi|"),
-    "hysteresis.m": Field(2.0, "float", "", ">= 1", lambda v: v >= 1),
-    # controller
-    "controller.rho": Field([12.0, 15.0, 13.0], "floats", "", "n entries > 0", _all_pos),
-    "controller.tau": Field([0.01, 0.01], "floats", "s", "n-1 entries > 0", _all_pos),
-    "controller.eps": Field(0.001, "float", "", "> 0", _pos),
-    "controller.sigma": Field([2.0, 2.0, 2.0], "floats", "", "n entries >= 0", _all_nonneg),
-    "controller.gain": Field(
-        [1.0, 1.0, 1.0], "floats", "", "n entries > 0", _all_pos, doc="Γ_{i,k} = gain[k]·I (Γ_{i,1} for M̂_{i,1})"
-    ),
-    "controller.eta1": Field(1.5, "float", "", "> 0", _pos),
-    "controller.gamma1": Field(1.2, "float", "", ">= 0", _nonneg),
-    "controller.l_gain": Field([5.0, 8.0, 4.0], "floats", "", "n entries, A - l c^T Hurwitz"),
-    "controller.delta0": Field(
-        [0.1, 0.1, 0.1],
-        "floats",
-        "",
-        "n entries >= 0",
-        _all_nonneg,
-        doc="δ_{i,k,0} of Assumption 1, used for k = 2..n-1",
-    ),
-    "controller.Q_diag": Field([1.0, 1.0, 1.0], "floats", "", "n entries > 0", _all_pos, doc="Q_i of (13)"),
-    "controller.lyapunov_form": Field("eq13", "str", choices=("eq13", "transposed")),
-    "controller.w1_law": Field("output_error", "str", choices=W1_LAWS),
-    "controller.w1_gain": Field(1.0, "float", "", ">= 0", _nonneg),
-    "controller.w1_sigma": Field(2.0, "float", "", ">= 0", _nonneg),
-    "controller.stepn_coupling": Field("lyapunov", "str", choices=COUPLINGS),
-    "controller.discretization": Field("zoh", "str", choices=DISCRETIZATIONS),
-    "controller.inverse": Field(
-        "exact", "str", choices=("exact", "euler"), doc="hysteresis inverse: exact discrete, or (7) by forward Euler"
-    ),
-    "controller.psi.lo": Field(-3.0, "float"),
-    "controller.psi.hi": Field(3.0, "float"),
-    "controller.psi.nodes": Field(12, "int", "", ">= 2", lambda v: v >= 2),
-    "controller.psi.width": Field(2.0, "float", "", "> 0", _pos),
-    "controller.phi.lo": Field(-3.0, "float"),
-    "controller.phi.hi": Field(3.0, "float"),
-    "controller.phi.nodes": Field(12, "int", "", ">= 2", lambda v: v >= 2),
-    "controller.phi.width": Field(2.0, "float", "", "> 0", _pos),
-    "controller.phi.scale_width_with_dim": Field(True, "bool"),
-    # initial conditions
-    "initial.x_std": Field(0.5, "float", "", ">= 0", _nonneg, doc="x_i(0) ~ N(0, x_std²)"),
-    "initial.W_std": Field(0.1, "float", "", ">= 0", _nonneg, doc="Ŵ_i(0) ~ N(0, W_std²)"),
-    "initial.M1_std": Field(0.1, "float", "", ">= 0", _nonneg),
-    "initial.Delta1_std": Field(0.1, "float", "", ">= 0", _nonneg, doc="Δ̂_{i,1}(0) = |N(0, std²)|"),
-    "initial.xhat": Field(
-        "zero", "str", choices=("zero", "measured"), doc="x̂_i(0) = 0, or x̂_{i,1}(0) = y_i(0) and the rest 0"
-    ),
-    # simulation
-    "simulation.duration": Field(20.0, "float", "s", "> 0", _pos),
-    "simulation.dt": Field(0.001, "float", "s", "> 0", _pos, doc="control sample time"),
-    "simulation.seed": Field(0, "int"),
-    "simulation.store_every": Field(
-        1,
-        "int",
-        "samples",
-        ">= 1",
-        lambda v: v >= 1,
-        doc="keep every k-th sample in signals.npz (metrics use every sample)",
-    ),
-    "recording.every": Field(
-        10, "int", "samples", ">= 1", lambda v: v >= 1, doc="log every k-th sample to the Rerun recording"
-    ),
-    "simulation.backend": Field(
-        "auto",
-        "str",
-        choices=("auto", "numba", "numpy"),
-        doc="closed-loop kernel: compiled (numba) or the numpy reference; auto picks numba "
-        "where it supports the configuration",
-    ),
-    "simulation.settle_start": Field(-1.0, "float", "s", "< duration; negative = duration/2"),
-    # MuJoCo plant and reality effects (MuJoCo plant only; the analytic plant stays ideal)
-    "mujoco.angle_disturbance": Field(
-        "equivalent_torque",
-        "str",
-        choices=("equivalent_torque", "none"),
-        doc="how the cos term of (49) enters the rigid body",
-    ),
-    "mujoco.contacts": Field(False, "bool", doc="collision detection (the arms cannot touch anything; off saves ~1/3)"),
-    "mujoco.integrator": Field("RK4", "str", choices=("RK4", "Euler", "implicitfast", "implicit")),
-    "reality.physics_substeps": Field(
-        1, "int", "", "1..1000", lambda v: 1 <= v <= 1000, doc="physics steps per control period"
-    ),
-    "reality.damping": Field(0.0, "float", "N·m·s/rad", ">= 0", _nonneg),
-    "reality.frictionloss": Field(0.0, "float", "N·m", ">= 0", _nonneg),
-    "reality.torque_limit": Field(0.0, "float", "N·m", ">= 0 (0 = none)", _nonneg),
-    "reality.sensor_noise_std": Field(0.0, "float", "rad", ">= 0", _nonneg),
-    "reality.hysteresis_mismatch": Field(False, "bool", doc="plant actuator uses reality.plant_hysteresis"),
-    "reality.plant_hysteresis.rho1": Field(1.0, "float"),
-    "reality.plant_hysteresis.rho2": Field(1.0, "float"),
-    "reality.plant_hysteresis.beta": Field(1.0, "float"),
-    "reality.plant_hysteresis.chi": Field(0.5, "float"),
-    "reality.plant_hysteresis.m": Field(2.0, "float", "", ">= 1", lambda v: v >= 1),
-    # divergence bounds
-    "bounds.max_abs_state": Field(1e4, "float", "", "> 0", _pos, doc="stop when |x| or |x̂| exceeds it"),
-    "bounds.max_abs_control": Field(1e8, "float", "", "> 0", _pos, doc="stop when |u_d|, |v| or |u| exceeds it"),
-    "bounds.max_abs_weight": Field(1e6, "float", "", "> 0", _pos, doc="stop when |Ŵ|, |M̂_1| or |Δ̂_1| exceeds it"),
-    # validation criteria (arms validate)
-    "validate.max_rms_tracking_error_settled": Field(0.03, "float", "rad", "> 0", _pos),
-    "validate.max_abs_tracking_error_settled": Field(0.1, "float", "rad", "> 0", _pos),
-    "validate.max_hysteresis_inverse_error": Field(1e-8, "float", "", "> 0", _pos),
-    "validate.max_abs_state": Field(100.0, "float", "", "> 0", _pos),
-    "validate.max_warnings": Field(0, "int", "", ">= 0", _nonneg),
+class Recording(Section, frozen=True):
+    """``[recording]``: the Rerun recording."""
+
+    every: Annotated[int, doc("log every k-th sample to the Rerun recording", "samples"), msgspec.Meta(ge=1)] = 10
+
+
+class Reality(Section, frozen=True):
+    """``[reality]``: effects of the MuJoCo plant, each off by default (the analytic plant stays ideal)."""
+
+    physics_substeps: Annotated[int, doc("physics steps per control period"), msgspec.Meta(ge=1, le=1000)] = 1
+    damping: Annotated[float, doc("joint damping", "N·m·s/rad"), msgspec.Meta(ge=0)] = 0.0
+    frictionloss: Annotated[float, doc("joint Coulomb friction", "N·m"), msgspec.Meta(ge=0)] = 0.0
+    torque_limit: Annotated[float, doc("actuator torque limit (0 = none)", "N·m"), msgspec.Meta(ge=0)] = 0.0
+    sensor_noise_std: Annotated[float, doc("white noise on the measured angle", "rad"), msgspec.Meta(ge=0)] = 0.0
+    hysteresis_mismatch: Annotated[bool, doc("the plant's actuator uses reality.plant_hysteresis")] = False
+    plant_hysteresis: Annotated[BoucWenParams, doc("the plant-side Bouc–Wen parameters under a mismatch")] = (
+        BoucWenParams()
+    )
+
+
+class NetworkSection(Section, frozen=True):
+    """``[network]``: how messages travel (docs/network-effects.md)."""
+
+    model: Annotated[str, doc("network model: ideal (the paper's assumption), or a registered one")] = "ideal"
+
+
+class Bounds(Section, frozen=True):
+    """``[bounds]``: divergence bounds; a value beyond one stops the run (exit 3)."""
+
+    max_abs_state: Annotated[float, doc("stop when |x| or |x̂| exceeds it"), msgspec.Meta(gt=0)] = 1e4
+    max_abs_control: Annotated[float, doc("stop when |u_d|, |v| or |u| exceeds it"), msgspec.Meta(gt=0)] = 1e8
+    max_abs_weight: Annotated[float, doc("stop when a weight or Δ̂ exceeds it"), msgspec.Meta(gt=0)] = 1e6
+
+
+class Validate(Section, frozen=True):
+    """``[validate]``: the criteria of ``arms validate`` (defaults follow the plant model)."""
+
+    max_rms_tracking_error_settled: Annotated[
+        float, doc("RMS of y_i − y0 over the settled window, worst agent"), msgspec.Meta(gt=0)
+    ] = 0.03
+    max_abs_tracking_error_settled: Annotated[
+        float, doc("max |y_i − y0| over the settled window"), msgspec.Meta(gt=0)
+    ] = 0.1
+    max_hysteresis_inverse_error: Annotated[float, doc("max |H(H^I(u_d)) − u_d|"), msgspec.Meta(gt=0)] = 1e-8
+    max_abs_state: Annotated[float, doc("max |x| (boundedness)"), msgspec.Meta(gt=0)] = 100.0
+    max_warnings: Annotated[int, doc("physics engine warnings"), msgspec.Meta(ge=0)] = 0
+
+
+SECTIONS: dict[str, type] = {
+    "plant": PlantSection,
+    "leader": Leader,
+    "graph": GraphSection,
+    "hysteresis": BoucWenParams,
+    "initial": Initial,
+    "simulation": Simulation,
+    "recording": Recording,
+    "mujoco": MujocoOptions,
+    "reality": Reality,
+    "network": NetworkSection,
+    "bounds": Bounds,
+    "validate": Validate,
 }
+TOP_KEYS = {"name": str, "description": str, "version": int}
+
+
+class Scenario(msgspec.Struct, frozen=True, kw_only=True, dict=True):
+    """A validated, fully defaulted scenario: ``scn.controller.rho``, ``scn.simulation.dt``, ...
+
+    Build one with :func:`load_scenario` (or :func:`arms.load`).
+    """
+
+    name: str = "unnamed"
+    description: str = ""
+    version: int | None = None
+    plant: PlantSection = PlantSection()
+    model_params: Any = None  # the plant model's own section (``[arm]`` for robot_arm)
+    leader: Leader = Leader()
+    graph_spec: GraphSection = GraphSection()
+    hysteresis: BoucWenParams = BoucWenParams()
+    controller: Any = None
+    controller_ref: str = "paper"  # the controller.kind as given: a registered name or package.module:Kind
+    initial: Initial = Initial()
+    simulation: Simulation = Simulation()
+    recording: Recording = Recording()
+    mujoco: MujocoOptions = MujocoOptions()
+    reality: Reality = Reality()
+    network: NetworkSection = NetworkSection()
+    bounds: Bounds = Bounds()
+    validate: Validate = Validate()
+    source: str = ""
+    graph_path: str = ""  # graph.file resolved (absolute), "" for a bundled graph name
+
+    def __post_init__(self) -> None:
+        self.check()
+
+    # -- derived ---------------------------------------------------------------------------
+    @property
+    def label(self) -> str:
+        """name-vK of a versioned scenario, else its name."""
+        return f"{self.name}-v{self.version}" if self.version is not None else self.name
+
+    @property
+    def plant_model(self):
+        return PLANTS.get(self.plant.model)
+
+    @property
+    def controller_kind(self):
+        return CONTROLLERS.get(self.controller_ref)
+
+    @property
+    def order(self) -> int:
+        return self.plant_model.order
+
+    @property
+    def arm(self):
+        """The ``[arm]`` section of a robot-arm scenario."""
+        if self.plant_model.section != "arm":
+            raise AttributeError(f"plant.model = {self.plant.model!r} has no [arm] section")
+        return self.model_params
+
+    @property
+    def default_plant(self) -> str:
+        return self.plant.default or self.plant_model.kinds[0]
+
+    @property
+    def settle_window(self) -> tuple[float, float]:
+        t1 = self.simulation.duration
+        t0 = self.simulation.settle_start
+        return (t1 / 2.0 if t0 < 0 else t0, t1)
+
+    def graph(self) -> Graph:
+        """The communication graph, read and checked once per scenario (a Graph is immutable)."""
+        cached = self.__dict__.get("_graph")
+        if cached is None:
+            cached = _read_graph(self.graph_spec.file, self.graph_path)
+            self.__dict__["_graph"] = cached
+        return cached
+
+    def plant_hysteresis(self, kind: str | None = None) -> BoucWenParams:
+        """The plant-side Bouc–Wen parameters (the mismatch acts on the MuJoCo plant only)."""
+        if self.reality.hysteresis_mismatch and (kind or self.default_plant) == "mujoco":
+            return self.reality.plant_hysteresis
+        return self.hysteresis
+
+    def leader_signal(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(y0(t), y0'(t)) of the sum of sines y0 = Σ a·sin(ω t + φ), for an array of times."""
+        rows = np.asarray(self.leader.sines, float)
+        a, w, ph = rows[:, 0], rows[:, 1], rows[:, 2]
+        arg = np.multiply.outer(np.asarray(t, float), w) + ph
+        return np.sin(arg) @ a, np.cos(arg) @ (a * w)
+
+    def check_plant(self, kind: str | None) -> str:
+        """The plant kind to run (``kind`` or the scenario's default), checked against the model."""
+        kind = kind or self.default_plant
+        model = self.plant_model
+        if kind not in model.kinds:
+            raise ScenarioError(
+                f"plant {kind!r} is not available for plant.model = {model.name!r} "
+                f"(it runs on {', '.join(model.kinds)})"
+            )
+        return kind
+
+    def build_network(self, graph: Graph, message_size: int):
+        from .network import NETWORKS
+
+        return NETWORKS.get(self.network.model)(graph, message_size, section=self.network, scn=self)
+
+    # -- rules across sections --------------------------------------------------------------
+    def check(self) -> None:
+        model = _lookup(PLANTS, self.plant.model, "plant.model")
+        if self.plant.default and self.plant.default not in model.kinds:
+            raise ScenarioError(
+                f"plant.default = {self.plant.default!r}: plant.model = {model.name!r} runs on {', '.join(model.kinds)}"
+            )
+        ctrl = self.controller
+        order = getattr(ctrl, "order", None)
+        if order is not None and order != model.order:
+            raise ScenarioError(
+                f"controller.rho = {ctrl.rho}: needs {model.order} entries for n = {model.order} ({model.name})"
+            )
+        sim = self.simulation
+        tmin = getattr(ctrl, "min_time_constant", None)
+        if tmin is not None and sim.dt > tmin():
+            raise ScenarioError(
+                f"simulation.dt = {sim.dt}: must not exceed the smallest filter constant controller.tau = {tmin()}"
+            )
+        if sim.dt > sim.duration:
+            raise ScenarioError(f"simulation.dt = {sim.dt}: larger than simulation.duration = {sim.duration}")
+        if sim.settle_start >= sim.duration:
+            raise ScenarioError(f"simulation.settle_start = {sim.settle_start}: must be < duration = {sim.duration}")
+        if ctrl.inverse not in ("exact", "euler", "none"):
+            raise ScenarioError(f"controller.inverse = {ctrl.inverse!r}: must be one of exact, euler, none")
+
+    def as_dict(self) -> dict:
+        """The scenario as the nested tables of a TOML file that loads back to the same scenario."""
+        out: dict[str, Any] = {"name": self.name, "description": self.description}
+        if self.version is not None:
+            out["version"] = self.version
+        for key in ("plant", "leader"):
+            out[key] = msgspec.to_builtins(getattr(self, key))
+        if self.model_params is not None:
+            out[self.plant_model.section] = msgspec.to_builtins(self.model_params)
+        out["graph"] = {"file": self.graph_path or self.graph_spec.file}
+        out["hysteresis"] = msgspec.to_builtins(self.hysteresis)
+        out["controller"] = {**msgspec.to_builtins(self.controller), "kind": self.controller_ref}
+        for key in ("initial", "simulation", "recording", "mujoco", "reality", "network", "bounds", "validate"):
+            out[key] = msgspec.to_builtins(getattr(self, key))
+        return out
+
+    def to_toml(self, header: str = "") -> str:
+        import tomli_w
+
+        lines = "".join(f"# {line}\n" for line in header.splitlines())
+        return lines + tomli_w.dumps(self.as_dict())
+
+
+# ---------------------------------------------------------------------------------------------
+# Loading
+# ---------------------------------------------------------------------------------------------
+def _lookup(registry, name: str, key: str):
+    try:
+        return registry.get(name)
+    except RegistryError as exc:
+        raise ScenarioError(f"{key} = {name!r}: {exc}") from None
+
+
+def bundled_scenarios() -> list[str]:
+    """Names of the bundled scenarios: every NAME-vK and the alias NAME of each newest version."""
+    names = set()
+    for p in (asset_dir() / "scenarios").glob("*.toml"):
+        names.add(p.stem)
+        m = re.fullmatch(r"(.+)-v(\d+)", p.stem)
+        if m:
+            names.add(m.group(1))
+    return sorted(names)
+
+
+def _bundled(name: str) -> Path | None:
+    folder = asset_dir() / "scenarios"
+    exact = folder / f"{name}.toml"
+    if exact.is_file():
+        return exact
+    versions = []
+    for p in folder.glob(f"{name}-v*.toml"):
+        m = re.fullmatch(re.escape(name) + r"-v(\d+)", p.stem)
+        if m:
+            versions.append((int(m.group(1)), p))
+    return max(versions)[1] if versions else None
+
+
+def resolve(name_or_path: str) -> Path:
+    """The file of a bundled name (newest version of an alias) or of a path."""
+    p = Path(name_or_path)
+    if p.suffix == ".toml" or p.exists():
+        if not p.is_file():
+            raise ScenarioError(f"scenario file '{p}' not found")
+        return p
+    found = _bundled(name_or_path)
+    if found is not None:
+        return found
+    raise ScenarioError(
+        f"unknown scenario '{name_or_path}': give a bundled name ({', '.join(bundled_scenarios())}) or a .toml path"
+    )
+
+
+def _read_graph(ref: str, resolved: str) -> Graph:
+    p = Path(resolved) if resolved else asset_dir() / "graphs" / f"{ref}.toml"
+    if not p.is_file():
+        raise ScenarioError(f"graph.file = {ref!r}: no such graph file ({p})")
+    try:
+        g = Graph.from_toml(p)
+        g.check_spanning_tree()
+    except (GraphError, KeyError, ValueError, TypeError, tomllib.TOMLDecodeError) as exc:
+        raise ScenarioError(f"graph.file = {ref!r}: {exc}") from None
+    return g
 
 
 def _flatten(d: dict, prefix: str = "") -> dict[str, Any]:
@@ -220,251 +401,109 @@ def _flatten(d: dict, prefix: str = "") -> dict[str, Any]:
     return out
 
 
-def _unknown(key: str) -> ScenarioError:
-    close = difflib.get_close_matches(key, SCHEMA.keys(), n=1)
+def _set_path(d: dict, key: str, value: Any) -> None:
+    parts = key.split(".")
+    for p in parts[:-1]:
+        nxt = d.get(p)
+        if not isinstance(nxt, dict):
+            nxt = {}
+            d[p] = nxt
+        d = nxt
+    d[parts[-1]] = value
+
+
+def _struct_keys(tp, prefix: str) -> list[str]:
+    """Dotted keys of a Section type (nested sections expanded)."""
+    out = []
+    for name in tp.__struct_fields__:
+        if name == "kind" and prefix == "controller.":
+            continue
+        sub = _section_type(tp, name)
+        if sub is not None:
+            out += _struct_keys(sub, f"{prefix}{name}.")
+        else:
+            out.append(f"{prefix}{name}")
+    return out
+
+
+def _section_type(tp, name: str):
+    import typing
+
+    hints = typing.get_type_hints(tp, include_extras=True)
+    h = hints.get(name)
+    if typing.get_origin(h) is Annotated:
+        h = typing.get_args(h)[0]
+    if isinstance(h, type) and issubclass(h, msgspec.Struct):
+        return h
+    return None
+
+
+def known_keys(model: str = "robot_arm", kind: str = "paper") -> list[str]:
+    """Every dotted key a scenario of plant model ``model`` and controller ``kind`` may set."""
+    return list(known_keys_for(PLANTS.get(model), CONTROLLERS.get(kind)))
+
+
+def _unknown(key: str, keys: list[str]) -> ScenarioError:
+    close = difflib.get_close_matches(key, keys, n=1)
     hint = f" (did you mean '{close[0]}'?)" if close else ""
     return ScenarioError(f"unknown key '{key}'{hint}")
 
 
-def _finite(x: float, key: str) -> float:
-    if not math.isfinite(x):
-        raise ScenarioError(f"{key} = {x!r}: must be a finite number")
-    return x
-
-
-def _coerce(key: str, value: Any) -> Any:
-    """Check the type of ``value`` for ``key`` and return it normalised."""
-    f = SCHEMA[key]
-    bad = ScenarioError(f"{key} = {value!r}: expected {f.kind}")
-    if f.kind == "float":
-        if isinstance(value, bool) or not isinstance(value, (int, float)):
-            raise bad
-        value = _finite(float(value), key)
-    elif f.kind == "int":
-        if isinstance(value, bool) or not isinstance(value, int):
-            raise bad
-    elif f.kind == "bool":
-        if not isinstance(value, bool):
-            raise bad
-    elif f.kind == "str":
-        if not isinstance(value, str):
-            raise bad
-        if f.choices and value not in f.choices:
-            raise ScenarioError(f"{key} = {value!r}: must be one of {', '.join(f.choices)}")
-    elif f.kind == "floats":
-        if not isinstance(value, list) or not all(
-            isinstance(v, (int, float)) and not isinstance(v, bool) for v in value
-        ):
-            raise ScenarioError(f"{key} = {value!r}: expected a list of numbers")
-        value = [_finite(float(v), key) for v in value]
-    elif f.kind == "sines":
-        ok = (
-            isinstance(value, list)
-            and len(value) > 0
-            and all(isinstance(r, list) and len(r) == 3 and all(isinstance(v, (int, float)) for v in r) for r in value)
-        )
-        if not ok:
-            raise ScenarioError(f"{key} = {value!r}: expected a list of [amplitude, rad/s, phase]")
-        value = [[_finite(float(v), key) for v in r] for r in value]
-    if f.check is not None and not f.check(value):
-        raise ScenarioError(f"{key} = {value!r}: must satisfy {f.rule}")
-    return value
-
-
-def _parse_override(text: str) -> tuple[str, Any]:
+def parse_override(text: str) -> tuple[str, Any]:
+    """``dotted.key=value`` (value a TOML literal, or a bare word taken as a string)."""
     if "=" not in text:
         raise ScenarioError(f"--set '{text}': expected dotted.key=value")
     key, raw = text.split("=", 1)
     key = key.strip()
-    if key not in SCHEMA:
-        raise _unknown(key)
     try:
         value = tomllib.loads(f"v = {raw}")["v"]
     except tomllib.TOMLDecodeError:
-        value = raw  # bare word: a string
+        value = raw.strip()  # bare word: a string
     return key, value
 
 
-def bundled_scenarios() -> list[str]:
-    return sorted(p.stem for p in (asset_dir() / "scenarios").glob("*.toml"))
+def _get(d: dict, path: list[str]):
+    for p in path:
+        if not isinstance(d, dict) or p not in d:
+            return None
+        d = d[p]
+    return d
 
 
-def _resolve(name_or_path: str) -> Path:
-    p = Path(name_or_path)
-    if p.suffix == ".toml" or p.exists():
-        if not p.is_file():
-            raise ScenarioError(f"scenario file '{p}' not found")
-        return p
-    bundled = asset_dir() / "scenarios" / f"{name_or_path}.toml"
-    if bundled.is_file():
-        return bundled
-    raise ScenarioError(
-        f"unknown scenario '{name_or_path}': give a bundled name ({', '.join(bundled_scenarios())}) or a .toml path"
-    )
+_MSG = re.compile(r"^(?P<what>.*?)(?: - at `\$(?P<path>[^`]*)`)?$")
 
 
-@dataclass(frozen=True)
-class Scenario:
-    """A validated, fully defaulted scenario: ``values`` maps every schema key to its value."""
-
-    values: dict
-    source: str
-
-    def __getitem__(self, key: str) -> Any:
-        return self.values[key]
-
-    @property
-    def name(self) -> str:
-        return self.values["name"]
-
-    @property
-    def order(self) -> int:
-        return 3 if self["plant.model"] == "numerical_mas" else 2
-
-    def section(self, prefix: str) -> dict:
-        n = len(prefix) + 1
-        return {k[n:]: v for k, v in self.values.items() if k.startswith(prefix + ".") and "." not in k[n:]}
-
-    # -- builders of the frozen parameter objects ---------------------------------------
-    def graph(self) -> Graph:
-        """The communication graph, read and checked once (a Graph is immutable, so it is shared)."""
-        cached = self.__dict__.get("_graph")
-        if cached is not None:
-            return cached
-        ref = self["graph.file"]
-        p = Path(ref)
-        if not p.suffix:
-            p = asset_dir() / "graphs" / f"{ref}.toml"
-        if not p.is_file():
-            raise ScenarioError(f"graph.file = {ref!r}: no such graph file")
-        try:
-            g = Graph.from_toml(p)
-            g.check_spanning_tree()
-        except (GraphError, KeyError, tomllib.TOMLDecodeError) as exc:
-            raise ScenarioError(f"graph.file = {ref!r}: {exc}") from None
-        object.__setattr__(self, "_graph", g)
-        return g
-
-    def hysteresis(self, prefix: str = "hysteresis") -> BoucWenParams:
-        try:
-            return BoucWenParams(**self.section(prefix))
-        except ValueError as exc:
-            raise ScenarioError(f"{prefix}: {exc}") from None
-
-    def plant_hysteresis(self) -> BoucWenParams:
-        if self["reality.hysteresis_mismatch"]:
-            return self.hysteresis("reality.plant_hysteresis")
-        return self.hysteresis()
-
-    def controller(self, graph: Graph | None = None) -> ControllerParams:
-        c = self.section("controller")
-        g = self.graph() if graph is None else graph
-        try:
-            return ControllerParams(
-                graph=g,
-                rho=tuple(c["rho"]),
-                tau=tuple(c["tau"]),
-                eps=c["eps"],
-                sigma=tuple(c["sigma"]),
-                gain=tuple(c["gain"]),
-                eta1=c["eta1"],
-                gamma1=c["gamma1"],
-                l_gain=tuple(c["l_gain"]),
-                delta0=tuple(c["delta0"]),
-                psi=RBFLayout(**self.section("controller.psi"), scale_width_with_dim=False),
-                phi=RBFLayout(**self.section("controller.phi")),
-                dt=self["simulation.dt"],
-                w1_law=c["w1_law"],
-                w1_gain=c["w1_gain"],
-                w1_sigma=c["w1_sigma"],
-                stepn_coupling=c["stepn_coupling"],
-                discretization=c["discretization"],
-            )
-        except ValueError as exc:
-            raise ScenarioError(f"controller: {exc}") from None
-
-    def leader(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """(y0(t), y0'(t)) of the sum of sines y0 = Σ a·sin(ω t + φ), for an array of times."""
-        rows = np.asarray(self["leader.sines"], float)
-        a, w, ph = rows[:, 0], rows[:, 1], rows[:, 2]
-        arg = np.multiply.outer(np.asarray(t, float), w) + ph
-        return np.sin(arg) @ a, np.cos(arg) @ (a * w)
-
-    def check_plant(self, kind: str | None) -> str:
-        """The plant kind to run (``kind`` or ``plant.default``), checked against the model."""
-        kind = kind or self["plant.default"]
-        if kind not in ("analytic", "mujoco"):
-            raise ScenarioError(f"unknown plant {kind!r}: use 'analytic' or 'mujoco'")
-        if kind == "mujoco" and self["plant.model"] != "robot_arm":
-            raise ScenarioError(f"--plant mujoco needs plant.model = 'robot_arm', scenario has {self['plant.model']!r}")
-        return kind
-
-    @property
-    def settle_window(self) -> tuple[float, float]:
-        t1 = self["simulation.duration"]
-        t0 = self["simulation.settle_start"]
-        return (t1 / 2.0 if t0 < 0 else t0, t1)
+def _translate(exc: msgspec.ValidationError, section: str, raw: dict) -> ScenarioError:
+    """One line naming key, value and rule from a msgspec error inside ``section``."""
+    m = _MSG.match(str(exc))
+    what, path = m.group("what"), (m.group("path") or "")
+    parts = [p for p in re.split(r"\.|\[|\]", path) if p]
+    cause = exc.__cause__
+    if isinstance(cause, FieldError):
+        base = [section, *parts]
+        shown = ", ".join(f"{'.'.join([*base, f])} = {_get(raw, [*parts, f])!r}" for f in cause.fields)
+        return ScenarioError(f"{shown}: {cause.rule}")
+    key = ".".join([section, *parts])
+    value = _get(raw, parts)
+    what = what.replace("Expected `", "expected ").replace("`", "")
+    if what.startswith("Invalid enum value"):
+        return ScenarioError(f"{key} = {value!r}: {what.lower()}")
+    return ScenarioError(f"{key} = {value!r}: {what}")
 
 
-def _check_hysteresis(v: dict, prefix: str) -> None:
-    b, c = v[f"{prefix}.beta"], v[f"{prefix}.chi"]
-    if not b > abs(c):
-        raise ScenarioError(f"{prefix}.beta = {b}, {prefix}.chi = {c}: must satisfy beta > |chi|")
-    r1, r2 = v[f"{prefix}.rho1"], v[f"{prefix}.rho2"]
-    if not r1 * r2 > 0:
-        raise ScenarioError(f"{prefix}.rho1 = {r1}, {prefix}.rho2 = {r2}: must satisfy rho1*rho2 > 0 (same sign)")
-
-
-def _check_shapes(v: dict) -> None:
-    """Rules that involve several keys or the order n (after the merge)."""
-    n = 3 if v["plant.model"] == "numerical_mas" else 2
-    for key, length in (
-        ("controller.rho", n),
-        ("controller.tau", n - 1),
-        ("controller.sigma", n),
-        ("controller.gain", n),
-        ("controller.l_gain", n),
-        ("controller.delta0", n),
-        ("controller.Q_diag", n),
-    ):
-        if len(v[key]) != length:
-            raise ScenarioError(f"{key} = {v[key]}: needs {length} entries for n = {n} ({v['plant.model']})")
-    if v["simulation.dt"] > min(v["controller.tau"]):
-        raise ScenarioError(
-            f"simulation.dt = {v['simulation.dt']}: must not exceed the smallest filter constant "
-            f"controller.tau = {min(v['controller.tau'])}"
-        )
-    if v["simulation.dt"] > v["simulation.duration"]:
-        raise ScenarioError(f"simulation.dt = {v['simulation.dt']}: larger than simulation.duration")
-    _check_hysteresis(v, "hysteresis")
-    if v["reality.hysteresis_mismatch"]:
-        _check_hysteresis(v, "reality.plant_hysteresis")
-    lg = np.asarray(v["controller.l_gain"])
-    eig = np.linalg.eigvals(observer_matrix(lg))
-    if not np.all(eig.real < 0):
-        shown = ", ".join(f"{e.real:+.4g}{e.imag:+.4g}j" for e in eig)
-        raise ScenarioError(
-            f"controller.l_gain = {v['controller.l_gain']}: A - l c^T is not Hurwitz, eigenvalues {shown}"
-        )
-    for net in ("psi", "phi"):
-        lo, hi = v[f"controller.{net}.lo"], v[f"controller.{net}.hi"]
-        if not lo < hi:
-            raise ScenarioError(f"controller.{net}.lo = {lo}, controller.{net}.hi = {hi}: must satisfy lo < hi")
-    if v["plant.default"] == "mujoco" and v["plant.model"] != "robot_arm":
-        raise ScenarioError(f"plant.default = 'mujoco': needs plant.model = 'robot_arm', got {v['plant.model']!r}")
-    arm_own = v["arm.K"] * v["arm.link_length"] ** 2 / 12 + v["arm.K"] * v["arm.w"] ** 2
-    if v["plant.model"] == "robot_arm" and v["arm.J"] < arm_own:
-        raise ScenarioError(f"arm.J = {v['arm.J']}: smaller than the link's own inertia about the axis {arm_own:.6g}")
-    if v["simulation.settle_start"] >= v["simulation.duration"]:
-        raise ScenarioError(f"simulation.settle_start = {v['simulation.settle_start']}: must be < duration")
+def _convert(section: str, raw: Any, tp):
+    try:
+        return msgspec.convert(raw, tp, strict=False) if not isinstance(raw, tp) else raw
+    except msgspec.ValidationError as exc:
+        raise _translate(exc, section, raw if isinstance(raw, dict) else {}) from None
 
 
 def load_scenario(name_or_path: str, overrides: list[str] | tuple = (), **direct: Any) -> Scenario:
     """Load a bundled or file scenario, apply ``--set`` overrides and direct values, validate.
 
-    ``direct`` maps schema keys (dots allowed via ``**{"simulation.dt": 1e-3}``) to values.
+    ``direct`` maps dotted keys (``**{"simulation.dt": 1e-3}``) to values; None values are skipped.
     """
-    path = _resolve(name_or_path)
+    path = resolve(name_or_path)
     try:
         with open(path, "rb") as fh:
             raw = tomllib.load(fh)
@@ -472,34 +511,229 @@ def load_scenario(name_or_path: str, overrides: list[str] | tuple = (), **direct
         raise ScenarioError(f"{path}: TOML syntax error: {exc}") from None
     except OSError as exc:
         raise ScenarioError(f"{path}: cannot read: {exc.strerror}") from None
-    values = {k: copy.deepcopy(f.default) for k, f in SCHEMA.items()}
-    for key, value in _flatten(raw).items():
-        if key not in SCHEMA:
-            raise _unknown(key)
-        values[key] = _coerce(key, value)
-    for text in overrides:
-        key, value = _parse_override(text)
-        values[key] = _coerce(key, value)
-    for key, value in direct.items():
-        if value is None:
-            continue
-        if key not in SCHEMA:
-            raise _unknown(key)
-        values[key] = _coerce(key, value)
-    _check_shapes(values)
-    scn = Scenario(values, str(path))
-    # Build once so that every error surfaces before anything runs.
-    scn.controller()
-    scn.hysteresis()
-    scn.plant_hysteresis()
+    raw = copy.deepcopy(raw)
+    from_file_graph = _get(raw, ["graph", "file"])
+    sets = [parse_override(t) for t in overrides]
+    sets += [(k, v) for k, v in direct.items() if v is not None]
+    for key, value in sets:
+        _set_path(raw, key, value)
+    graph_from_cli = any(k == "graph.file" for k, _ in sets)
+    return build_scenario(
+        raw, source=str(path), base=path.parent, graph_from_file=not graph_from_cli and from_file_graph is not None
+    )
+
+
+def build_scenario(raw: dict, *, source: str = "", base: Path | None = None, graph_from_file: bool = True) -> Scenario:
+    """Validate the nested tables ``raw`` (as a TOML file gives them) into a :class:`Scenario`."""
+    raw = copy.deepcopy(raw)
+    plant_raw = raw.get("plant", {}) if isinstance(raw.get("plant", {}), dict) else {}
+    model_name = plant_raw.get("model", PlantSection().model)
+    if not isinstance(model_name, str):
+        raise ScenarioError(f"plant.model = {model_name!r}: expected a string")
+    model = _lookup(PLANTS, model_name, "plant.model")
+    ctrl_raw = raw.get("controller", {})
+    if not isinstance(ctrl_raw, dict):
+        raise ScenarioError(f"controller = {ctrl_raw!r}: expected a table")
+    kind_name = ctrl_raw.get("kind", "paper")
+    if not isinstance(kind_name, str):
+        raise ScenarioError(f"controller.kind = {kind_name!r}: expected a string")
+    kind = _lookup(CONTROLLERS, kind_name, "controller.kind")
+    keys = known_keys_for(model, kind)
+    for key in _flatten(raw):
+        if key not in keys:
+            raise _unknown(key, keys)
+    # defaults that follow the plant model: its example's gains and validation limits
+    tag = kind.Params.__struct_config__.tag
+    ctrl_raw = {**model.controller_defaults.get(tag, {}), **ctrl_raw, "kind": tag}
+    val_raw = {**model.validate_defaults, **raw.get("validate", {})}
+    top = {}
+    for k, tp in TOP_KEYS.items():
+        if k in raw:
+            v = raw[k]
+            if not isinstance(v, tp) or isinstance(v, bool):
+                raise ScenarioError(f"{k} = {v!r}: expected {tp.__name__}")
+            top[k] = v
+    sections = {}
+    for sec, tp in SECTIONS.items():
+        sec_raw = val_raw if sec == "validate" else raw.get(sec, {})
+        sections[sec] = _convert(sec, sec_raw, tp)
+    params = None
+    if model.section is not None:
+        params = _convert(model.section, raw.get(model.section, {}), model.params)
+    order_field = getattr(kind.Params, "order_field", None)
+    if order_field and isinstance(ctrl_raw.get(order_field), list) and len(ctrl_raw[order_field]) != model.order:
+        raise ScenarioError(
+            f"controller.{order_field} = {ctrl_raw[order_field]}: needs {model.order} entries for n = {model.order} "
+            f"({model.name})"
+        )
+    controller = _convert("controller", ctrl_raw, kind.Params)
+    graph_path = ""
+    gfile = sections["graph"].file
+    if Path(gfile).suffix:
+        gp = Path(gfile)
+        if not gp.is_absolute() and graph_from_file and base is not None:
+            gp = base / gp
+        graph_path = str(gp.resolve())
+    try:
+        scn = Scenario(
+            **top,
+            plant=sections["plant"],
+            model_params=params,
+            leader=sections["leader"],
+            graph_spec=sections["graph"],
+            hysteresis=sections["hysteresis"],
+            controller=controller,
+            controller_ref=kind_name,
+            initial=sections["initial"],
+            simulation=sections["simulation"],
+            recording=sections["recording"],
+            mujoco=sections["mujoco"],
+            reality=sections["reality"],
+            network=sections["network"],
+            bounds=sections["bounds"],
+            validate=sections["validate"],
+            source=source,
+            graph_path=graph_path,
+        )
+    except FieldError as exc:
+        raise ScenarioError(str(exc)) from None
+    # rules that need the graph: per-agent values have one entry or N
+    N = scn.graph().n_agents
+    for sec, obj in (("hysteresis", scn.hysteresis), ("reality.plant_hysteresis", scn.reality.plant_hysteresis)):
+        try:
+            obj.table(N)
+        except FieldError as exc:
+            raise ScenarioError(f"{sec}.{exc.fields[0]}: {exc.rule}") from None
+    if params is not None and hasattr(params, "packed"):
+        try:
+            params.packed(N)
+        except FieldError as exc:
+            raise ScenarioError(f"{model.section}.{exc.fields[0]}: {exc.rule}") from None
     return scn
 
 
+_KEYS_CACHE: dict[tuple[str, str], list[str]] = {}
+
+
+def known_keys_for(model, kind) -> list[str]:
+    key = (model.name, getattr(kind, "name", str(kind)))
+    if key not in _KEYS_CACHE:
+        keys = [*TOP_KEYS, "controller.kind"]
+        for sec, tp in SECTIONS.items():
+            keys += _struct_keys(tp, f"{sec}.")
+        if model.section and model.params is not None:
+            keys += _struct_keys(model.params, f"{model.section}.")
+        keys += _struct_keys(kind.Params, "controller.")
+        _KEYS_CACHE[key] = keys
+    return _KEYS_CACHE[key]
+
+
+# ---------------------------------------------------------------------------------------------
+# Documentation generated from the types
+# ---------------------------------------------------------------------------------------------
+def _rows(tp, prefix: str) -> list[tuple[str, str, str, str, str]]:
+    import msgspec.inspect as mi
+
+    rows = []
+    info = mi.type_info(tp)
+    for f in info.fields:
+        if f.name == "kind" and prefix == "controller.":
+            continue
+        sub = _section_type(tp, f.name)
+        if sub is not None:
+            rows += _rows(sub, f"{prefix}{f.name}.")
+            continue
+        t = f.type
+        extra = getattr(t, "extra_json_schema", None) or {}
+        meaning = extra.get("description", "")
+        unit = extra.get("unit", "")
+        base = getattr(t, "type", t)
+        rule = []
+        for attr, sym in (("gt", ">"), ("ge", ">="), ("lt", "<"), ("le", "<=")):
+            v = getattr(base, attr, None)
+            if v is not None:
+                rule.append(f"{sym} {v}")
+        if isinstance(base, mi.LiteralType):
+            rule.append("one of " + ", ".join(map(str, base.values)))
+        default = (
+            f.default
+            if f.default is not msgspec.NODEFAULT
+            else (f.default_factory() if f.default_factory is not msgspec.NODEFAULT else "")
+        )
+        if isinstance(default, msgspec.Struct):
+            default = msgspec.to_builtins(default)
+        if default == []:
+            default = "the plant model's"
+        shown = "" if default == "" else (default if default == "the plant model's" else f"`{default!r}`")
+        rows.append((f"{prefix}{f.name}", _type_name(base), shown, unit, "; ".join(rule), meaning))
+    return rows
+
+
+def _type_name(t) -> str:
+    import msgspec.inspect as mi
+
+    if isinstance(t, mi.FloatType):
+        return "float"
+    if isinstance(t, mi.IntType):
+        return "int"
+    if isinstance(t, mi.BoolType):
+        return "bool"
+    if isinstance(t, (mi.StrType, mi.LiteralType)):
+        return "str"
+    if isinstance(t, mi.ListType):
+        return f"list of {_type_name(t.item_type)}"
+    if isinstance(t, mi.UnionType):
+        return " or ".join(_type_name(x) for x in t.types)
+    return type(t).__name__.replace("Type", "").lower()
+
+
 def schema_markdown() -> str:
-    """The table of docs/scenarios.md, generated from :data:`SCHEMA`."""
-    rows = ["| key | type | default | unit | rule | meaning |", "|---|---|---|---|---|---|"]
-    for key, f in SCHEMA.items():
-        rule = f.rule or (f"one of {', '.join(f.choices)}" if f.choices else "")
-        default = f.default if not isinstance(f.default, float) else repr(f.default)
-        rows.append(f"| `{key}` | {f.kind} | `{default}` | {f.unit} | {rule} | {f.doc} |")
-    return "\n".join(rows)
+    """The key tables of docs/scenarios.md, generated from the section types."""
+    out = []
+    groups = [(sec, tp) for sec, tp in SECTIONS.items()]
+    for name in PLANTS.builtin_names():
+        pm = PLANTS.get(name)
+        if pm.section and pm.params is not None:
+            groups.insert(1, (pm.section, pm.params))
+    for name in CONTROLLERS.builtin_names():
+        groups.append((f'controller (kind = "{name}")', CONTROLLERS.get(name).Params))
+    for title, tp in groups:
+        prefix = "controller." if title.startswith("controller") else f"{title}."
+        out += [
+            f"### `[{title}]`",
+            "",
+            (tp.__doc__ or "").strip().splitlines()[0],
+            "",
+            "| key | type | default | unit | rule | meaning |",
+            "|---|---|---|---|---|---|",
+        ]
+        for key, typ, default, unit, rule, meaning in _rows(tp, prefix):
+            out.append(f"| `{key}` | {typ} | {default} | {unit} | {rule} | {meaning} |")
+        out.append("")
+    return "\n".join(out).rstrip() + "\n"
+
+
+def json_schema() -> dict:
+    """A JSON Schema of scenario files (for editors: e.g. taplo / Even Better TOML)."""
+    fields = {sec: tp for sec, tp in SECTIONS.items()}
+    fields["arm"] = PLANTS.get("robot_arm").params
+    ctrl_types = tuple(CONTROLLERS.get(n).Params for n in CONTROLLERS.builtin_names())
+    from typing import Union
+
+    fields["controller"] = Union[ctrl_types] if len(ctrl_types) > 1 else ctrl_types[0]  # noqa: UP007
+    unset = msgspec.UnsetType
+    File = msgspec.defstruct(
+        "ScenarioFile",
+        [
+            ("name", str | unset, msgspec.UNSET),
+            ("description", str | unset, msgspec.UNSET),
+            ("version", int | unset, msgspec.UNSET),
+            *[(k, v | unset, msgspec.UNSET) for k, v in fields.items()],
+        ],
+        kw_only=True,
+        forbid_unknown_fields=True,
+    )
+    schema = msgspec.json.schema(File)
+    schema["$schema"] = "https://json-schema.org/draft/2020-12/schema"
+    schema["title"] = "arms-testbed scenario"
+    return schema
