@@ -1,24 +1,19 @@
-"""The command line: ``arms run | compare | validate | figures``.
+"""The command line, a thin layer over the Python API (:mod:`arms.api`).
 
-Exit status: 0 success; 1 a validation criterion failed; 2 bad input (one line on
-standard error naming what is wrong); 3 the run diverged (outputs up to then are
-still written).
+Exit status: 0 success; 1 a validation criterion failed (for ``sweep``: a case failed); 2 bad
+input (one line on standard error naming what is wrong); 3 the run diverged (outputs up to
+then are still written); 130 interrupted.
 """
 
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import sys
 import time
 from pathlib import Path
 
-import numpy as np
-
-from .scenario import ScenarioError, load_scenario
-
-EXIT_OK, EXIT_FAILED, EXIT_USAGE, EXIT_DIVERGED = 0, 1, 2, 3
+EXIT_OK, EXIT_FAILED, EXIT_USAGE, EXIT_DIVERGED, EXIT_INTERRUPTED = 0, 1, 2, 3, 130
 
 
 class _Parser(argparse.ArgumentParser):
@@ -27,17 +22,12 @@ class _Parser(argparse.ArgumentParser):
 
 
 def _scenario_args(p: argparse.ArgumentParser, plant: bool = True) -> None:
-    p.add_argument("scenario", help="bundled name (example1, example2) or path to a TOML file")
+    p.add_argument("scenario", help="bundled name (example1, example2, NAME-vK) or path to a TOML file")
     if plant:
-        p.add_argument(
-            "--plant",
-            choices=("analytic", "mujoco"),
-            default=None,
-            help="plant (default: the scenario's plant.default)",
-        )
+        p.add_argument("--plant", default=None, help="plant kind: analytic or mujoco (default: the scenario's)")
     p.add_argument("--duration", type=float, default=None, help="simulated time [s]")
     p.add_argument("--dt", type=float, default=None, help="control sample time [s]")
-    p.add_argument("--seed", type=int, default=None, help="seed of the initial conditions")
+    p.add_argument("--seed", type=int, default=None, help="seed of the initial conditions and every random draw")
     p.add_argument(
         "--set",
         dest="overrides",
@@ -52,117 +42,84 @@ def _scenario_args(p: argparse.ArgumentParser, plant: bool = True) -> None:
 
 
 def build_parser() -> argparse.ArgumentParser:
+    from . import __version__
+
     ap = _Parser(prog="arms", description="Distributed adaptive NN consensus tracking testbed")
-    sub = ap.add_subparsers(dest="command", required=True, parser_class=_Parser)
+    ap.add_argument("--version", action="version", version=f"arms {__version__}")
+    sub = ap.add_subparsers(dest="command", parser_class=_Parser)
     r = sub.add_parser("run", help="run a scenario and write metrics, signals and figures")
     _scenario_args(r)
     r.add_argument("--out", type=Path, default=None, help="output folder (default runs/NAME-PLANT-TIME)")
     c = sub.add_parser("compare", help="run both plants with the same seed and compare")
     _scenario_args(c, plant=False)
-    c.add_argument("--out", type=Path, default=None)
-    v = sub.add_parser("validate", help="headless physics validation against the scenario's criteria")
+    c.add_argument("--out", type=Path, default=None, help="output folder (default runs/NAME-compare-TIME)")
+    v = sub.add_parser("validate", help="headless validation against the scenario's criteria (exit 0 or 1)")
     _scenario_args(v)
-    v.add_argument("--out", type=Path, default=None)
+    v.add_argument("--out", type=Path, default=None, help="output folder (default runs/NAME-validate-TIME)")
     sw = sub.add_parser("sweep", help="many seeds (and random topologies) in parallel, one CSV row per case")
-    sw.add_argument("scenario")
-    sw.add_argument("--seeds", required=True, help="A:B, seeds A..B-1")
-    sw.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE")
-    sw.add_argument("--topology", default=None, help="random:N (random digraph of N followers per seed)")
-    sw.add_argument("--plant", choices=("analytic", "mujoco"), default=None)
-    sw.add_argument("--jobs", type=int, default=os.cpu_count() or 1, help="parallel processes")
-    sw.add_argument("--out", type=Path, required=True)
-    sw.add_argument("--no-progress", action="store_true")
+    sw.add_argument("scenario", help="bundled name or path to a TOML file")
+    sw.add_argument("--seeds", required=True, help="A:B runs seeds A..B-1; K runs seed K")
+    sw.add_argument(
+        "--set",
+        dest="overrides",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="fixed override for every case (repeatable)",
+    )
+    sw.add_argument("--topology", default=None, help="random:N, a random digraph of N followers per seed")
+    sw.add_argument("--plant", default=None, help="plant kind (default: the scenario's)")
+    sw.add_argument("--jobs", type=int, default=os.cpu_count() or 1, help="parallel worker processes")
+    sw.add_argument("--out", type=Path, required=True, help="output folder (sweep.csv, summary.json)")
+    sw.add_argument("--no-progress", action="store_true", help="no progress bar")
     vw = sub.add_parser("view", help="open a recording in the Rerun viewer (needs a display)")
-    vw.add_argument("path", type=Path)
+    vw.add_argument("path", type=Path, help="a .rrd file")
     sh = sub.add_parser("screenshot", help="render a recording in the Rerun viewer, headless, to a PNG")
-    sh.add_argument("path", type=Path)
-    sh.add_argument("--out", type=Path, required=True)
+    sh.add_argument("path", type=Path, help="a .rrd file")
+    sh.add_argument("--out", type=Path, required=True, help="PNG to write")
     sh.add_argument("--time", type=float, default=None, help="time on the timeline [s] (default: the end)")
     f = sub.add_parser("figures", help="draw reference figures")
-    f.add_argument("which", choices=("hysteresis",))
-    f.add_argument("--out", type=Path, required=True)
+    f.add_argument("which", choices=("hysteresis",), help="hysteresis: the paper's Figs. 1-3")
+    f.add_argument("--out", type=Path, required=True, help="output folder")
     return ap
 
 
-def _load(args) -> object:
-    direct = {"simulation.duration": args.duration, "simulation.dt": args.dt, "simulation.seed": args.seed}
-    return load_scenario(args.scenario, args.overrides, **direct)
+def _load(args):
+    from .api import load
+
+    return load(args.scenario, *args.overrides, duration=args.duration, dt=args.dt, seed=args.seed)
 
 
 def _default_out(scn, what: str) -> Path:
-    return Path("runs") / f"{scn.name}-{what}-{time.strftime('%Y%m%d-%H%M%S')}"
-
-
-def _json_default(o):
-    if isinstance(o, (np.floating, np.integer)):
-        return o.item()
-    if isinstance(o, np.ndarray):
-        return o.tolist()
-    raise TypeError(type(o))
-
-
-def write_json(path: Path, data: dict) -> None:
-    path.write_text(json.dumps(data, indent=2, default=_json_default, allow_nan=True) + "\n")
-
-
-def _write_run(res, out: Path, figures: bool = True) -> None:
-    from .figures import run_figures
-
-    out.mkdir(parents=True, exist_ok=True)
-    res.save_signals(out / "signals.npz")
-    write_json(out / "metrics.json", res.metrics)
-    if figures:
-        run_figures(res, out)
-
-
-def _recorder(args, scn, out: Path, roots: list[str], offsets=None):
-    """The run's RunRecorder, or None with --no-rrd."""
-    if getattr(args, "no_rrd", False):
-        return None
-    from .recording import RunRecorder
-
-    path = args.rrd or (out / "run.rrd")
-    return RunRecorder(
-        path,
-        roots,
-        scn.graph().n_agents,
-        with_3d=scn["plant.model"] == "robot_arm",
-        every=scn["recording.every"],
-        offsets=offsets,
-    )
-
-
-def _run_recorded(args, scn, kind: str, out: Path):
-    """One run into ``out``: recording (unless --no-rrd), signals, metrics, figures."""
-    from .simulate import simulate
-
-    out.mkdir(parents=True, exist_ok=True)
-    rec = _recorder(args, scn, out, [""])
-    try:
-        res = simulate(scn, kind, progress=not args.no_progress, recorder=rec)
-    finally:
-        if rec is not None:
-            rec.close()
-    _write_run(res, out)
-    return res
+    return Path("runs") / f"{scn.label}-{what}-{time.strftime('%Y%m%d-%H%M%S')}"
 
 
 def _summary(res) -> str:
     m = res.metrics
+    unit = res.scenario.plant_model.output_unit
+    u = f" {unit}" if unit else ""
     return (
-        f"{m['scenario']} on {m['plant']}: {m['steps']} steps, "
-        f"RMS settled tracking error {m['rms_tracking_error_settled']:.4g}, "
-        f"max |u_d| {m['max_abs_control']:.3g}, inverse error {m['hysteresis_inverse_max_error']:.2g}, "
-        f"wall {m['wall_time_s']:.2f} s (x{m['real_time_factor']:.1f} real time)"
+        f"{m['scenario']} on {m['plant']}: {m['steps']} steps; tracking error (RMS over the settled window "
+        f"[{m['settle_window'][0]:g}, {m['settle_window'][1]:g}] s, worst agent) "
+        f"{m['rms_tracking_error_settled']:.4g}{u}; "
+        f"max |u_d| {m['max_abs_control']:.3g}; inverse error {m['hysteresis_inverse_max_error']:.2g}; "
+        f"loop {m['wall_time_s']:.2f} s (x{m['real_time_factor']:.1f} real time)"
+    )
+
+
+def _run_one(args, scn, kind: str, out: Path):
+    from .api import run
+
+    return run(
+        scn, kind, out=out, record=not args.no_rrd, rrd=None if args.no_rrd else args.rrd, progress=not args.no_progress
     )
 
 
 def cmd_run(args) -> int:
-
     scn = _load(args)
     kind = scn.check_plant(args.plant)
     out = args.out or _default_out(scn, kind)
-    res = _run_recorded(args, scn, kind, out)
+    res = _run_one(args, scn, kind, out)
     print(_summary(res))
     print(f"outputs written to {out}")
     if not res.success:
@@ -172,93 +129,36 @@ def cmd_run(args) -> int:
 
 
 def cmd_compare(args) -> int:
-    from .figures import comparison_figures
-    from .simulate import simulate
+    from .api import compare
 
     scn = _load(args)
     scn.check_plant("mujoco")
     out = args.out or _default_out(scn, "compare")
-    out.mkdir(parents=True, exist_ok=True)
-    results = {}
-    rec = _recorder(args, scn, out, ["analytic/", "mujoco/"], offsets={"analytic/": -0.6})
-    try:
-        for kind in ("analytic", "mujoco"):
-            res = simulate(scn, kind, progress=not args.no_progress, recorder=rec, root=f"{kind}/")
-            _write_run(res, out / kind)
-            results[kind] = res
-            print(_summary(res))
-    finally:
-        if rec is not None:
-            rec.close()
-    a, b = results["analytic"], results["mujoco"]
-    n = min(a.time.size, b.time.size)
-    diff = float(np.max(np.abs(a.signals["y"][:n] - b.signals["y"][:n]))) if n else float("nan")
-    comp = {
-        "scenario": scn.name,
-        "max_abs_output_difference": diff,
-        "max_abs_control_difference": (
-            float(np.max(np.abs(a.signals["u_d"][:n] - b.signals["u_d"][:n]))) if n else float("nan")
-        ),
-        "analytic": a.metrics,
-        "mujoco": b.metrics,
-    }
-    write_json(out / "comparison.json", comp)
-    comparison_figures(a, b, out)
-    print(f"max |y_mujoco - y_analytic| = {diff:.3g} rad")
+    c = compare(scn, out=out, record=not args.no_rrd, progress=not args.no_progress)
+    for kind in ("analytic", "mujoco"):
+        print(_summary(c[kind]))
+    print(f"max |y_mujoco - y_analytic| = {c['max_abs_output_difference']:.3g} {scn.plant_model.output_unit}".rstrip())
     print(f"outputs written to {out}")
-    return EXIT_OK if a.success and b.success else EXIT_DIVERGED
-
-
-def validation_rows(scn, res) -> list[tuple[str, float, float, bool]]:
-    """(criterion, measured, limit, ok) rows of ``arms validate``."""
-    m = res.metrics
-    finite = all(np.all(np.isfinite(v)) for v in res.signals.values())
-    warnings = float(sum(m["engine_warnings"].values()))
-    rows = [
-        ("run completed without divergence", 0.0 if res.success else 1.0, 0.0, res.success),
-        ("all signals finite", 0.0 if finite else 1.0, 0.0, finite),
-        ("max |x| (bounded)", m["max_abs_state"], scn["validate.max_abs_state"], None),
-        ("MuJoCo warnings", warnings, float(scn["validate.max_warnings"]), None),
-        (
-            "RMS tracking error, settled [rad]",
-            m["rms_tracking_error_settled"],
-            scn["validate.max_rms_tracking_error_settled"],
-            None,
-        ),
-        (
-            "max |tracking error|, settled [rad]",
-            m["max_abs_tracking_error_settled"],
-            scn["validate.max_abs_tracking_error_settled"],
-            None,
-        ),
-        (
-            "max |H(H^I(u_d)) - u_d|",
-            m["hysteresis_inverse_max_error"],
-            scn["validate.max_hysteresis_inverse_error"],
-            None,
-        ),
-    ]
-    return [
-        (name, val, lim, ok if ok is not None else bool(np.isfinite(val) and val <= lim)) for name, val, lim, ok in rows
-    ]
+    return EXIT_OK if c["analytic"].success and c["mujoco"].success else EXIT_DIVERGED
 
 
 def cmd_validate(args) -> int:
+    from .api import validate
 
     scn = _load(args)
-    kind = scn.check_plant(args.plant or "mujoco")
+    kind = scn.check_plant(args.plant)
     out = args.out or _default_out(scn, "validate")
-    res = _run_recorded(args, scn, kind, out)
-    rows = validation_rows(scn, res)
+    val = validate(scn, kind, out=out, record=not args.no_rrd, progress=not args.no_progress)
+    res = val.result
+    rows = val.rows
     w = max(len(r[0]) for r in rows)
-    print(f"validation of {scn.name} on {kind} ({res.metrics['steps']} steps, dt = {scn['simulation.dt']} s)")
+    print(f"validation of {scn.label} on {kind} ({res.metrics['steps']} steps, dt = {scn.simulation.dt} s)")
     print(f"{'criterion':<{w}}  {'measured':>12}  {'limit':>12}  verdict")
-    for name, val, lim, ok in rows:
-        print(f"{name:<{w}}  {val:>12.4g}  {lim:>12.4g}  {'PASS' if ok else 'FAIL'}")
-    failed = [r[0] for r in rows if not r[3]]
+    for name, val_, lim, ok in rows:
+        print(f"{name:<{w}}  {val_:>12.4g}  {lim:>12.4g}  {'PASS' if ok else 'FAIL'}")
     print(f"outputs written to {out}")
-    if failed:
-        print(f"FAILED: {'; '.join(failed)}")
+    if not val.ok:
+        print(f"FAILED: {'; '.join(val.failed)}")
         return EXIT_FAILED
     print("all criteria hold")
     return EXIT_OK
@@ -274,6 +174,7 @@ def cmd_figures(args) -> int:
 
 
 def cmd_sweep(args) -> int:
+    from .scenario import ScenarioError
     from .sweep import parse_seeds, parse_topology, sweep
 
     seeds = parse_seeds(args.seeds)
@@ -295,6 +196,7 @@ def cmd_sweep(args) -> int:
 
 def cmd_view(args) -> int:
     from .recording import view
+    from .scenario import ScenarioError
 
     if not args.path.is_file():
         raise ScenarioError(f"recording '{args.path}' not found")
@@ -304,6 +206,7 @@ def cmd_view(args) -> int:
 
 def cmd_screenshot(args) -> int:
     from .recording import screenshot
+    from .scenario import ScenarioError
 
     if not args.path.is_file():
         raise ScenarioError(f"recording '{args.path}' not found")
@@ -323,10 +226,18 @@ COMMANDS = {
 
 
 def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if args.command is None:
+        parser.print_help(sys.stderr)
+        return EXIT_USAGE
+    from controllers.abi import RegistryError
+
+    from .scenario import ScenarioError
+
     try:
         return COMMANDS[args.command](args)
-    except ScenarioError as exc:
+    except (ScenarioError, RegistryError) as exc:
         print(f"arms: error: {exc}", file=sys.stderr)
         return EXIT_USAGE
 

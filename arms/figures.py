@@ -51,9 +51,12 @@ def run_figures(result, out: Path) -> list[Path]:
     fig.savefig(paths[-1], dpi=110)
     plt.close(fig)
 
+    est = result.scenario.controller_kind.estimate
+    if est is None:  # a controller without an observer
+        return paths + _controls(result, out, name, t, s)
     n = s["x"].shape[2]
     fig, axes = plt.subplots(n, 1, figsize=(9, 2.3 * n + 0.6), sharex=True)
-    e = s["x"] - s["xhat"]
+    e = s["x"] - s[est]
     for k in range(n):
         _agent_lines(axes[k], t, e[:, :, k], "e")
         axes[k].set_ylabel(f"e_i,{k + 1}")
@@ -63,7 +66,11 @@ def run_figures(result, out: Path) -> list[Path]:
     paths.append(out / "observer_errors.png")
     fig.savefig(paths[-1], dpi=110)
     plt.close(fig)
+    return paths + _controls(result, out, name, t, s)
 
+
+def _controls(result, out: Path, name: str, t, s) -> list[Path]:
+    paths = []
     fig, axes = plt.subplots(2, 1, figsize=(9, 6), sharex=True)
     _agent_lines(axes[0], t, s["u"], "u")
     axes[0].set_ylabel("u_i = H(v_i)")

@@ -34,7 +34,7 @@ import rerun.blueprint as rrb
 __all__ = ["RunRecorder", "read_recording", "screenshot", "view"]
 
 TIMELINE = "sim_time"
-SCALAR_SIGNALS = ("y", "u_d", "v", "u", "theta", "Delta1", "M1_norm")
+SCALAR_SIGNALS = ("y", "u_d", "v", "u", "theta")  # every run; the controller's own signals follow
 MAX_ARM_VIEWS = 24  # per-arm plots in the blueprint's grid; all arms are recorded regardless
 
 
@@ -140,27 +140,40 @@ class RunRecorder:
     def begin_run(self, root: str, scn, graph, plant_kind: str) -> None:
         rec = self.rec
         N = graph.n_agents
-        state = {"N": N, "n": scn.order, "k": 0, "kin": None}
+        kind = scn.controller_kind
+        state = {
+            "N": N,
+            "n": scn.order,
+            "k": 0,
+            "kin": None,
+            "estimate": kind.estimate,
+            "ctrl": dict(kind.signals(scn.order)),
+        }
         self._runs[root] = state
-        lines = [f"# {scn.name} on {plant_kind}", "", f"source: `{scn.source}`", "", "| key | value |", "|---|---|"]
-        lines += [f"| `{k}` | `{v}` |" for k, v in scn.values.items()]
+        from .scenario import _flatten
+
+        lines = [f"# {scn.label} on {plant_kind}", "", f"source: `{scn.source}`", "", "| key | value |", "|---|---|"]
+        lines += [f"| `{k}` | `{v}` |" for k, v in _flatten(scn.as_dict()).items()]
         rec.log(f"{root}params", rr.TextDocument("\n".join(lines), media_type="text/markdown"), static=True)
         self._log_graph(root, graph)
         nn = [_pad(i, N) for i in range(N)]
         rec.log(f"{root}leader/y0", rr.SeriesLines(colors=[[235, 235, 235]], widths=[1.5], names=["y0"]), static=True)
         for i in range(N):
             rec.log(f"{root}tracking_error/{nn[i]}", rr.SeriesLines(names=[f"e{i + 1}"]), static=True)
-            rec.log(
-                f"{root}arms/{nn[i]}/observer_error",
-                rr.SeriesLines(names=[f"e{i + 1},{k + 1}" for k in range(scn.order)]),
-                static=True,
-            )
-            rec.log(
-                f"{root}arms/{nn[i]}/W_norm",
-                rr.SeriesLines(names=[f"|W{i + 1},{k + 1}|" for k in range(scn.order)]),
-                static=True,
-            )
-        if scn["plant.model"] == "robot_arm":
+            if kind.estimate is not None:
+                rec.log(
+                    f"{root}arms/{nn[i]}/observer_error",
+                    rr.SeriesLines(names=[f"e{i + 1},{k + 1}" for k in range(scn.order)]),
+                    static=True,
+                )
+            for name, width in state["ctrl"].items():
+                if width > 1 and name != "z":
+                    rec.log(
+                        f"{root}arms/{nn[i]}/{name}",
+                        rr.SeriesLines(names=[f"{name}{i + 1},{k + 1}" for k in range(width)]),
+                        static=True,
+                    )
+        if scn.plant_model.has_arms:
             state["kin"] = self._log_arm_geometry(root, scn, N, offset=self._offsets.get(root, 0.0))
 
     def _log_graph(self, root: str, graph) -> None:
@@ -186,8 +199,10 @@ class RunRecorder:
 
         from .plants.mujoco_arms import arm_name, build_scene
 
-        arm = scn.section("arm")
-        m = build_scene(N, J=arm["J"], K=arm["K"], g=arm["g"], w=arm["w"], link_length=arm["link_length"])
+        arm = scn.arm
+        m = build_scene(
+            N, J=arm.per_arm("J", N), K=arm.per_arm("K", N), g=arm.g, w=arm.per_arm("w", N), link_length=arm.link_length
+        )
         d = mujoco.MjData(m)
         mujoco.mj_kinematics(m, d)
         rec = self.rec
@@ -196,9 +211,9 @@ class RunRecorder:
             visual.setdefault(int(m.geom_bodyid[g]), []).append(int(g))
         link_ids, axes = [], []
         for i in range(N):
-            base = m.body(arm_name("base", i, N)).id
-            link = m.body(arm_name("link", i, N)).id
-            jnt = m.joint(arm_name("hinge", i, N))
+            base = m.body(arm_name("base", i + 1, N)).id
+            link = m.body(arm_name("link", i + 1, N)).id
+            jnt = m.joint(arm_name("hinge", i + 1, N))
             link_ids.append(link)
             axes.append(np.array(jnt.axis))
             bpath = f"{root}world/arm{_pad(i, N)}/base"
@@ -247,7 +262,8 @@ class RunRecorder:
         keep = ((np.arange(k0, k0 + rows)) % self.every) == 0
         if not keep.any():
             return
-        part = {name: c[name][keep] for name in ("time", "y", "y0", "x", "xhat", "z", "W_norm", *SCALAR_SIGNALS)}
+        names = ("time", "y0", "x", *SCALAR_SIGNALS, *st["ctrl"])
+        part = {name: c[name][keep] for name in names}
         st.setdefault("pending", []).append(part)
         st["pending_rows"] = st.get("pending_rows", 0) + int(keep.sum())
         if st["pending_rows"] >= self.flush_rows:
@@ -269,16 +285,21 @@ class RunRecorder:
         idx = [rr.TimeColumn(TIMELINE, duration=c["time"])]
         err = c["y"] - c["y0"][:, None]
         send(f"{root}leader/y0", indexes=idx, columns=rr.Scalars.columns(scalars=c["y0"]))
-        obs = c["x"] - c["xhat"]
+        est = st["estimate"]
+        obs = c["x"] - c[est] if est is not None else None
         for i in range(N):
             nn = _pad(i, N)
             base = f"{root}arms/{nn}"
             send(f"{root}tracking_error/{nn}", indexes=idx, columns=rr.Scalars.columns(scalars=err[:, i]))
             for name in SCALAR_SIGNALS:
                 send(f"{base}/{name}", indexes=idx, columns=rr.Scalars.columns(scalars=c[name][:, i]))
-            send(f"{base}/z1", indexes=idx, columns=rr.Scalars.columns(scalars=c["z"][:, i, 0]))
-            send(f"{base}/observer_error", indexes=idx, columns=rr.Scalars.columns(scalars=obs[:, i, :]))
-            send(f"{base}/W_norm", indexes=idx, columns=rr.Scalars.columns(scalars=c["W_norm"][:, i, :]))
+            for name in st["ctrl"]:
+                if name == "z":  # z_{i,1}, the local consensus error (16)
+                    send(f"{base}/z1", indexes=idx, columns=rr.Scalars.columns(scalars=c["z"][:, i, 0]))
+                elif name != est:
+                    send(f"{base}/{name}", indexes=idx, columns=rr.Scalars.columns(scalars=c[name][:, i]))
+            if obs is not None:
+                send(f"{base}/observer_error", indexes=idx, columns=rr.Scalars.columns(scalars=obs[:, i, :]))
         kin = st["kin"]
         if kin is not None:
             q = c["y"]

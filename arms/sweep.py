@@ -18,7 +18,7 @@ import numpy as np
 
 from controllers.graph import random_digraph
 
-from .progress import Progress
+from .progress import progress_bar
 from .scenario import ScenarioError, load_scenario
 
 METRIC_COLUMNS = (
@@ -123,7 +123,7 @@ def sweep(
             topo = f"random:{topology}"
         cases.append({"scenario": scenario, "overrides": sets, "seed": seed, "topology": topo, "plant": kind})
     rows: list[dict] = []
-    bar = Progress(len(cases), label=f"sweep {base.name}", enabled=progress, delay=0.0, unit="cases")
+    bar = progress_bar(len(cases), f"sweep {base.label}", enabled=progress, delay=0.0, unit="cases")
     jobs = max(1, min(jobs, len(cases), os.cpu_count() or 1))
     if jobs == 1:
         for c in cases:
@@ -157,7 +157,7 @@ def sweep(
     summary = summarise(rows)
     summary.update(
         {
-            "scenario": base.name,
+            "scenario": base.label,
             "plant": kind,
             "topology": f"random:{topology}" if topology else "scenario",
             "seeds": [seeds.start, seeds.stop],

@@ -1,0 +1,269 @@
+"""The Python API: load a scenario, run it, compare the plants, validate — for notebooks and scripts.
+
+    import arms
+    scn = arms.load("example2", seed=3, controller__eps=0.05)   # or "controller.eps=0.05"
+    res = arms.run(scn, plant="analytic")
+    res.metrics["rms_tracking_error_settled"]; res["y"].shape  # (time, agent)
+
+The command line (:mod:`arms.cli`) is a thin layer over these functions; docs/api.md has a
+worked session.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .scenario import Scenario, ScenarioError, load_scenario
+
+__all__ = ["load", "run", "compare", "validate", "write_run", "Validation"]
+
+_SHORT = {"duration": "simulation.duration", "dt": "simulation.dt", "seed": "simulation.seed"}
+
+
+def load(name_or_path: str | Path | Scenario = "example2", *sets: str, **overrides: Any) -> Scenario:
+    """A validated scenario: a bundled name (``"example2"``, ``"example2-v1"``) or a TOML path.
+
+    ``sets`` are ``"dotted.key=value"`` strings as on the command line; keyword overrides use
+    ``__`` for the dots (``controller__eps=0.05``), and ``duration``, ``dt``, ``seed`` are short
+    for the ``simulation`` keys.  Raises :class:`arms.ScenarioError` with one line on bad input.
+    """
+    if isinstance(name_or_path, Scenario):
+        if sets or overrides:
+            raise ScenarioError("overrides need a scenario name or file, not a loaded Scenario")
+        return name_or_path
+    direct = {_SHORT.get(k, k.replace("__", ".")): v for k, v in overrides.items()}
+    return load_scenario(str(name_or_path), list(sets), **direct)
+
+
+def _json_default(o):
+    if isinstance(o, (np.floating, np.integer)):
+        return o.item()
+    if isinstance(o, np.ndarray):
+        return o.tolist()
+    raise TypeError(type(o))
+
+
+def write_json(path: Path, data: dict) -> None:
+    path.write_text(json.dumps(data, indent=2, default=_json_default, allow_nan=True) + "\n")
+
+
+def provenance() -> dict:
+    """The project's version and, in a git checkout, its commit."""
+    import subprocess
+
+    from . import __version__
+
+    out = {"version": __version__}
+    here = Path(__file__).resolve().parent.parent
+    if (here / ".git").exists():
+        try:
+            r = subprocess.run(["git", "-C", str(here), "rev-parse", "HEAD"], capture_output=True, text=True, timeout=5)
+            if r.returncode == 0:
+                out["commit"] = r.stdout.strip()
+            dirty = subprocess.run(
+                ["git", "-C", str(here), "status", "--porcelain", "--untracked-files=no"],
+                capture_output=True,
+                text=True,
+                timeout=5,
+            )
+            if dirty.returncode == 0:
+                out["dirty"] = bool(dirty.stdout.strip())
+        except (OSError, subprocess.SubprocessError):
+            pass
+    return out
+
+
+def write_run(res, out: Path, *, figures: bool = True) -> dict[str, Path]:
+    """Write a run's folder: signals.npz, metrics.json, scenario.toml (resolved, re-runnable), figures."""
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    paths = {"signals": out / "signals.npz", "metrics": out / "metrics.json", "scenario": out / "scenario.toml"}
+    res.save_signals(paths["signals"])
+    prov = provenance()
+    res.metrics["provenance"] = prov
+    write_json(paths["metrics"], res.metrics)
+    header = f"resolved scenario of a run: arms {prov['version']}" + (
+        f", commit {prov['commit']}" if "commit" in prov else ""
+    )
+    header += f"\nsource: {res.scenario.source}\nrerun with: arms run {paths['scenario']}"
+    paths["scenario"].write_text(res.scenario.to_toml(header))
+    if figures:
+        from .figures import run_figures
+
+        for p in run_figures(res, out):
+            paths[p.stem] = p
+    res.paths.update(paths)
+    return paths
+
+
+def run(
+    scenario: str | Scenario = "example2",
+    plant: str | None = None,
+    *,
+    out: str | Path | None = None,
+    record: bool = False,
+    figures: bool = True,
+    progress: bool = False,
+    rrd: str | Path | None = None,
+    **overrides: Any,
+):
+    """Run one scenario on ``plant`` (default: the scenario's) and return an :class:`arms.RunResult`.
+
+    With ``out``, the run's folder is written (signals.npz, metrics.json, scenario.toml and, if
+    ``figures``, the figures); with ``record`` (or ``rrd``), a Rerun recording too
+    (``OUT/run.rrd`` unless ``rrd`` names the file).  Keyword overrides are as for :func:`load`.
+    """
+    from .simulate import simulate
+
+    scn = load(scenario, **overrides) if overrides or not isinstance(scenario, Scenario) else scenario
+    kind = scn.check_plant(plant)
+    rec = None
+    if record or rrd is not None:
+        from .recording import RunRecorder
+
+        path = Path(rrd) if rrd is not None else Path(out or ".") / "run.rrd"
+        rec = RunRecorder(path, [""], scn.graph().n_agents, with_3d=scn.plant_model.has_arms, every=scn.recording.every)
+    try:
+        res = simulate(scn, kind, progress=progress, recorder=rec)
+    finally:
+        if rec is not None:
+            rec.close()
+    if rec is not None:
+        res.paths["recording"] = rec.path
+    if out is not None:
+        write_run(res, Path(out), figures=figures)
+    return res
+
+
+def compare(
+    scenario: str | Scenario = "example2",
+    *,
+    out: str | Path | None = None,
+    record: bool = False,
+    figures: bool = True,
+    progress: bool = False,
+    **overrides: Any,
+) -> dict:
+    """Run both plants of a robot-arm scenario with the same seed and controller.
+
+    Returns ``{"analytic": RunResult, "mujoco": RunResult, "max_abs_output_difference": ...,
+    "max_abs_control_difference": ...}`` (differences over every sample).
+    """
+    from .simulate import simulate
+
+    scn = load(scenario, **overrides) if overrides or not isinstance(scenario, Scenario) else scenario
+    scn.check_plant("mujoco")
+    scn.check_plant("analytic")
+    rec = None
+    if record and out is not None:
+        from .recording import RunRecorder
+
+        rec = RunRecorder(
+            Path(out) / "run.rrd",
+            ["analytic/", "mujoco/"],
+            scn.graph().n_agents,
+            with_3d=scn.plant_model.has_arms,
+            every=scn.recording.every,
+            offsets={"analytic/": -0.6},
+        )
+    results = {}
+    try:
+        for kind in ("analytic", "mujoco"):
+            results[kind] = simulate(scn, kind, progress=progress, recorder=rec, root=f"{kind}/")
+            if out is not None:
+                write_run(results[kind], Path(out) / kind, figures=figures)
+    finally:
+        if rec is not None:
+            rec.close()
+    a, b = results["analytic"], results["mujoco"]
+    n = min(a.time.size, b.time.size)
+    nan = float("nan")
+    out_d = {
+        "analytic": a,
+        "mujoco": b,
+        "max_abs_output_difference": float(np.max(np.abs(a["y"][:n] - b["y"][:n]))) if n else nan,
+        "max_abs_control_difference": float(np.max(np.abs(a["u_d"][:n] - b["u_d"][:n]))) if n else nan,
+    }
+    if out is not None:
+        comp = {
+            "scenario": scn.label,
+            **{k: v for k, v in out_d.items() if k.startswith("max")},
+            "analytic": a.metrics,
+            "mujoco": b.metrics,
+        }
+        write_json(Path(out) / "comparison.json", comp)
+        if figures:
+            from .figures import comparison_figures
+
+            comparison_figures(a, b, Path(out))
+    return out_d
+
+
+@dataclass
+class Validation:
+    """The criteria of ``arms validate``: rows of (criterion, measured, limit, holds)."""
+
+    result: Any
+    rows: list[tuple[str, float, float, bool]]
+
+    @property
+    def ok(self) -> bool:
+        return all(r[3] for r in self.rows)
+
+    @property
+    def failed(self) -> list[str]:
+        return [r[0] for r in self.rows if not r[3]]
+
+
+def validation_rows(scn: Scenario, res) -> list[tuple[str, float, float, bool]]:
+    """(criterion, measured, limit, ok) rows, fitted to the plant: engine warnings only on an engine,
+    units from the plant model."""
+    m = res.metrics
+    unit = scn.plant_model.output_unit
+    u = f" [{unit}]" if unit else ""
+    v = scn.validate
+    finite = all(np.all(np.isfinite(x)) for x in res.signals.values())
+    rows = [
+        ("run completed without divergence", 0.0 if res.success else 1.0, 0.0, res.success),
+        ("all signals finite", 0.0 if finite else 1.0, 0.0, finite),
+        ("max |x| (bounded)", m["max_abs_state"], v.max_abs_state, None),
+    ]
+    if res.plant != "analytic":
+        rows.append(
+            (f"{res.plant} engine warnings", float(sum(m["engine_warnings"].values())), float(v.max_warnings), None)
+        )
+    rows += [
+        (f"RMS tracking error, settled{u}", m["rms_tracking_error_settled"], v.max_rms_tracking_error_settled, None),
+        (
+            f"max |tracking error|, settled{u}",
+            m["max_abs_tracking_error_settled"],
+            v.max_abs_tracking_error_settled,
+            None,
+        ),
+    ]
+    if scn.controller.inverse == "exact" and not scn.reality.hysteresis_mismatch:
+        rows.append(
+            ("max |H(H^I(u_d)) - u_d|", m["hysteresis_inverse_max_error"], v.max_hysteresis_inverse_error, None)
+        )
+    return [
+        (name, val, lim, ok if ok is not None else bool(np.isfinite(val) and val <= lim)) for name, val, lim, ok in rows
+    ]
+
+
+def validate(
+    scenario: str | Scenario = "example2",
+    plant: str | None = None,
+    *,
+    out: str | Path | None = None,
+    record: bool = False,
+    progress: bool = False,
+    **overrides: Any,
+) -> Validation:
+    """Run ``scenario`` on ``plant`` (default: the scenario's) and check its ``[validate]`` criteria."""
+    res = run(scenario, plant, out=out, record=record, progress=progress, **overrides)
+    return Validation(res, validation_rows(res.scenario, res))
