@@ -84,7 +84,7 @@ class _Probe:
 
 def _long_run(tmp_path, *sets, duration=600.0):
     scn = load_scenario("example2", [f"simulation.duration={duration}", "simulation.store_every=100", *sets])
-    rec = RunRecorder(tmp_path / "long.rrd", [""], 12, every=scn["recording.every"])
+    rec = RunRecorder(tmp_path / "long.rrd", [""], 12, every=scn.recording.every)
     probe = _Probe(rec)
     try:
         res = simulate(scn, "mujoco", progress=False, recorder=probe)

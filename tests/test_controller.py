@@ -1,47 +1,55 @@
-"""The distributed controller: it is distributed, and the general-n code is the paper's n = 2, 3 laws."""
+"""The paper's controller: it is distributed, and its general-n code is the paper's laws written
+out by hand for n = 2, 3 and 4 (the (35) branch is only reached for n >= 4)."""
 
 import math
 
 import numpy as np
 import pytest
+from harness import OneController
 
-from controllers import backstepping as bs
-from controllers.graph import Graph, random_digraph
+from controllers.graph import random_digraph
+from controllers.paper import PaperParams, leaky_factors
 from controllers.rbf import RBFLayout
 
 PSI = RBFLayout(lo=-3, hi=3, nodes=5, width=2.0, scale_width_with_dim=False)
 PHI = RBFLayout(lo=-2, hi=2, nodes=4, width=1.5, scale_width_with_dim=True)
+L_GAINS = {2: (5.0, 8.0), 3: (5.0, 8.0, 4.0), 4: (4.0, 6.0, 4.0, 1.0)}
 
 
-def _params(graph, n, **kw):
+def _params(n, **kw):
     base = dict(
-        graph=graph,
-        rho=(12.0, 15.0, 13.0, 9.0)[:n],
-        tau=(0.01, 0.02, 0.015)[: n - 1],
+        rho=[12.0, 15.0, 13.0, 9.0][:n],
+        tau=[0.01, 0.02, 0.015][: n - 1],
         eps=0.05,
-        sigma=(2.0, 1.5, 2.5, 1.0)[:n],
-        gain=(1.0, 0.7, 1.3, 0.9)[:n],
+        sigma=[2.0, 1.5, 2.5, 1.0][:n],
+        gain=[1.0, 0.7, 1.3, 0.9][:n],
         eta1=1.5,
         gamma1=1.2,
-        l_gain=(5.0, 8.0, 4.0) if n == 3 else ((5.0, 8.0) if n == 2 else (4.0, 6.0, 4.0, 1.0)),
-        delta0=(0.0, 0.3, 0.2, 0.0)[:n],
+        l_gain=list(L_GAINS[n]),
+        delta0=[0.0, 0.3, 0.2, 0.0][:n],
+        Q_diag=[1.0] * n,
         psi=PSI,
         phi=PHI,
-        dt=1e-3,
     )
     base.update(kw)
-    return bs.ControllerParams(**base)
+    return PaperParams(**base)
 
 
-def _random_state(p, rng):
-    N, n = p.n_agents, p.order
-    return bs.ControllerState(
-        rng.normal(size=(N, n)),
-        rng.normal(size=(N, n, PSI.nodes)) * 0.3,
-        rng.normal(size=(N, PHI.nodes)) * 0.3,
-        np.abs(rng.normal(size=N)),
-        rng.normal(size=(N, n - 1)),
-    )
+def _controller(graph, n, dt=1e-3, **kw):
+    return OneController("paper", _params(n, **kw), graph, dt, n)
+
+
+def _randomise(c, rng):
+    st = c.state
+    st["xhat"][...] = rng.normal(size=st["xhat"].shape)
+    st["W"][...] = rng.normal(size=st["W"].shape) * 0.3
+    st["M1"][...] = rng.normal(size=st["M1"].shape) * 0.3
+    st["Delta1"][...] = np.abs(rng.normal(size=st["Delta1"].shape))
+    st["abar"][...] = rng.normal(size=st["abar"].shape)
+
+
+def _copy(st):
+    return {k: v.copy() for k, v in st.items()}
 
 
 def _gauss(y, lay, width=None):
@@ -49,38 +57,36 @@ def _gauss(y, lay, width=None):
     return np.array([math.exp(-((y - c) ** 2) / w**2) for c in lay.centres])
 
 
-def _reference(p, s, y, y0, y0d):
-    """The paper's laws written out agent by agent, scalar by scalar, for n = 2 and 3.
+def _reference(p: PaperParams, graph, s, y, y0, y0d, dt):
+    """The paper's laws written out agent by agent, scalar by scalar, for n = 2, 3 and 4.
 
-    Returns u_d and the Euler-updated state, straight from (12), (16), (23), (24), (26),
-    (29), (32), (41) of ../shared/SPEC.md.
+    Returns u_d and the Euler-updated state, straight from (12), (16), (23), (24), (26), (29),
+    (32), (35), (38), (41) of ../shared/SPEC.md; Ŵ_{i,1} by the project's output-error law.
     """
-    A, b = p.graph.adjacency, p.graph.pinning
-    N, n = p.n_agents, p.order
+    A, b = graph.adjacency, graph.pinning
+    N, n = graph.n_agents, len(p.rho)
     rho, tau, eps, sig, gam, l = p.rho, p.tau, p.eps, p.sigma, p.gain, p.l_gain
-    dt = p.dt
     u_d = np.zeros(N)
-    new = [x.copy() for x in s]
+    new = _copy(s)
     for i in range(N):
         nbrs = [j for j in range(N) if A[i, j] > 0]
-        d = sum(A[i, j] for j in nbrs)
-        db = d + b[i]
+        db = sum(A[i, j] for j in nbrs) + b[i]
         z1 = sum(A[i, j] * (y[i] - y[j]) for j in nbrs) + b[i] * (y[i] - y0)  # (16)
         ybar = [y[i]] + [y[j] for j in nbrs]
-        q = len(ybar)
-        wphi = PHI.width * math.sqrt(q)
+        wphi = PHI.width * math.sqrt(len(ybar))
         phi = np.array([math.exp(-sum((v - c) ** 2 for v in ybar) / wphi**2) for c in PHI.centres])
         psi = _gauss(y[i], PSI)
-        xh = s.xhat[i]
-        Wpsi = [float(s.W[i, k] @ psi) for k in range(n)]
+        xh = s["xhat"][i]
+        Wpsi = [float(s["W"][i, k] @ psi) for k in range(n)]
         a1 = (
-            (-(rho[0] + (1 + db) / 2) * z1 + sum(A[i, j] * s.xhat[j, 1] for j in nbrs) + b[i] * y0d) / db
-            - float(s.M1[i] @ phi)
-            - s.Delta1[i] * math.tanh(z1 / eps)
+            (-(rho[0] + (1 + db) / 2) * z1 + sum(A[i, j] * s["xhat"][j, 1] for j in nbrs) + b[i] * y0d) / db
+            - float(s["M1"][i] @ phi)
+            - s["Delta1"][i] * math.tanh(z1 / eps)
         )  # (23)
-        ab1 = s.abar[i, 0]
-        ab1dot = (a1 - ab1) / tau[0]  # (26)
-        z2 = xh[1] - ab1  # (16)
+        ab = s["abar"][i]
+        ab1dot = (a1 - ab[0]) / tau[0]  # (26)
+        z2 = xh[1] - ab[0]  # (16)
+        abdots = [ab1dot]
         if n == 2:
             coupling = db if p.stepn_coupling == "lyapunov" else 1.0
             ud = -rho[1] * z2 - coupling * z1 - Wpsi[1] + l[1] * xh[0] - l[1] * y[i] + ab1dot  # (41)
@@ -90,79 +96,96 @@ def _reference(p, s, y, y0, y0d):
             a2 = (
                 -rho[1] * z2 - db * z1 - Wpsi[1] + ab1dot - d2 * math.tanh(z2 * d2 / eps) + l[1] * xh[0] - l[1] * y[i]
             )  # (29)
-            ab2 = s.abar[i, 1]
-            ab2dot = (a2 - ab2) / tau[1]  # (32)
-            z3 = xh[2] - ab2
-            ud = -rho[2] * z3 - z2 - Wpsi[2] + l[2] * xh[0] - l[2] * y[i] + ab2dot  # (41)
-            zs = [z1, z2, z3]
-            new[4][i, 1] = ab2 + dt * ab2dot
+            ab2dot = (a2 - ab[1]) / tau[1]  # (32)
+            abdots.append(ab2dot)
+            z3 = xh[2] - ab[1]
+            if n == 3:
+                ud = -rho[2] * z3 - z2 - Wpsi[2] + l[2] * xh[0] - l[2] * y[i] + ab2dot  # (41)
+                zs = [z1, z2, z3]
+            else:  # n == 4: (35) for l = 3, then (41)
+                d3 = p.delta0[2]
+                a3 = (
+                    -rho[2] * z3 - z2 - Wpsi[2] + ab2dot - d3 * math.tanh(z3 * d3 / eps) + l[2] * xh[0] - l[2] * y[i]
+                )  # (35)
+                ab3dot = (a3 - ab[2]) / tau[2]  # (38)
+                abdots.append(ab3dot)
+                z4 = xh[3] - ab[2]
+                ud = -rho[3] * z4 - z3 - Wpsi[3] + l[3] * xh[0] - l[3] * y[i] + ab3dot  # (41)
+                zs = [z1, z2, z3, z4]
         u_d[i] = ud
-        # Euler updates of every law
-        new[2][i] = s.M1[i] + dt * gam[0] * (db * z1 * phi - sig[0] * s.M1[i])  # (23)
-        new[3][i] = s.Delta1[i] + dt * p.eta1 * (db * z1 * math.tanh(z1 / eps) - p.gamma1 * s.Delta1[i])  # (24)
+        for k in range(n - 1):
+            new["abar"][i, k] = ab[k] + dt * abdots[k]
+        new["M1"][i] = s["M1"][i] + dt * gam[0] * (db * z1 * phi - sig[0] * s["M1"][i])  # (23)
+        new["Delta1"][i] = s["Delta1"][i] + dt * p.eta1 * (db * z1 * math.tanh(z1 / eps) - p.gamma1 * s["Delta1"][i])
         for k in range(1, n):
-            new[1][i, k] = s.W[i, k] + dt * gam[k] * (zs[k] * psi - sig[k] * s.W[i, k])  # (29), (41)
-        new[1][i, 0] = s.W[i, 0] + dt * p.w1_gain * ((y[i] - xh[0]) * psi - p.w1_sigma * s.W[i, 0])
-        new[4][i, 0] = ab1 + dt * ab1dot
-        # (12)
-        dx = np.zeros(n)
+            new["W"][i, k] = s["W"][i, k] + dt * gam[k] * (zs[k] * psi - sig[k] * s["W"][i, k])  # (29), (35), (41)
+        new["W"][i, 0] = s["W"][i, 0] + dt * p.w1_gain * ((y[i] - xh[0]) * psi - p.w1_sigma * s["W"][i, 0])
+        dx = np.zeros(n)  # (12)
         for k in range(n - 1):
             dx[k] = xh[k + 1] + Wpsi[k] + l[k] * (y[i] - xh[0])
         dx[n - 1] = ud + Wpsi[n - 1] + l[n - 1] * (y[i] - xh[0])
-        new[0][i] = xh + dt * dx
-    return u_d, bs.ControllerState(*new)
+        new["xhat"][i] = xh + dt * dx
+    return u_d, new
 
 
-@pytest.mark.parametrize("n", [2, 3])
-@pytest.mark.parametrize("coupling", ["lyapunov", "paper"])
+@pytest.mark.parametrize("n, coupling", [(2, "lyapunov"), (2, "paper"), (3, "lyapunov"), (4, "lyapunov")])
 def test_general_n_reduces_to_hand_written_laws(n, coupling):
+    """(the coupling choice exists for n = 2 only)"""
     rng = np.random.default_rng(10 + n)
     g = random_digraph(9, rng, extra_edge_prob=0.25)
-    p = _params(g, n, discretization="euler", stepn_coupling=coupling)
-    s = _random_state(p, rng)
+    c = _controller(g, n, discretization="euler", stepn_coupling=coupling)
+    _randomise(c, rng)
+    before = _copy(c.state)
     y = rng.normal(size=9)
-    y0, y0d = 0.7, -0.3
-    new, u_d, info = bs.step(p, s, y, y, s.xhat[:, 1], y0, y0d)
-    u_ref, new_ref = _reference(p, s, y, y0, y0d)
+    u_d, _ = c.step(y, 0.7, -0.3)
+    prm = _params(n, discretization="euler", stepn_coupling=coupling)
+    u_ref, new_ref = _reference(prm, g, before, y, 0.7, -0.3, 1e-3)
     np.testing.assert_allclose(u_d, u_ref, rtol=1e-12, atol=1e-10)
-    for got, ref in zip(new, new_ref, strict=True):
-        np.testing.assert_allclose(got, ref, rtol=1e-12, atol=1e-10)
+    for name in ("xhat", "W", "M1", "Delta1", "abar"):
+        np.testing.assert_allclose(c.state[name], new_ref[name], rtol=1e-12, atol=1e-10, err_msg=name)
 
 
 def test_coupling_choice_matters_only_where_d_plus_b_is_not_one():
     rng = np.random.default_rng(5)
     g = random_digraph(8, rng, extra_edge_prob=0.3)
-    s = _random_state(_params(g, 2), rng)
     y = rng.normal(size=8)
-    _, u_l, info = bs.step(_params(g, 2, stepn_coupling="lyapunov"), s, y, y, s.xhat[:, 1], 0.2, 0.1)
-    _, u_p, _ = bs.step(_params(g, 2, stepn_coupling="paper"), s, y, y, s.xhat[:, 1], 0.2, 0.1)
+    cl, cp = _controller(g, 2, stepn_coupling="lyapunov"), _controller(g, 2, stepn_coupling="paper")
+    _randomise(cl, np.random.default_rng(1))
+    _randomise(cp, np.random.default_rng(1))
+    u_l, rec = cl.step(y, 0.2, 0.1)
+    u_p, _ = cp.step(y, 0.2, 0.1)
     db = g.degree + g.pinning
-    np.testing.assert_allclose(u_p - u_l, (db - 1.0) * info.z[:, 0], atol=1e-10)
+    z1 = rec[:, 0]
+    np.testing.assert_allclose(u_p - u_l, (db - 1.0) * z1, atol=1e-10)
 
 
 @pytest.mark.parametrize("n", [2, 3, 4])
 def test_controller_is_distributed(n):
-    """Perturbing a non-neighbour's state leaves agent i's command unchanged; a neighbour's does not."""
+    """Perturbing a non-neighbour's output and state leaves agent i's command and state unchanged
+    bit for bit; a neighbour's changes it."""
     rng = np.random.default_rng(20 + n)
     N = 14
     g = random_digraph(N, rng, extra_edge_prob=0.1)
-    p = _params(g, n)
-    s = _random_state(p, rng)
+    base = _controller(g, n)
+    _randomise(base, np.random.default_rng(3))
+    start = _copy(base.state)
     y = rng.normal(size=N)
-    base_state, base_u, _ = bs.step(p, s, y, y, s.xhat[:, 1], 0.4, 0.2)
+    base_u, _ = base.step(y, 0.4, 0.2)
+    base_state = _copy(base.state)
     nbr_sets = g.neighbour_sets()
-    checked_non, checked_nbr = 0, 0
+    checked_non = checked_nbr = 0
     for j in range(N):
-        # perturb everything agent j has: its output and its whole controller state
+        c = _controller(g, n)
+        for k, v in start.items():
+            c.state[k][...] = v
         y2 = y.copy()
         y2[j] += 0.37
-        s2 = bs.ControllerState(*[x.copy() for x in s])
-        s2.xhat[j] += 1.1
-        s2.W[j] += 0.5
-        s2.M1[j] -= 0.4
-        s2.Delta1[j] += 2.0
-        s2.abar[j] += 0.3
-        new2, u2, _ = bs.step(p, s2, y2, y2, s2.xhat[:, 1], 0.4, 0.2)
+        c.state["xhat"][j] += 1.1
+        c.state["W"][j] += 0.5
+        c.state["M1"][j] -= 0.4
+        c.state["Delta1"][j] += 2.0
+        c.state["abar"][j] += 0.3
+        u2, _ = c.step(y2, 0.4, 0.2)
         for i in range(N):
             if i == j:
                 continue
@@ -171,8 +194,8 @@ def test_controller_is_distributed(n):
                 checked_nbr += 1
             else:
                 assert u2[i] == base_u[i]  # bit for bit
-                for a, b in zip(new2, base_state, strict=True):
-                    np.testing.assert_array_equal(a[i], b[i])
+                for k in base_state:
+                    np.testing.assert_array_equal(c.state[k][i], base_state[k][i])
                 checked_non += 1
     assert checked_non > 50 and checked_nbr > 5
 
@@ -180,67 +203,81 @@ def test_controller_is_distributed(n):
 def test_non_neighbour_nan_does_not_leak():
     rng = np.random.default_rng(7)
     g = random_digraph(10, rng, extra_edge_prob=0.0)
-    p = _params(g, 2)
-    s = _random_state(p, rng)
+    c = _controller(g, 2)
+    _randomise(c, rng)
     y = rng.normal(size=10)
     leaf = [j for j in range(10) if not any(j in ns for ns in g.neighbour_sets())][0]
-    y2 = y.copy()
-    y2[leaf] = np.nan
-    _, u2, _ = bs.step(p, s, y2, y2, s.xhat[:, 1], 0.0, 0.0)
-    assert np.isnan(u2[leaf]) and np.isfinite(np.delete(u2, leaf)).all()
+    y[leaf] = np.nan
+    u, _ = c.step(y, 0.0, 0.0)
+    assert np.isnan(u[leaf]) and np.isfinite(np.delete(u, leaf)).all()
 
 
 def test_filters_start_at_the_virtual_control():
-    """(26), (32): ᾱ(0) = α(0), so ᾱ'(0) = 0 at the first sample."""
+    """(26), (32): ᾱ(0) = α(0), so ᾱ'(0) = 0 and the first sample's filter update leaves ᾱ unchanged."""
     rng = np.random.default_rng(8)
     g = random_digraph(6, rng)
-    p = _params(g, 3)
-    s = _random_state(p, rng)
+    c = _controller(g, 3)
+    _randomise(c, rng)
     y = rng.normal(size=6)
-    s0 = bs.initial_state(p, s.xhat, s.W, s.M1, s.Delta1, y, y, s.xhat[:, 1], 0.3, 0.1)
-    _, _, info = bs.step(p, s0, y, y, s0.xhat[:, 1], 0.3, 0.1)
-    np.testing.assert_allclose(info.abar_dot, 0.0, atol=1e-9)
-    np.testing.assert_allclose(s0.abar, info.alpha, atol=1e-12)
+    c.step(y, 0.3, 0.1, init=1)
+    abar0 = c.state["abar"].copy()
+    # with ᾱ = α, one more init evaluation of the same sample leaves ᾱ where it is
+    c.step(y, 0.3, 0.1, init=1)
+    np.testing.assert_array_equal(c.state["abar"], abar0)
+    # and the update of the first sample moves ᾱ by (1 − a)(α − ᾱ) = 0: ᾱ' = 0
+    c.step(y, 0.3, 0.1)
+    np.testing.assert_allclose(c.state["abar"], abar0, atol=1e-12)
 
 
 @pytest.mark.parametrize("law", ["zero", "frozen", "output_error"])
 def test_w1_laws(law):
+    """Ŵ_{i,1}: zero stays zero, frozen keeps its value, output_error takes one step of
+    Ŵ' = Γ_w[(y − x̂_1)Ψ(y) − σ_w Ŵ] exactly (zero-order hold)."""
     rng = np.random.default_rng(9)
     g = random_digraph(5, rng)
-    p = _params(g, 2, w1_law=law)
-    s = _random_state(p, rng)
-    y = rng.normal(size=5)
-    s = bs.initial_state(p, s.xhat, s.W, s.M1, s.Delta1, y, y, s.xhat[:, 1], 0.0, 0.0)
-    w_init = s.W[:, 0].copy()
-    for _ in range(5):
-        s, _, _ = bs.step(p, s, y, y, s.xhat[:, 1], 0.0, 0.0)
+    c = _controller(g, 2, w1_law=law, w1_gain=0.8, w1_sigma=1.7)
+    _randomise(c, rng)
     if law == "zero":
-        np.testing.assert_array_equal(s.W[:, 0], 0.0)
+        c.state["W"][:, 0, :] = 0.0
+    y = rng.normal(size=5)
+    w_before = c.state["W"][:, 0].copy()
+    x1 = c.state["xhat"][:, 0].copy()
+    c.step(y, 0.0, 0.0)
+    if law == "zero":
+        np.testing.assert_array_equal(c.state["W"][:, 0], 0.0)
     elif law == "frozen":
-        np.testing.assert_array_equal(s.W[:, 0], w_init)
+        np.testing.assert_array_equal(c.state["W"][:, 0], w_before)
     else:
-        assert np.max(np.abs(s.W[:, 0] - w_init)) > 1e-6
+        a, cc = leaky_factors(0.8, 1.7, 1e-3, "zoh")
+        psi = np.array([_gauss(v, PSI) for v in y])
+        expected = a * w_before + cc * (y - x1)[:, None] * psi
+        np.testing.assert_allclose(c.state["W"][:, 0], expected, rtol=1e-13, atol=1e-15)
+        assert np.max(np.abs(expected - w_before)) > 1e-4  # the step is not trivially small
 
 
 def test_zoh_and_euler_agree_to_first_order():
     """Both discretisations of the same laws differ by O(dt²) per step."""
     rng = np.random.default_rng(11)
     g = random_digraph(6, rng)
-    s = _random_state(_params(g, 3), rng)
     y = rng.normal(size=6)
     diffs = []
     for dt in (1e-3, 5e-4):
-        a, _, _ = bs.step(_params(g, 3, dt=dt, discretization="zoh"), s, y, y, s.xhat[:, 1], 0.1, 0.0)
-        b, _, _ = bs.step(_params(g, 3, dt=dt, discretization="euler"), s, y, y, s.xhat[:, 1], 0.1, 0.0)
-        diffs.append(max(float(np.max(np.abs(x - z))) for x, z in zip(a, b, strict=True)))
+        states = []
+        for method in ("zoh", "euler"):
+            c = _controller(g, 3, dt=dt, discretization=method)
+            _randomise(c, np.random.default_rng(2))
+            c.step(y, 0.1, 0.0)
+            states.append(_copy(c.state))
+        diffs.append(max(float(np.max(np.abs(states[0][k] - states[1][k]))) for k in states[0]))
     assert diffs[0] / diffs[1] == pytest.approx(4.0, rel=0.1)
 
 
 def test_bad_controller_parameters():
-    g = Graph(np.zeros((2, 2)), np.array([1.0, 1.0]))
-    with pytest.raises(ValueError, match="tau must have 2 entries"):
-        _params(g, 3, tau=(0.01,))
-    with pytest.raises(ValueError, match="not Hurwitz"):
-        _params(g, 2, l_gain=(-5.0, 8.0))
-    with pytest.raises(ValueError, match="w1_law"):
-        _params(g, 2, w1_law="bogus")
+    from controllers.section import FieldError
+
+    with pytest.raises(FieldError, match="tau: needs 2 entries"):
+        _params(3, tau=[0.01])
+    with pytest.raises(FieldError, match="not Hurwitz"):
+        _params(2, l_gain=[-5.0, 8.0])
+    with pytest.raises(FieldError, match="rho: must have entries > 0"):
+        _params(2, rho=[1.0, -2.0])

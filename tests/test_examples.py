@@ -104,7 +104,10 @@ def test_validate_passes_on_default_and_names_a_failing_row(capsys, tmp_path):
         (["run", "example1", "--set", "controller.rho=[1,2]"], ["controller.rho", "needs 3 entries"]),
         (["run", "example1", "--dt", "-0.1"], ["simulation.dt", "> 0"]),
         (["run", "example1", "--set", "hysteresis.chi=2.0"], ["beta > |chi|"]),
-        (["run", "example1", "--plant", "mujoco"], ["--plant mujoco needs plant.model = 'robot_arm'"]),
+        (
+            ["run", "example1", "--plant", "mujoco"],
+            ["plant 'mujoco' is not available for plant.model = 'numerical_mas'"],
+        ),
         (["run", "example1", "--set", "controller.l_gain=[-1,2,3]"], ["not Hurwitz", "eigenvalues"]),
     ],
 )
@@ -122,7 +125,7 @@ def test_console_script_and_default_output_folder(tmp_path):
     r = subprocess.run([*exe, "run", "example2", "--duration", "0.5"], cwd=tmp_path, capture_output=True, text=True)
     assert r.returncode == 0, r.stderr
     folder = r.stdout.strip().splitlines()[-1].removeprefix("outputs written to ").strip()
-    assert folder.startswith("runs/example2-mujoco-")
+    assert folder.startswith("runs/example2-v1-mujoco-")
     assert (tmp_path / folder / "metrics.json").is_file()
     r = subprocess.run([*exe, "run", "nope"], cwd=tmp_path, capture_output=True, text=True)
     assert r.returncode == 2 and r.stderr.count("\n") == 1

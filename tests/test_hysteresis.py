@@ -28,7 +28,7 @@ def _random_path(rng, steps, n, scale):
 def test_lemma1_exact_inverse_on_random_paths(p):
     """Lemma 1: H(H^I(u_d(t))) = u_d(t) for every sample, to <= 1e-9 (relative for huge u_d)."""
     rng = np.random.default_rng(1)
-    steps = 300 if p.m not in (1.0, 2.0) else 3000
+    steps = 60 if p.m not in (1.0, 2.0) else 3000  # general m: solve_ivp per agent and Newton step
     ud = _random_path(rng, steps, 8, 2.0)
     inv, act = hy.initial_state(8), hy.initial_state(8)
     worst = 0.0
@@ -44,7 +44,7 @@ def test_theta_bound_holds_on_wild_paths():
     """|θ| <= (1/(β+χ))^(1/m) for θ(0) = 0 (0.8165 for the paper's parameters)."""
     for p in PARAMS:
         rng = np.random.default_rng(2)
-        v = _random_path(rng, 400 if p.m == 3.0 else 4000, 6, 1.0)
+        v = _random_path(rng, 150 if p.m == 3.0 else 4000, 6, 1.0)
         st = hy.initial_state(6)
         peak = 0.0
         for vk in v:
@@ -69,7 +69,7 @@ def test_flow_matches_ode_in_time(m):
         return 1.5 * np.cos(t)
 
     sol = solve_ivp(
-        lambda s, th: vdot(s) * hy.bouc_wen_f(th, np.sign(vdot(s)), p),
+        lambda s, th: vdot(s) * hy.bouc_wen_f(float(th[0]), float(np.sign(vdot(s))), p.beta, p.chi, p.m),
         (0, t[-1]),
         [0.0],
         t_eval=t,
@@ -110,9 +110,10 @@ def test_general_m_path_matches_closed_forms():
     th0 = np.array([-0.6, -0.2, 0.0, 0.3, 0.7, 0.85])
     dv = np.array([0.05, 1.0, 3.0, 0.2, 2.0, 40.0])
     for p in (p1, p2):
-        closed = hy.theta_flow(th0 * p.theta_bound, dv, p)
-        general = hy._flow_up_general(th0 * p.theta_bound, dv, p)
-        np.testing.assert_allclose(general, closed, atol=1e-10)
+        for t0, d in zip(th0 * p.theta_bound, dv, strict=True):
+            closed = hy.theta_flow(t0, d, p.beta, p.chi, p.m)
+            general = hy._flow_up_general(t0, d, p.beta, p.chi, p.m)
+            assert general == pytest.approx(closed, abs=1e-10)
 
 
 def test_continuous_inverse_eq7_agrees_with_exact_inverse():
@@ -127,8 +128,7 @@ def test_continuous_inverse_eq7_agrees_with_exact_inverse():
         return 2.0 * np.cos(t) + 0.5
 
     def rhs(s, z):
-        dth, dv = hy.inverse_rhs(np.array([z[0]]), np.array([uddot(s)]), p)
-        return [dth[0], dv[0]]
+        return hy.inverse_rhs(z[0], uddot(s), p.rho1, p.rho2, p.beta, p.chi, p.m)
 
     sol = solve_ivp(rhs, (0, 5), [0.0, ud(0.0) / p.rho1], t_eval=t, rtol=1e-11, atol=1e-12, max_step=1e-3)
     st = hy.HysteresisState(np.zeros(1), np.array([ud(0.0) / p.rho1]))

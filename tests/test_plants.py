@@ -6,8 +6,17 @@ import pytest
 from scipy.integrate import solve_ivp
 
 from arms.paths import asset_dir
-from arms.plants.analytic import AnalyticPlant, RobotArmParams, numerical_mas_rhs, robot_arm_rhs
+from arms.plants.analytic import AnalyticPlant, RobotArm, arm_rhs, mas_rhs, numerical_mas_rhs, robot_arm_rhs
 from arms.plants.mujoco_arms import MujocoArmPlant, arm_name, build_scene
+
+RobotArmParams = RobotArm
+
+
+def _analytic(rhs, params, N, n, substeps=1):
+    """The analytic plant of (48) (params None) or (49) (params a RobotArm)."""
+    if rhs is numerical_mas_rhs:
+        return AnalyticPlant(mas_rhs, np.zeros(1), N, n, substeps)
+    return AnalyticPlant(arm_rhs, params.packed(N), N, n, substeps)
 
 
 def _reference(rhs, params, x0, u, T):
@@ -33,7 +42,7 @@ def test_rk4_is_fourth_order_and_agrees_with_solve_ivp(rhs, params, n):
     errs = []
     hs = [0.04, 0.02, 0.01]
     for h in hs:
-        plant = AnalyticPlant(rhs, params, 3, n)
+        plant = _analytic(rhs, params, 3, n)
         plant.reset(x0)
         for k in range(int(round(T / h))):
             plant.step(u, k * h, h)
@@ -41,7 +50,7 @@ def test_rk4_is_fourth_order_and_agrees_with_solve_ivp(rhs, params, n):
     slope = np.polyfit(np.log(hs), np.log(errs), 1)[0]
     assert 3.7 < slope < 4.3  # classical RK4
     # at the default sample of 1 ms the plant is accurate to well below the tolerances used
-    plant = AnalyticPlant(rhs, params, 3, n, substeps=4)
+    plant = _analytic(rhs, params, 3, n, substeps=4)
     plant.reset(x0)
     for k in range(1000):
         plant.step(u, k * 1e-3, 1e-3)
@@ -123,9 +132,9 @@ def test_builder_equals_scene_xml():
     for attr in ("nbody", "njnt", "nu", "nsensor", "ngeom"):
         assert getattr(a, attr) == getattr(b, attr)
     for i in range(12):
-        for kind in ("hinge", "motor"):
-            assert arm_name(kind, i, 12) in (a.joint(i).name, a.actuator(i).name)
-        assert a.joint(i).name == b.joint(i).name
+        assert a.joint(i).name == arm_name("hinge", i + 1, 12) == f"arm{i + 1:02d}/hinge"
+        assert a.actuator(i).name == arm_name("motor", i + 1, 12)
+        assert a.joint(i).name == b.joint(i).name and a.actuator(i).name == b.actuator(i).name
     for attr in ("body_mass", "body_inertia", "dof_armature", "body_ipos", "geom_size"):
         np.testing.assert_allclose(getattr(a, attr), getattr(b, attr), atol=1e-14)
     np.testing.assert_allclose(a.body_pos, b.body_pos, atol=1e-12)
@@ -136,7 +145,7 @@ def test_sensors_read_the_joint_state():
     rng = np.random.default_rng(3)
     d.qpos[:], d.qvel[:] = rng.normal(size=12), rng.normal(size=12)
     mujoco.mj_forward(m, d)
-    for i in range(12):
+    for i in range(1, 13):
         assert d.sensor(arm_name("q", i, 12)).data[0] == d.qpos[m.joint(arm_name("hinge", i, 12)).qposadr[0]]
         assert d.sensor(arm_name("qdot", i, 12)).data[0] == d.qvel[m.joint(arm_name("hinge", i, 12)).dofadr[0]]
 
@@ -155,7 +164,7 @@ def _open_loop_gap(mode, dt, T=5.0, N=4):
         frequency=p.frequency,
         angle_mode=mode,
     )
-    an = AnalyticPlant(robot_arm_rhs, p, N, 2, substeps=1)
+    an = _analytic(robot_arm_rhs, p, N, 2, substeps=1)
     mj.reset(x0)
     an.reset(x0)
     worst = 0.0
@@ -178,19 +187,32 @@ def test_mujoco_plant_realises_eq49_open_loop():
     assert _open_loop_gap("none", 1e-3) > 0.05  # leaving the angle term out is a visible change
 
 
-@pytest.mark.parametrize("rhs, params, n", [(numerical_mas_rhs, None, 3), (robot_arm_rhs, RobotArmParams(), 2)])
-def test_compiled_plant_equals_numpy_plant(rhs, params, n):
+def _mas_numpy(t, x, u):
+    """(48) written apart, over arrays."""
+    y = x[:, 0]
+    return np.stack(
+        [
+            x[:, 1] + np.sin(y) + np.exp(-t),
+            x[:, 2] + y * y + np.cos(t * t) * np.sin(3 * t),
+            u + y * np.cos(y) + np.sin(-t),
+        ],
+        axis=1,
+    )
+
+
+def _arm_numpy(t, x, u, J, K, w, g=9.8, a=0.3, c=0.1, om=np.pi):
+    """(49) written apart, over arrays, with per-arm J, K, w."""
+    return np.stack([x[:, 1] + a * np.cos(om * t), (u - K * g * w * np.sin(x[:, 0]) + c * np.sin(om * t)) / J], axis=1)
+
+
+def test_right_hand_sides_equal_the_equations_written_apart():
     rng = np.random.default_rng(5)
-    x0 = rng.normal(scale=0.5, size=(7, n))
-    fast, ref = AnalyticPlant(rhs, params, 7, n, 3), AnalyticPlant(rhs, params, 7, n, 3, compiled=False)
-    assert fast._nb is not None and ref._nb is None
-    fast.reset(x0)
-    ref.reset(x0)
-    for k in range(500):
-        u = np.sin(0.01 * k + np.arange(7))
-        fast.step(u, k * 1e-3, 1e-3)
-        ref.step(u, k * 1e-3, 1e-3)
-    np.testing.assert_allclose(fast.state(), ref.state(), rtol=1e-13, atol=1e-13)
+    x3, x2, u = rng.normal(size=(7, 3)), rng.normal(size=(7, 2)), rng.normal(size=7)
+    for t in (0.0, 0.37, 5.1):
+        np.testing.assert_allclose(numerical_mas_rhs(t, x3, u), _mas_numpy(t, x3, u), rtol=1e-14, atol=1e-14)
+        J, K, w = 1 + rng.random(7), 0.1 + 0.3 * rng.random(7), 0.05 + 0.2 * rng.random(7)
+        arm = RobotArm(J=J.tolist(), K=K.tolist(), w=w.tolist())
+        np.testing.assert_allclose(robot_arm_rhs(t, x2, u, arm), _arm_numpy(t, x2, u, J, K, w), rtol=1e-14, atol=1e-14)
 
 
 @pytest.mark.parametrize("n", [1, 5, 37, 300])
@@ -198,9 +220,9 @@ def test_large_scenes_are_composed_in_order_with_consistent_names(n):
     """The doubling composition gives arm i at x = i and wires its motor and sensors to its hinge."""
     m = build_scene(n)
     assert (m.njnt, m.nu, m.nsensor) == (n, n, 2 * n)
-    for i in range(n):
+    for i in range(1, n + 1):
         hinge = m.joint(arm_name("hinge", i, n)).id
-        assert m.body(arm_name("base", i, n)).pos[0] == pytest.approx(float(i))
+        assert m.body(arm_name("base", i, n)).pos[0] == pytest.approx(float(i - 1))
         assert m.actuator(arm_name("motor", i, n)).trnid[0] == hinge
         assert m.sensor(arm_name("q", i, n)).objid[0] == hinge
         assert m.sensor(arm_name("qdot", i, n)).objid[0] == hinge

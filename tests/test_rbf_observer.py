@@ -24,11 +24,11 @@ def test_neighbour_basis_equals_general_basis_on_stacked_inputs():
     rng = np.random.default_rng(0)
     g = random_digraph(15, rng, extra_edge_prob=0.3)
     idx, w = g.neighbours
-    mask = (w > 0).astype(float)
+    count = (w > 0).sum(axis=1)
     y = rng.normal(size=15)
     for scale in (False, True):
         lay = RBFLayout(lo=-2, hi=2, nodes=7, width=1.3, scale_width_with_dim=scale)
-        phi = neighbour_basis(y, y, idx, mask, lay)
+        phi = neighbour_basis(y, y, idx, count, lay)
         for i, nbrs in enumerate(g.neighbour_sets()):
             ybar = np.concatenate([[y[i]], y[nbrs]])  # ȳ_i = [y_i, y_j, j ∈ N_i]
             q = ybar.size

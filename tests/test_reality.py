@@ -22,8 +22,8 @@ def test_effects_are_off_by_default():
     m = plant.model
     assert np.all(m.dof_damping == 0) and np.all(m.dof_frictionloss == 0)
     assert not m.actuator_forcelimited.any()
-    assert m.opt.timestep == scn["simulation.dt"]
-    assert scn["reality.sensor_noise_std"] == 0 and scn["reality.hysteresis_mismatch"] is False
+    assert m.opt.timestep == scn.simulation.dt
+    assert scn.reality.sensor_noise_std == 0 and scn.reality.hysteresis_mismatch is False
 
 
 def test_model_parameters_reach_the_engine():
@@ -36,7 +36,7 @@ def test_model_parameters_reach_the_engine():
     np.testing.assert_array_equal(m.dof_frictionloss, 0.2)
     assert m.actuator_forcelimited.all()
     np.testing.assert_array_equal(m.actuator_forcerange, [[-7.0, 7.0]] * 12)
-    assert m.opt.timestep == pytest.approx(scn["simulation.dt"] / 4, rel=1e-15)
+    assert m.opt.timestep == pytest.approx(scn.simulation.dt / 4, rel=1e-15)
 
 
 def test_torque_limit_clamps_the_applied_torque():
@@ -44,7 +44,7 @@ def test_torque_limit_clamps_the_applied_torque():
     scn = res.scenario
     plant = make_plant(scn, "mujoco")
     plant.reset(np.zeros((12, 2)))
-    plant.step(np.full(12, 50.0), 0.0, scn["simulation.dt"])
+    plant.step(np.full(12, 50.0), 0.0, scn.simulation.dt)
     np.testing.assert_allclose(plant.applied_input(), 10.0)
     assert res.metrics["max_abs_torque"] > 10.0  # the command exceeds it; the engine clamps
 

@@ -15,15 +15,9 @@ import arms.simulate
 from arms.cli import main
 from arms.paths import asset_dir
 from arms.recording import read_recording
-from arms.scenario import SCHEMA, schema_markdown
+from arms.scenario import ScenarioError, json_schema, known_keys, load_scenario, schema_markdown
 
-EX2 = (asset_dir() / "scenarios" / "example2.toml").read_text()
-
-
-def _graph_file(tmp_path, text):
-    p = tmp_path / "g.toml"
-    p.write_text(text)
-    return p
+EX2 = (asset_dir() / "scenarios" / "example2-v1.toml").read_text()
 
 
 # (what to do, the field the message must name): each is a distinct way to be wrong
@@ -80,19 +74,15 @@ GRAPHS = {
 }
 
 
-@pytest.mark.parametrize("case, field", BAD, ids=[f"{i:02d}" for i in range(len(BAD))])
-def test_bad_scenarios_exit_2_naming_the_field_before_running(case, field, tmp_path, capsys, monkeypatch):
-    def no_run(*a, **k):
-        raise AssertionError("a simulation started")
-
-    monkeypatch.setattr(arms.simulate, "simulate", no_run)
-    scenario = "example2"
-    extra: list[str] = []
+def _case(case, tmp_path) -> tuple[str, list[str]]:
+    """The scenario and the --set overrides of one BAD case (files it needs are written to tmp_path)."""
+    scenario, sets = "example2", []
     if isinstance(case, list):
-        extra = case
+        sets = [case[i + 1] for i in range(0, len(case), 2)]
     elif case.startswith("graph:"):
-        g = _graph_file(tmp_path, GRAPHS[case.split(":")[1]])
-        extra = ["--set", f'graph.file="{g}"']
+        g = tmp_path / f"{case.split(':')[1]}.toml"
+        g.write_text(GRAPHS[case.split(":")[1]])
+        sets = [f'graph.file="{g}"']
     elif case == "file:syntax":
         scenario = str(tmp_path / "bad.toml")
         Path(scenario).write_text('name = "x"\n[controller]\nrho = = [1, 2]\n')
@@ -101,7 +91,18 @@ def test_bad_scenarios_exit_2_naming_the_field_before_running(case, field, tmp_p
     elif case == "file:unknown-section":
         scenario = str(tmp_path / "typo.toml")
         Path(scenario).write_text(EX2 + "\n[controler]\nrho = [1.0, 2.0]\n")
+    return scenario, sets
+
+
+@pytest.mark.parametrize("case, field", BAD, ids=[f"{i:02d}" for i in range(len(BAD))])
+def test_bad_scenarios_exit_2_naming_the_field_before_running(case, field, tmp_path, capsys, monkeypatch):
+    def no_run(*a, **k):
+        raise AssertionError("a simulation started")
+
+    monkeypatch.setattr(arms.simulate, "simulate", no_run)
+    scenario, sets = _case(case, tmp_path)
     out = tmp_path / "out"
+    extra = [arg for s in sets for arg in ("--set", s)]
     assert main(["run", scenario, *extra, "--out", str(out), "--no-progress"]) == 2
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1, err
@@ -109,8 +110,17 @@ def test_bad_scenarios_exit_2_naming_the_field_before_running(case, field, tmp_p
     assert not out.exists()
 
 
-def test_there_are_at_least_25_distinct_bad_scenarios():
-    assert len({str(c) for c, _ in BAD}) >= 25
+def _message(case, tmp_path) -> str:
+    scenario, sets = _case(case, tmp_path)
+    with pytest.raises(ScenarioError) as exc:
+        load_scenario(scenario, sets)
+    return str(exc.value)
+
+
+def test_each_bad_scenario_is_refused_for_its_own_reason(tmp_path):
+    """Every case of BAD is caught by a rule of its own: no two give the same message."""
+    messages = [_message(case, tmp_path) for case, _ in BAD]
+    assert len(set(messages)) == len(BAD), [m for m in messages if messages.count(m) > 1]
 
 
 def test_unknown_key_suggests_the_closest():
@@ -121,9 +131,18 @@ def test_unknown_key_suggests_the_closest():
 
 
 def test_schema_documented():
-    doc = (Path(__file__).resolve().parents[1] / "docs" / "scenarios.md").read_text()
-    assert schema_markdown() in doc, "docs/scenarios.md is out of date: regenerate its table"
-    assert len(SCHEMA) > 60
+    """docs/scenarios.md and the JSON Schema are generated from the section types and current;
+    every key a scenario may set is documented, and the schema names every section."""
+    docs = Path(__file__).resolve().parents[1] / "docs"
+    doc = (docs / "scenarios.md").read_text()
+    assert schema_markdown() in doc, "docs/scenarios.md is out of date: python scripts/schema_docs.py"
+    assert json.loads((docs / "scenario.schema.json").read_text()) == json_schema(), "regenerate the JSON Schema"
+    for model in ("robot_arm", "numerical_mas"):
+        for key in known_keys(model, "paper"):
+            if key not in ("name", "description", "version", "controller.kind"):
+                assert f"`{key}`" in doc, key
+    props = json_schema()["$defs"]["ScenarioFile"]["properties"]
+    assert {"plant", "arm", "controller", "hysteresis", "simulation", "network", "reality"} <= set(props)
 
 
 @pytest.mark.parametrize("plant", ["mujoco", "analytic"])
@@ -191,7 +210,7 @@ def test_bitwise_determinism_in_one_process_and_across_processes(tmp_path):
     assert main([*args, "--seed", "1", "--out", str(other)]) == 0
     assert _sha(other / "signals.npz") not in hashes  # the seed matters
     m = json.loads((tmp_path / "a" / "metrics.json").read_text())
-    assert set(m["versions"]) == {"python", "numpy", "mujoco"}
+    assert set(m["versions"]) == {"arms", "python", "numpy", "mujoco"}
 
 
 def _sweep(out, *args):

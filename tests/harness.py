@@ -1,0 +1,81 @@
+"""Test helpers: drive one controller sample from Python with hand-made messages."""
+
+from __future__ import annotations
+
+from types import SimpleNamespace
+
+import numpy as np
+
+from controllers import CONTROLLERS
+from controllers._jit import JIT_DISABLED
+from controllers.abi import call_broadcast, call_step
+from controllers.built import ControllerSetup
+
+
+def fn(e):
+    return e if JIT_DISABLED else e.compiled
+
+
+class OneController:
+    """A registered controller packed for ``graph`` (ideal messages), stepped one sample at a time."""
+
+    def __init__(self, kind: str, prm, graph, dt: float, order: int, rng=None, bounds=(1e4, 1e8, 1e6)):
+        self.kind = CONTROLLERS.get(kind)
+        self.graph = graph
+        idx, w = graph.neighbours
+        self.idx = np.ascontiguousarray(idx, np.int64)
+        self.w = np.ascontiguousarray(w, float)
+        self.count = (w > 0).sum(axis=1)
+        N = graph.n_agents
+        init = SimpleNamespace(W_std=0.0, M1_std=0.0, Delta1_std=0.0, xhat="zero")
+        setup = ControllerSetup(
+            N, order, dt, self.count, idx.shape[1], bounds, init, rng or np.random.default_rng(0), np.zeros(N)
+        )
+        self.built = self.kind.build(prm, setup)
+        self.bcast, self.step_fn = (fn(e) for e in self.kind.entries())
+
+    @property
+    def state(self) -> dict:
+        return self.built.state
+
+    def measured(self, y, x=None):
+        meas = np.zeros((np.size(y), self.built.state["xhat"].shape[1])) if x is None else np.array(x, float)
+        meas[:, 0] = y
+        return meas
+
+    def messages(self, y, x=None):
+        b = self.built
+        sent = np.zeros((np.size(y), b.message_size))
+        call_broadcast(self.bcast, b.P, b.IP, b.S, self.measured(y, x), sent)
+        return sent
+
+    def step(self, y, y0, y0dot, *, x=None, sent=None, init=0):
+        """One sample with every message delivered at once; returns (u_d, recorded (N, R)).
+
+        ``x`` is the measured plant state (N, n) (column 0 is replaced by y); zeros by default."""
+        b = self.built
+        y = np.ascontiguousarray(y, float)
+        sent = self.messages(y, x) if sent is None else sent
+        recv = np.ascontiguousarray(sent[self.idx])
+        N = y.size
+        lead = np.zeros((N, 3))
+        lead[:, 0], lead[:, 1] = y0, y0dot
+        u_d = np.zeros(N)
+        rec = np.zeros((N, max(b.width, 1)))
+        call_step(
+            self.step_fn,
+            b.P,
+            b.IP,
+            b.S,
+            0.0,
+            self.measured(y, x),
+            recv,
+            np.zeros(self.idx.shape),
+            self.w.copy(),
+            np.array(self.graph.pinning, float),
+            lead,
+            u_d,
+            rec,
+            init,
+        )
+        return u_d, rec

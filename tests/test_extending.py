@@ -1,0 +1,121 @@
+"""docs/extending.md runs as written: a plant and a controller registered from outside the loop's
+code, a scenario of them through the API and the command line; and plug-ins from outside the
+package, by dotted path and by entry point."""
+
+import json
+import os
+import re
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from arms.cli import main
+from arms.plants import PLANTS
+from controllers import CONTROLLERS
+
+DOC = Path(__file__).resolve().parents[1] / "docs" / "extending.md"
+
+
+def _blocks() -> list[str]:
+    return re.findall(r"```python\n(.*?)```", DOC.read_text(), flags=re.S)
+
+
+@pytest.fixture(scope="module")
+def namespace(tmp_path_factory):
+    folder = tmp_path_factory.mktemp("extending")
+    here = os.getcwd()
+    os.chdir(folder)
+    ns: dict = {"__folder__": folder}
+    try:
+        for code in _blocks():
+            exec(compile(code, str(DOC), "exec"), ns)  # noqa: S102 - the documentation is the test
+    finally:
+        os.chdir(here)
+    return ns
+
+
+def test_the_worked_examples_run(namespace):
+    assert "double_integrator" in PLANTS.names() and "pd_consensus" in CONTROLLERS.names()
+    paper, pd = namespace["paper"], namespace["pd"]
+    assert paper.metrics["controller"] == "paper" and pd.metrics["controller"] == "pd_consensus"
+    assert paper.metrics["backend"] == "compiled"  # the plug-in's right-hand side runs in the compiled loop
+    # both track the leader (the PD law without an observer is the worse of the two here)
+    assert paper.metrics["rms_tracking_error_settled"] < 0.05
+    assert pd.metrics["rms_tracking_error_settled"] < 0.5
+    # the recorded signal of the plug-in controller is its z_{i,1}, which is what (16) says
+    z = pd["z1"]
+    y, y0 = pd["y"], pd["y0"]
+    g = pd.scenario.graph()
+    expected = y @ np.diag(g.degree + g.pinning).T - y @ g.adjacency.T - np.outer(y0, g.pinning)
+    np.testing.assert_allclose(z, expected, atol=1e-12)
+
+
+def test_the_command_line_runs_the_plug_ins(namespace, tmp_path, capsys):
+    toml = namespace["__folder__"] / "di.toml"
+    out = tmp_path / "run"
+    rc = main(
+        [
+            "run",
+            str(toml),
+            "--set",
+            "controller.kind=pd_consensus",
+            "--set",
+            "controller.kp=25.0",
+            "--out",
+            str(out),
+            "--no-progress",
+            "--no-rrd",
+        ]
+    )
+    assert rc == 0, capsys.readouterr().err
+    m = json.loads((out / "metrics.json").read_text())
+    assert m["controller"] == "pd_consensus" and m["success"]
+    assert "double_integrator" in (out / "scenario.toml").read_text()
+    assert main(["run", str(toml), "--set", "controller.kind=pd_consensu", "--out", str(tmp_path / "x")]) == 2
+    assert "did you mean 'pd_consensus'" in capsys.readouterr().err
+
+
+def _plugin_package(folder: Path) -> None:
+    """A package outside the project holding the plant and the controller of the doc."""
+    blocks = _blocks()
+    pkg = folder / "toyplug"
+    pkg.mkdir()
+    (pkg / "__init__.py").write_text("")
+    (pkg / "plants.py").write_text(blocks[0] + '\nMODEL = PLANTS.get("double_integrator")\n')
+    (pkg / "control.py").write_text(blocks[1] + '\nKIND = CONTROLLERS.get("pd_consensus")\n')
+    (folder / "s.toml").write_text(
+        'name = "plug"\n[plant]\nmodel = "PLANT"\n[double_integrator]\nc = 0.8\n[controller]\nkind = "KIND"\n'
+        "[simulation]\nduration = 2.0\n"
+    )
+
+
+@pytest.mark.parametrize("how", ["dotted", "entry point"])
+def test_plug_ins_from_outside_the_package(how, tmp_path):
+    _plugin_package(tmp_path)
+    text = (tmp_path / "s.toml").read_text()
+    if how == "dotted":
+        text = text.replace('"PLANT"', '"toyplug.plants:MODEL"').replace('"KIND"', '"toyplug.control:KIND"')
+    else:
+        dist = tmp_path / "toyplug-0.1.dist-info"
+        dist.mkdir()
+        (dist / "METADATA").write_text("Metadata-Version: 2.1\nName: toyplug\nVersion: 0.1\n")
+        (dist / "entry_points.txt").write_text(
+            "[arms.plants]\ntoy_di = toyplug.plants:MODEL\n\n[arms.controllers]\ntoy_pd = toyplug.control:KIND\n"
+        )
+        text = text.replace('"PLANT"', '"toy_di"').replace('"KIND"', '"toy_pd"')
+    (tmp_path / "s.toml").write_text(text)
+    env = {**os.environ, "PYTHONPATH": str(tmp_path)}
+    r = subprocess.run(
+        [sys.executable, "-m", "arms.cli", "run", "s.toml", "--out", "o", "--no-rrd", "--no-progress"],
+        cwd=tmp_path,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
+    assert r.returncode == 0, r.stderr
+    m = json.loads((tmp_path / "o" / "metrics.json").read_text())
+    assert m["success"] and m["steps"] == 2000

@@ -1,0 +1,61 @@
+"""Published scenarios do not change: each bundled version's file is pinned, and so are its tracking
+metrics on every plant (the README's table).  A change of numbers makes a new version
+(docs/extending.md); a change of behaviour shows here."""
+
+import hashlib
+
+import pytest
+
+from arms.paths import asset_dir
+from arms.scenario import bundled_scenarios, load_scenario, resolve
+from arms.simulate import simulate
+
+FILES = {  # sha256 of the published files: a new version is a new file, never an edit
+    "scenarios/example1-v1.toml": "604e8f69fb982a7e19247928ce31436d69a05b8d42b5027aeb7ae407a292e6a5",
+    "scenarios/example2-v1.toml": "6ea730d9dffeebcd5af89bc76888176261ab4a9c60a7f452ee82c14d31467b93",
+    "graphs/fig4_reconstruction.toml": "cb8834237edbf7cfd9872bcf6de93fb9dfa2f1814895dcbb83279613c5a1c3ea",
+}
+
+METRICS = {  # (scenario, plant): the published tracking metrics (seed 0, 20 s)
+    ("example1-v1", "analytic"): {
+        "rms_tracking_error_settled": 0.04998880981348248,
+        "max_abs_tracking_error_settled": 0.11114845863904171,
+        "max_abs_control": 39661.421955902115,
+    },
+    ("example2-v1", "analytic"): {
+        "rms_tracking_error_settled": 0.009259459738931271,
+        "max_abs_tracking_error_settled": 0.016396953283243754,
+        "max_abs_control": 406.5113633855642,
+    },
+    ("example2-v1", "mujoco"): {
+        "rms_tracking_error_settled": 0.00925945772263184,
+        "max_abs_tracking_error_settled": 0.016396949269403382,
+        "max_abs_control": 406.5113633855642,
+    },
+}
+
+
+@pytest.mark.parametrize("rel", sorted(FILES))
+def test_published_files_are_unchanged(rel):
+    digest = hashlib.sha256((asset_dir() / rel).read_bytes()).hexdigest()
+    assert digest == FILES[rel], f"{rel} was edited: publish a new version instead (docs/extending.md)"
+
+
+def test_every_bundled_version_is_pinned():
+    versions = {n for n in bundled_scenarios() if "-v" in n}
+    assert versions == {s for s, _ in METRICS}
+    assert {f"scenarios/{v}.toml" for v in versions} <= set(FILES)
+
+
+def test_aliases_name_the_newest_version():
+    assert resolve("example1").name == "example1-v1.toml" and resolve("example2").name == "example2-v1.toml"
+    assert load_scenario("example2").label == load_scenario("example2-v1").label == "example2-v1"
+
+
+@pytest.mark.parametrize("scenario, plant", sorted(METRICS))
+def test_published_metrics(scenario, plant):
+    res = simulate(load_scenario(scenario), plant, progress=False)
+    assert res.success
+    for key, value in METRICS[(scenario, plant)].items():
+        # relative 1e-9: floating-point noise across machines, far below any change of the scheme
+        assert res.metrics[key] == pytest.approx(value, rel=1e-9), key
