@@ -6,9 +6,10 @@ Prints one markdown table: bare ``mj_step`` for the project's N-arm scene, the f
 loop per step (controller, inverse, hysteresis, plant, metrics) on MuJoCo and on the analytic
 plant, with and without recording, at N = 12, 100, 1000; the ratio to bare ``mj_step``, the
 real-time factor and the recording's share; then the usual alternatives on Example 2 (the
-closed loop as one ODE for ``solve_ivp``, and a Python loop over agents) with the ratio of ours
-to each.  Every configuration runs once per repetition, the repetitions interleaved, and the
-median is reported.  Each target of docs/performance.md is printed beside its figure.
+closed loop as one ODE for ``solve_ivp``, and the same laws run as plain Python, a Python loop
+over agents) with the ratio of ours to each.  Both alternatives are built from the project's own
+laws (``benchmarks/alternatives.py``).  Every configuration runs once per repetition, the
+repetitions interleaved, and the median is reported.  Each target of docs/performance.md is printed beside its figure.
 """
 
 from __future__ import annotations
@@ -26,7 +27,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from alternatives import PythonLoop, solve_ivp_closed_loop  # noqa: E402
+from alternatives import plain_python_loop, solve_ivp_closed_loop  # noqa: E402
 
 from arms.plants.mujoco_arms import build_scene  # noqa: E402
 from arms.recording import RunRecorder  # noqa: E402
@@ -68,7 +69,7 @@ def closed_loop(scn, plant: str, record: bool) -> tuple[float, float, float]:
         return res.metrics["wall_time_s"] / res.metrics["steps"], 0.0, 0.0
     with tempfile.TemporaryDirectory() as tmp:
         t = time.perf_counter()
-        rec = RunRecorder(Path(tmp) / "b.rrd", [""], scn.graph().n_agents, every=scn["recording.every"])
+        rec = RunRecorder(Path(tmp) / "b.rrd", [""], scn.graph().n_agents, every=scn.recording.every)
         opened = time.perf_counter() - t
         res = simulate(scn, plant, progress=False, recorder=rec)
         t = time.perf_counter()
@@ -99,7 +100,7 @@ def main() -> None:
             g.to_toml(tmp / f"g{n}.toml")
             sets.append(f'graph.file="{tmp / f"g{n}.toml"}"')
         scns[n] = load_scenario("example2", sets)
-    dt = scns[12]["simulation.dt"]
+    dt = scns[12].simulation.dt
     configs = [("bare", n, None, False) for n in sizes]
     configs += [(plant, n, None, rec) for n in sizes for plant in ("mujoco", "analytic") for rec in (False, True)]
     times: dict[tuple, list] = {c: [] for c in configs}
@@ -171,7 +172,7 @@ def main() -> None:
         scn = load_scenario("example2", [f"simulation.duration={T}"])
         r = solve_ivp_closed_loop(scn, rtol)
         if r["success"]:
-            y0 = scn.leader(r["time"])[0]
+            y0 = scn.leader_signal(r["time"])[0]
             e = r["y"] - y0[:, None]
             w = r["time"] >= T / 2
             ivp.append((rtol, r["wall"], float(np.sqrt((e[w] ** 2).mean(axis=0)).max()), r["nfev"]))
@@ -212,28 +213,25 @@ def main() -> None:
             f"{ratio:.1f}× faster; target ≥ 10×: {'met' if ratio >= 10 else 'NOT met'}."
         )
 
-    # Python loop over agents vs ours (same loop, same MuJoCo plant), per step
+    # the same laws as plain Python (a Python loop over agents) vs compiled, same MuJoCo plant, per step
     Tp = 0.5 if args.quick else 2.0
-    scn = load_scenario("example2", [f"simulation.duration={Tp}"])
-    py, us, ref = [], [], []
+    sets = [f"simulation.duration={Tp}"]
+    scn = load_scenario("example2", sets)
+    py, us = [], []
     for _ in range(args.reps):
-        r = PythonLoop(scn).run("mujoco")
+        r = plain_python_loop("example2", "mujoco", sets)
         py.append(r["wall"] / r["steps"])
         res = simulate(scn, "mujoco", progress=False)
         us.append(res.metrics["wall_time_s"] / res.metrics["steps"])
-        res = simulate(
-            load_scenario("example2", [f"simulation.duration={Tp}", "simulation.backend=numpy"]),
-            "mujoco",
-            progress=False,
-        )
-        ref.append(res.metrics["wall_time_s"] / res.metrics["steps"])
-    py_m, us_m, ref_m = (statistics.median(v) for v in (py, us, ref))
+    py_m, us_m = statistics.median(py), statistics.median(us)
     print()
     print("| loop on MuJoCo, N = 12 | µs per step | ours faster by |")
     print("|---|---|---|")
-    print(f"| Python loop over agents (math module) | {py_m * 1e6:.1f} | {py_m / us_m:.1f}× |")
-    print(f"| numpy over the agent axis (the reference backend) | {ref_m * 1e6:.1f} | {ref_m / us_m:.1f}× |")
-    print(f"| ours (compiled kernel) | {us_m * 1e6:.1f} | 1.0× |")
+    print(
+        f"| the same laws as plain Python (NUMBA_DISABLE_JIT=1: a Python loop over agents) | {py_m * 1e6:.1f} | "
+        f"{py_m / us_m:.1f}× |"
+    )
+    print(f"| ours (compiled loop) | {us_m * 1e6:.1f} | 1.0× |")
 
 
 if __name__ == "__main__":
