@@ -1,0 +1,170 @@
+"""Processes the testbed starts, and their end: nothing outlives the command that started it.
+
+Every child (a Rerun viewer for a screenshot, the web viewer's server, a local cluster's
+workers) starts in a process group of its own and is registered here; it is ended, group and
+all, when its ``with`` block closes, when the command ends, fails, or is interrupted (SIGINT or
+SIGTERM, see :func:`install_signal_handlers`).  The one exception is a child started with
+``detach=True`` — a viewer the user asked for with ``--spawn`` — which stays open for them.
+Servers bind to 127.0.0.1 unless the user asks otherwise.
+"""
+
+from __future__ import annotations
+
+import atexit
+import os
+import re
+import signal
+import socket
+import subprocess
+import tempfile
+import time
+from pathlib import Path
+
+__all__ = [
+    "Child",
+    "Interrupted",
+    "ViewerError",
+    "install_signal_handlers",
+    "free_port",
+    "port_open",
+    "stop_all",
+    "scope",
+    "LOCALHOST",
+]
+
+LOCALHOST = "127.0.0.1"
+_CHILDREN: set[Child] = set()
+_ANSI = re.compile(r"\x1b\[[0-9;]*m")
+
+
+class ViewerError(RuntimeError):
+    """A Rerun viewer could not do what was asked (one line: its own reason)."""
+
+
+class Interrupted(KeyboardInterrupt):
+    """SIGTERM (or SIGINT) reached the command: unwind, end the children, exit 130."""
+
+
+def install_signal_handlers() -> None:
+    """Turn SIGTERM into :class:`Interrupted` in the main thread, as SIGINT is KeyboardInterrupt."""
+
+    def handler(signum, frame):
+        raise Interrupted(signal.Signals(signum).name)
+
+    signal.signal(signal.SIGTERM, handler)
+
+
+def free_port(host: str = LOCALHOST) -> int:
+    with socket.socket() as s:
+        s.bind((host, 0))
+        return s.getsockname()[1]
+
+
+def port_open(host: str, port: int, timeout: float = 0.5) -> bool:
+    try:
+        with socket.create_connection((host, port), timeout=timeout):
+            return True
+    except OSError:
+        return False
+
+
+class Child:
+    """A child process in its own process group; its output goes to a log file.
+
+    ``stop()`` ends the whole group: SIGTERM, then SIGKILL after ``grace`` seconds.
+    """
+
+    def __init__(self, cmd: list[str], *, detach: bool = False, env: dict | None = None, cwd: str | None = None):
+        self.cmd = [str(c) for c in cmd]
+        self.detach = detach
+        self._log = tempfile.NamedTemporaryFile(prefix="arms-child-", suffix=".log", delete=False)  # noqa: SIM115
+        self.proc = subprocess.Popen(
+            self.cmd,
+            stdin=subprocess.DEVNULL,
+            stdout=self._log,
+            stderr=subprocess.STDOUT,
+            start_new_session=True,  # its own process group: stop() ends it and its children
+            env=env,
+            cwd=cwd,
+        )
+        if not detach:
+            _CHILDREN.add(self)
+
+    @property
+    def pid(self) -> int:
+        return self.proc.pid
+
+    def alive(self) -> bool:
+        return self.proc.poll() is None
+
+    def output(self) -> str:
+        """Everything the child wrote so far (ANSI colours removed)."""
+        try:
+            return _ANSI.sub("", Path(self._log.name).read_text(errors="replace"))
+        except OSError:
+            return ""
+
+    def reason(self) -> str:
+        """The line of the output that says most about a failure (an error line, else the last one)."""
+        lines = [ln.strip() for ln in self.output().splitlines() if ln.strip()]
+        for pattern in ("No graphics adapter", "panicked", "ERROR", "Error", "error"):
+            hits = [ln for ln in lines if pattern in ln]
+            if hits:
+                return hits[0][:400]
+        return lines[-1][:400] if lines else f"exit status {self.proc.returncode}"
+
+    def wait(self, timeout: float | None = None) -> int | None:
+        try:
+            return self.proc.wait(timeout=timeout)
+        except subprocess.TimeoutExpired:
+            return None
+
+    def stop(self, grace: float = 5.0) -> None:
+        """End the child's process group (idempotent)."""
+        _CHILDREN.discard(self)
+        if self.proc.poll() is None:
+            _signal_group(self.proc.pid, signal.SIGTERM)
+            deadline = time.monotonic() + grace
+            while self.proc.poll() is None and time.monotonic() < deadline:
+                time.sleep(0.05)
+        _signal_group(self.proc.pid, signal.SIGKILL)  # what is left of the group
+        if self.proc.poll() is None:
+            self.proc.wait(timeout=grace)
+        self._log.close()
+        try:
+            os.unlink(self._log.name)
+        except OSError:
+            pass
+
+    def __enter__(self) -> Child:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.stop()
+
+
+def _signal_group(pid: int, sig: int) -> None:
+    try:
+        os.killpg(pid, sig)  # the group id is the child's pid (start_new_session)
+    except (ProcessLookupError, PermissionError):
+        pass
+
+
+def stop_all(keep: set | frozenset = frozenset()) -> None:
+    """End every registered child but those in ``keep`` (on exit, failure or interruption)."""
+    for child in list(_CHILDREN - set(keep)):
+        child.stop(grace=2.0)
+
+
+class scope:
+    """``with scope():`` ends, on leaving, the children started inside it (and only those)."""
+
+    def __enter__(self) -> scope:
+        self._before = frozenset(_CHILDREN)
+        return self
+
+    def __exit__(self, *exc) -> None:
+        stop_all(keep=self._before)
+
+
+atexit.register(stop_all)
