@@ -31,7 +31,9 @@ import numpy as np
 import rerun as rr
 import rerun.blueprint as rrb
 
-__all__ = ["RunRecorder", "read_recording", "screenshot", "view"]
+from .processes import ViewerError
+
+__all__ = ["RunRecorder", "read_recording", "screenshot", "view", "serve_web", "spawn_viewer", "ViewerError"]
 
 TIMELINE = "sim_time"
 SCALAR_SIGNALS = ("y", "u_d", "v", "u", "theta")  # every run; the controller's own signals follow
@@ -52,28 +54,55 @@ def _error_colours(err: np.ndarray, scale: float) -> np.ndarray:
 
 
 def blueprint(
-    roots: list[str], n_agents: int, with_3d: bool, names: dict[str, str] | None = None, spacing: float = 1.0
+    roots: list[str],
+    n_agents: int,
+    with_3d: bool,
+    names: dict[str, str] | None = None,
+    spacing: float = 1.0,
+    settle: tuple[float, float] | None = None,
 ) -> rrb.Blueprint:
-    """A ready layout: 3D arms, tracking-error overlay, the graph, a grid of per-arm plots."""
+    """A ready layout: 3D arms, the tracking errors (whole run, and the settled window on its own
+    scale), the graph, a grid of per-arm plots, the parameters and metrics."""
     names = names or {}
     left = []
     if with_3d:
-        mid = 0.5 * spacing * (n_agents - 1)
+        span = max(spacing * (n_agents - 1), 1.0)
+        # along the row, from in front of its first arm: the near arms fill the view, the row recedes
         eye = rrb.EyeControls3D(
-            kind="Orbital", position=[mid, -0.8 * mid - 1.5, 1.7], look_target=[mid, 0.0, 0.8], eye_up=[0.0, 0.0, 1.0]
+            kind="Orbital",
+            position=[-0.8, -1.35, 1.2],
+            look_target=[min(0.25 * span, 2.8), 0.0, 0.8],
+            eye_up=[0.0, 0.0, 1.0],
         )
         left.append(
             rrb.Spatial3DView(
-                name="arms in 3D", origin="/", contents=[f"/{r}world/**" for r in roots], eye_controls=eye
+                name="arms in 3D (link colour: |y_i − y0|, green 0 → red ≥ 0.05 rad)",
+                origin="/",
+                contents=[f"/{r}world/**" for r in roots],
+                eye_controls=eye,
             )
         )
-    left.append(
+    errors = [
         rrb.TimeSeriesView(
-            name="tracking error y_i − y0, all arms",
+            name="tracking error y_i − y0, all arms, whole run",
             contents=[f"/{r}tracking_error/**" for r in roots],
         )
-    )
-    left.append(rrb.GraphView(name="communication graph", origin=f"/{roots[0]}graph"))
+    ]
+    if settle is not None:  # the settled error on its own scale: only that window is shown, so y fits it
+        t0, t1 = settle
+        errors.append(
+            rrb.TimeSeriesView(
+                name=f"tracking error, settled window [{t0:g}, {t1:g}] s",
+                contents=[f"/{r}tracking_error/**" for r in roots],
+                time_ranges=rrb.VisibleTimeRange(
+                    TIMELINE,
+                    start=rrb.TimeRangeBoundary.absolute(seconds=t0),
+                    end=rrb.TimeRangeBoundary.absolute(seconds=t1),
+                ),
+            )
+        )
+    left.append(rrb.Horizontal(*errors) if len(errors) > 1 else errors[0])
+    left.append(rrb.GraphView(name="communication graph (leader → pinned followers)", origin=f"/{roots[0]}graph"))
     per_arm = []
     shown = min(n_agents, MAX_ARM_VIEWS)  # beyond that a grid is unreadable (and slow to build)
     for i in range(shown):
@@ -89,13 +118,33 @@ def blueprint(
         *[rrb.TextDocumentView(name=f"{names.get(r, r) or 'run'} parameters", origin=f"/{r}params") for r in roots],
         *[rrb.TextDocumentView(name=f"{names.get(r, r) or 'run'} metrics", origin=f"/{r}metrics") for r in roots],
     )
-    left_col = rrb.Vertical(*left, row_shares=[3, 2, 2][: len(left)])
+    left_col = rrb.Vertical(*left, row_shares=[4, 2, 2][: len(left)])
     return rrb.Blueprint(
-        rrb.Horizontal(left_col, rrb.Vertical(grid, docs, row_shares=[4, 1]), column_shares=[2, 3]),
+        rrb.Horizontal(left_col, rrb.Vertical(grid, docs, row_shares=[4, 1]), column_shares=[5, 6]),
         rrb.BlueprintPanel(state="collapsed"),
         rrb.SelectionPanel(state="collapsed"),
         rrb.TimePanel(state="collapsed"),
     )
+
+
+def graph_layout(graph) -> dict[str, tuple[float, float]]:
+    """Node positions: the leader on the left, each follower in the column of its depth (hops from
+    the leader), spread vertically; readable for the graphs of this testbed (up to a few dozen)."""
+    from scipy.sparse.csgraph import shortest_path
+
+    N = graph.n_agents
+    aug = np.zeros((N + 1, N + 1))
+    aug[0, 1:] = graph.pinning > 0
+    aug[1:, 1:] = (graph.adjacency > 0).T  # edge j -> i
+    depth = shortest_path(aug, directed=True, unweighted=True, indices=0)
+    pos = {"leader": (0.0, 0.0)}
+    for d in sorted(set(depth[1:][np.isfinite(depth[1:])])):
+        members = [i for i in range(N) if depth[i + 1] == d]
+        for k, i in enumerate(members):
+            pos[str(i + 1)] = (160.0 * d, 90.0 * (k - 0.5 * (len(members) - 1)))
+    for i in range(N):  # unreachable agents (not in a valid scenario) go to a last column
+        pos.setdefault(str(i + 1), (160.0 * (N + 1), 90.0 * i))
+    return pos
 
 
 class RunRecorder:
@@ -110,6 +159,9 @@ class RunRecorder:
     every : log every k-th sample.
     offsets : {root: y offset [m]} of that run's 3D arms (to show two runs side by side).
     flush_rows : logged samples buffered per run before they are sent (bounds memory).
+    settle : the settled window [s] (a view shows the tracking error over it on its own scale).
+    connect : also stream to a running viewer at this gRPC URL (``rerun+http://HOST:PORT/proxy``),
+        sending every chunk as it comes; ``path`` may then be None (no file).
     """
 
     def __init__(
@@ -124,14 +176,24 @@ class RunRecorder:
         recording_id: str | None = None,
         offsets: dict[str, float] | None = None,
         flush_rows: int = 2000,
+        settle: tuple[float, float] | None = None,
+        connect: str | None = None,
     ):
-        self.path = Path(path)
-        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self.path = Path(path) if path is not None else None
         self.every = max(1, int(every))
-        self.flush_rows = max(1, int(flush_rows))
+        self.flush_rows = max(1, int(flush_rows if connect is None else min(flush_rows, 50)))
         self.rec = rr.RecordingStream(application_id, recording_id=recording_id, send_properties=False)
         names = {r: r.rstrip("/") for r in roots}
-        self.rec.save(str(self.path), default_blueprint=blueprint(roots, n_agents, with_3d, names))
+        bp = blueprint(roots, n_agents, with_3d, names, settle=settle)
+        sinks = []
+        if self.path is not None:
+            self.path.parent.mkdir(parents=True, exist_ok=True)
+            sinks.append(rr.FileSink(str(self.path)))
+        if connect is not None:
+            sinks.append(rr.GrpcSink(connect))
+        if not sinks:
+            raise ValueError("a RunRecorder needs a file, a viewer to connect to, or both")
+        self.rec.set_sinks(*sinks, default_blueprint=bp)
         self._runs: dict[str, dict] = {}
         self._offsets = offsets or {}
         self._closed = False
@@ -179,9 +241,21 @@ class RunRecorder:
     def _log_graph(self, root: str, graph) -> None:
         N = graph.n_agents
         ids = ["leader"] + [str(i + 1) for i in range(N)]
-        labels = ["0 (leader)"] + [str(i + 1) for i in range(N)]
-        colors = [[20, 20, 20]] + [[230, 120, 40]] * N
-        self.rec.log(f"{root}graph", rr.GraphNodes(ids, labels=labels, colors=colors), static=True)
+        labels = ["leader"] + [f"agent {i + 1}" for i in range(N)]
+        colors = [[60, 130, 230]] + [[230, 120, 40]] * N
+        layout = graph_layout(graph)
+        self.rec.log(
+            f"{root}graph",
+            rr.GraphNodes(
+                ids,
+                labels=labels,
+                colors=colors,
+                positions=[layout[k] for k in ids],
+                radii=[14] * (N + 1),
+                show_labels=True,
+            ),
+            static=True,
+        )
         edges, rows = [], ["| from | to | weight |", "|---|---|---|"]
         for i in range(N):
             if graph.pinning[i] > 0:
@@ -376,30 +450,135 @@ def read_recording(path: str | Path) -> dict[str, dict]:
     return out
 
 
-def view(path: str | Path) -> None:  # pragma: no cover - needs a display
-    """Open the recording in the Rerun viewer."""
-    import subprocess
+def rerun_binary() -> str:
+    """The real viewer binary of rerun-sdk (``rerun_cli/rerun``), not its Python wrapper: ending the
+    wrapper would leave the binary running."""
+    import importlib.util
 
-    subprocess.run(["rerun", str(path)], check=False)
-
-
-def _rerun_executable() -> str:
-    import shutil
-    import sys
-
-    beside = Path(sys.executable).parent / "rerun"
-    found = str(beside) if beside.exists() else shutil.which("rerun")
-    if not found:
-        raise RuntimeError("the rerun executable (from rerun-sdk) is not installed")
-    return found
+    spec = importlib.util.find_spec("rerun_cli")
+    if spec and spec.origin:
+        cand = Path(spec.origin).parent / "rerun"
+        if cand.is_file():
+            return str(cand)
+    raise ViewerError("the Rerun viewer binary (rerun_cli/rerun from rerun-sdk) is not installed")
 
 
-def _free_port() -> int:
-    import socket
+def check_recording(path: str | Path) -> Path:
+    """``path`` if it is a readable Rerun recording, else ViewerError saying what it is."""
+    path = Path(path)
+    if not path.is_file():
+        raise ViewerError(f"recording '{path}' not found")
+    with open(path, "rb") as fh:
+        head = fh.read(4)
+    if head not in (b"RRF2", b"RRF3", b"RRIS"):
+        raise ViewerError(f"'{path}' is not a Rerun recording (.rrd): it starts with {head!r}")
+    return path
 
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
+
+def grpc_url(host: str, port: int) -> str:
+    return f"rerun+http://{host}:{port}/proxy"
+
+
+def _wait_for_viewer(child, port: int, timeout: float, host: str) -> None:
+    import time
+
+    from .processes import port_open
+
+    deadline = time.time() + timeout
+    while not port_open(host, port):
+        if not child.alive():
+            raise ViewerError(f"the Rerun viewer exited: {child.reason()}")
+        if time.time() > deadline:
+            raise ViewerError(f"the Rerun viewer did not open port {port} within {timeout:g} s: {child.reason()}")
+        time.sleep(0.2)
+
+
+def spawn_viewer(
+    *,
+    bind: str = "127.0.0.1",
+    port: int | None = None,
+    detach: bool = True,
+    headless: bool = False,
+    extra: list[str] | None = None,
+    timeout: float = 30.0,
+):
+    """Start a Rerun viewer listening on ``bind:port`` (a free port by default) and wait for it.
+
+    Returns (child, gRPC URL).  ``detach=True`` (``arms run --spawn``) leaves it open after the
+    command, for the user; otherwise it ends with the command.
+    """
+    from .processes import Child, free_port
+
+    port = port or free_port(bind)
+    cmd = [rerun_binary(), "--bind", bind, "--port", str(port), "--hide-welcome-screen", *(extra or [])]
+    if headless:
+        cmd += ["--headless", "--renderer", "vulkan"]
+    child = Child(cmd, detach=detach)
+    try:
+        _wait_for_viewer(child, port, timeout, "127.0.0.1" if bind in ("0.0.0.0", "::") else bind)
+    except BaseException:
+        child.stop()
+        raise
+    return child, grpc_url("127.0.0.1" if bind in ("0.0.0.0", "::") else bind, port)
+
+
+def view(path: str | Path, *, bind: str = "127.0.0.1") -> int:
+    """Open the recording in the native Rerun viewer and wait until the user closes it."""
+    from .processes import Child, free_port
+
+    path = check_recording(path)
+    port = free_port(bind)
+    with Child([rerun_binary(), "--bind", bind, "--port", str(port), str(path)]) as child:
+        code = child.wait()
+        if code:
+            raise ViewerError(
+                f"the Rerun viewer failed (exit {code}): {child.reason()}; "
+                "without a display, use 'arms view --web' or 'arms screenshot'"
+            )
+    return 0
+
+
+def serve_web(
+    path: str | Path,
+    *,
+    bind: str = "127.0.0.1",
+    web_port: int | None = None,
+    grpc_port: int | None = None,
+    timeout: float = 30.0,
+    on_ready=None,
+) -> None:
+    """Serve the recording with Rerun's bundled web viewer on ``bind`` until interrupted.
+
+    ``on_ready(url)`` is called with the page's URL once the server listens.
+    """
+    import time
+    from urllib.parse import quote
+
+    from .processes import Child, free_port
+
+    path = check_recording(path)
+    web_port = web_port or free_port(bind)
+    grpc_port = grpc_port or free_port(bind)
+    cmd = [
+        rerun_binary(),
+        "--serve-web",
+        "--bind",
+        bind,
+        "--web-viewer-port",
+        str(web_port),
+        "--port",
+        str(grpc_port),
+        str(path),
+    ]
+    with Child(cmd) as child:
+        host = "127.0.0.1" if bind in ("0.0.0.0", "::") else bind
+        _wait_for_viewer(child, web_port, timeout, host)
+        url = f"http://{host}:{web_port}/?url={quote(grpc_url(host, grpc_port), safe='')}"
+        if on_ready is not None:
+            on_ready(url)
+        while child.alive():
+            time.sleep(0.2)
+        raise ViewerError(f"the web viewer's server stopped: {child.reason()}")
 
 
 def screenshot(
@@ -414,62 +593,48 @@ def screenshot(
 ) -> Path:
     """Render ``path`` in the real Rerun viewer, headless, and save a PNG to ``out``.
 
-    The viewer runs as a child process bound to 127.0.0.1 with the Vulkan renderer (on
-    Debian: ``apt-get install mesa-vulkan-drivers libvulkan1``); the time cursor is put at
-    ``time_s`` (default: the end of the recording) before the shot.
+    The viewer runs as a child process bound to 127.0.0.1 with the Vulkan renderer (on Debian:
+    ``apt-get install mesa-vulkan-drivers libvulkan1``) and ends with this call, whatever
+    happens; the time cursor is put at ``time_s`` (default: the end of the recording).
     """
-    import subprocess
     import time
 
     from rerun.experimental import ViewerClient
 
+    path = check_recording(path)
     out = Path(out).resolve()
     out.parent.mkdir(parents=True, exist_ok=True)
-    port = _free_port()
-    cmd = [
-        _rerun_executable(),
-        "--bind",
-        "127.0.0.1",
-        "--port",
-        str(port),
-        "--headless",
-        "--renderer",
-        "vulkan",
-        "--window-size",
-        f"{width}x{height}",
-        "--hide-welcome-screen",
-    ]
-    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
-    client = None
-    try:
+    child, url = spawn_viewer(
+        detach=False, headless=True, extra=["--window-size", f"{width}x{height}"], timeout=timeout
+    )
+    with child:
         deadline = time.time() + timeout
-        while True:
-            if proc.poll() is not None:
-                raise RuntimeError(f"the Rerun viewer exited: {proc.stderr.read().decode(errors='replace')[-500:]}")
+        client = None
+        while client is None:
             try:
-                client = ViewerClient.connect(f"rerun+http://127.0.0.1:{port}/proxy")
+                client = ViewerClient.connect(url)
                 client.get_state()
-                break
-            except Exception:  # noqa: BLE001 - not up yet
+            except Exception as exc:  # noqa: BLE001 - the viewer's API is not up yet
+                client = None
+                if not child.alive():
+                    raise ViewerError(f"the Rerun viewer exited: {child.reason()}") from None
                 if time.time() > deadline:
-                    raise
+                    raise ViewerError(f"the Rerun viewer did not answer: {exc}") from None
                 time.sleep(0.3)
-        client.open(str(Path(path).resolve()))
+        client.open(str(path.resolve()))
         end = time_s if time_s is not None else _last_time(path)
         while True:
             try:
                 client.set_time(TIMELINE, duration=end, play_state="paused")
                 break
-            except Exception:  # noqa: BLE001 - the recording is still loading
+            except Exception as exc:  # noqa: BLE001 - the recording is still loading
+                if not child.alive():
+                    raise ViewerError(f"the Rerun viewer exited: {child.reason()}") from None
                 if time.time() > deadline:
-                    raise
+                    raise ViewerError(f"the Rerun viewer did not load the recording: {exc}") from None
                 time.sleep(0.3)
         time.sleep(settle)  # let the views settle (plots fetch their data lazily)
         client.save_screenshot(str(out))
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-        proc.wait(timeout=10)
     return out
 
 
