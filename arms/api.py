@@ -101,6 +101,42 @@ def write_run(res, out: Path, *, figures: bool = True) -> dict[str, Path]:
     return paths
 
 
+def _recorder(scn, path, roots, *, connect=None, offsets=None):
+    from .recording import RunRecorder
+
+    return RunRecorder(
+        path,
+        roots,
+        scn.graph().n_agents,
+        with_3d=scn.plant_model.has_arms,
+        every=scn.recording.every,
+        offsets=offsets,
+        settle=scn.settle_window,
+        connect=connect,
+    )
+
+
+def viewer_url(connect: str | None = None, spawn: bool = False, bind: str = "127.0.0.1") -> tuple[str | None, Any]:
+    """The gRPC URL to stream to: ``connect`` (checked to be listening), or a viewer started now
+    (``spawn``; it stays open for the user).  Returns (url, the spawned viewer or None)."""
+    from urllib.parse import urlparse
+
+    from .processes import port_open
+    from .recording import spawn_viewer
+
+    if spawn:
+        child, url = spawn_viewer(bind=bind, detach=True)
+        return url, child
+    if connect is None:
+        return None, None
+    u = urlparse(connect)
+    if u.scheme not in ("rerun+http", "rerun+https", "rerun") or u.path != "/proxy" or not u.port:
+        raise ScenarioError(f"--connect {connect!r}: expected rerun+http://HOST:PORT/proxy")
+    if not port_open(u.hostname or "127.0.0.1", u.port):
+        raise ScenarioError(f"--connect {connect!r}: no Rerun viewer is listening there (start one with 'rerun')")
+    return connect, None
+
+
 def run(
     scenario: str | Scenario = "example2",
     plant: str | None = None,
@@ -110,30 +146,29 @@ def run(
     figures: bool = True,
     progress: bool = False,
     rrd: str | Path | None = None,
+    connect: str | None = None,
     **overrides: Any,
 ):
     """Run one scenario on ``plant`` (default: the scenario's) and return an :class:`arms.RunResult`.
 
     With ``out``, the run's folder is written (signals.npz, metrics.json, scenario.toml and, if
     ``figures``, the figures); with ``record`` (or ``rrd``), a Rerun recording too
-    (``OUT/run.rrd`` unless ``rrd`` names the file).  Keyword overrides are as for :func:`load`.
+    (``OUT/run.rrd`` unless ``rrd`` names the file); with ``connect`` (a viewer's gRPC URL), the
+    recording is also streamed to that viewer while the run goes on.  Keyword overrides are as
+    for :func:`load`.
     """
     from .simulate import simulate
 
     scn = load(scenario, **overrides) if overrides or not isinstance(scenario, Scenario) else scenario
     kind = scn.check_plant(plant)
-    rec = None
-    if record or rrd is not None:
-        from .recording import RunRecorder
-
-        path = Path(rrd) if rrd is not None else Path(out or ".") / "run.rrd"
-        rec = RunRecorder(path, [""], scn.graph().n_agents, with_3d=scn.plant_model.has_arms, every=scn.recording.every)
+    path = Path(rrd) if rrd is not None else (Path(out or ".") / "run.rrd" if record else None)
+    rec = _recorder(scn, path, [""], connect=connect) if (path is not None or connect is not None) else None
     try:
         res = simulate(scn, kind, progress=progress, recorder=rec)
     finally:
         if rec is not None:
             rec.close()
-    if rec is not None:
+    if rec is not None and rec.path is not None:
         res.paths["recording"] = rec.path
     if out is not None:
         write_run(res, Path(out), figures=figures)
@@ -147,6 +182,7 @@ def compare(
     record: bool = False,
     figures: bool = True,
     progress: bool = False,
+    connect: str | None = None,
     **overrides: Any,
 ) -> dict:
     """Run both plants of a robot-arm scenario with the same seed and controller.
@@ -159,18 +195,10 @@ def compare(
     scn = load(scenario, **overrides) if overrides or not isinstance(scenario, Scenario) else scenario
     scn.check_plant("mujoco")
     scn.check_plant("analytic")
+    path = Path(out) / "run.rrd" if (record and out is not None) else None
     rec = None
-    if record and out is not None:
-        from .recording import RunRecorder
-
-        rec = RunRecorder(
-            Path(out) / "run.rrd",
-            ["analytic/", "mujoco/"],
-            scn.graph().n_agents,
-            with_3d=scn.plant_model.has_arms,
-            every=scn.recording.every,
-            offsets={"analytic/": -0.6},
-        )
+    if path is not None or connect is not None:
+        rec = _recorder(scn, path, ["analytic/", "mujoco/"], connect=connect, offsets={"analytic/": -0.6})
     results = {}
     try:
         for kind in ("analytic", "mujoco"):
@@ -262,8 +290,9 @@ def validate(
     out: str | Path | None = None,
     record: bool = False,
     progress: bool = False,
+    connect: str | None = None,
     **overrides: Any,
 ) -> Validation:
     """Run ``scenario`` on ``plant`` (default: the scenario's) and check its ``[validate]`` criteria."""
-    res = run(scenario, plant, out=out, record=record, progress=progress, **overrides)
+    res = run(scenario, plant, out=out, record=record, progress=progress, connect=connect, **overrides)
     return Validation(res, validation_rows(res.scenario, res))

@@ -14,6 +14,8 @@ import time
 from pathlib import Path
 
 EXIT_OK, EXIT_FAILED, EXIT_USAGE, EXIT_DIVERGED, EXIT_INTERRUPTED = 0, 1, 2, 3, 130
+LOCALHOST = "127.0.0.1"
+DEFAULT_VIEWER = "rerun+http://127.0.0.1:9876/proxy"
 
 
 class _Parser(argparse.ArgumentParser):
@@ -38,7 +40,22 @@ def _scenario_args(p: argparse.ArgumentParser, plant: bool = True) -> None:
     )
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.add_argument("--rrd", type=Path, default=None, help="Rerun recording path (default OUT/run.rrd)")
-    p.add_argument("--no-rrd", action="store_true", help="do not write a Rerun recording")
+    p.add_argument("--no-rrd", action="store_true", help="do not write a Rerun recording file")
+    live = p.add_mutually_exclusive_group()
+    live.add_argument(
+        "--connect",
+        nargs="?",
+        const=DEFAULT_VIEWER,
+        default=None,
+        metavar="URL",
+        help=f"also stream the recording to a running Rerun viewer during the run (default {DEFAULT_VIEWER})",
+    )
+    live.add_argument(
+        "--spawn",
+        action="store_true",
+        help="start a Rerun viewer (it stays open after the run) and stream the recording to it",
+    )
+    p.add_argument("--bind", default=LOCALHOST, help=f"address a spawned viewer listens on (default {LOCALHOST})")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -72,8 +89,12 @@ def build_parser() -> argparse.ArgumentParser:
     sw.add_argument("--jobs", type=int, default=os.cpu_count() or 1, help="parallel worker processes")
     sw.add_argument("--out", type=Path, required=True, help="output folder (sweep.csv, summary.json)")
     sw.add_argument("--no-progress", action="store_true", help="no progress bar")
-    vw = sub.add_parser("view", help="open a recording in the Rerun viewer (needs a display)")
+    vw = sub.add_parser("view", help="open a recording in the Rerun viewer (native window, or --web)")
     vw.add_argument("path", type=Path, help="a .rrd file")
+    vw.add_argument("--web", action="store_true", help="serve Rerun's web viewer (prints its URL; Ctrl-C ends it)")
+    vw.add_argument("--bind", default=LOCALHOST, help=f"address the viewer's servers listen on (default {LOCALHOST})")
+    vw.add_argument("--web-port", type=int, default=None, help="port of the web page (default: a free one)")
+    vw.add_argument("--port", type=int, default=None, help="port of the viewer's gRPC server (default: a free one)")
     sh = sub.add_parser("screenshot", help="render a recording in the Rerun viewer, headless, to a PNG")
     sh.add_argument("path", type=Path, help="a .rrd file")
     sh.add_argument("--out", type=Path, required=True, help="PNG to write")
@@ -107,18 +128,44 @@ def _summary(res) -> str:
     )
 
 
+def _check_out(out: Path) -> Path:
+    if out.exists() and not out.is_dir():
+        from .scenario import ScenarioError
+
+        raise ScenarioError(f"--out {str(out)!r} is a file: give a folder (it is created if missing)")
+    return out
+
+
+def _live(args) -> str | None:
+    """The viewer to stream to (--connect URL, or one --spawn starts now), or None."""
+    from .api import viewer_url
+
+    url, child = viewer_url(args.connect, args.spawn, args.bind)
+    if child is not None:
+        print(f"viewer started (pid {child.pid}, stays open): {url}", flush=True)
+    elif url is not None:
+        print(f"streaming to the viewer at {url}", flush=True)
+    return url
+
+
 def _run_one(args, scn, kind: str, out: Path):
     from .api import run
 
     return run(
-        scn, kind, out=out, record=not args.no_rrd, rrd=None if args.no_rrd else args.rrd, progress=not args.no_progress
+        scn,
+        kind,
+        out=out,
+        record=not args.no_rrd,
+        rrd=None if args.no_rrd else args.rrd,
+        progress=not args.no_progress,
+        connect=_live(args),
     )
 
 
 def cmd_run(args) -> int:
     scn = _load(args)
     kind = scn.check_plant(args.plant)
-    out = args.out or _default_out(scn, kind)
+    out = _check_out(args.out or _default_out(scn, kind))
     res = _run_one(args, scn, kind, out)
     print(_summary(res))
     print(f"outputs written to {out}")
@@ -133,8 +180,8 @@ def cmd_compare(args) -> int:
 
     scn = _load(args)
     scn.check_plant("mujoco")
-    out = args.out or _default_out(scn, "compare")
-    c = compare(scn, out=out, record=not args.no_rrd, progress=not args.no_progress)
+    out = _check_out(args.out or _default_out(scn, "compare"))
+    c = compare(scn, out=out, record=not args.no_rrd, progress=not args.no_progress, connect=_live(args))
     for kind in ("analytic", "mujoco"):
         print(_summary(c[kind]))
     print(f"max |y_mujoco - y_analytic| = {c['max_abs_output_difference']:.3g} {scn.plant_model.output_unit}".rstrip())
@@ -147,8 +194,8 @@ def cmd_validate(args) -> int:
 
     scn = _load(args)
     kind = scn.check_plant(args.plant)
-    out = args.out or _default_out(scn, "validate")
-    val = validate(scn, kind, out=out, record=not args.no_rrd, progress=not args.no_progress)
+    out = _check_out(args.out or _default_out(scn, "validate"))
+    val = validate(scn, kind, out=out, record=not args.no_rrd, progress=not args.no_progress, connect=_live(args))
     res = val.result
     rows = val.rows
     w = max(len(r[0]) for r in rows)
@@ -191,25 +238,27 @@ def cmd_sweep(args) -> int:
     for f in summary["failures"][:10]:
         print(f"  seed {f['seed']}: {f['message']}")
     print(f"outputs written to {args.out} (sweep.csv, summary.json)")
-    return EXIT_OK
+    return EXIT_FAILED if summary["failed"] else EXIT_OK
 
 
 def cmd_view(args) -> int:
-    from .recording import view
-    from .scenario import ScenarioError
+    from .recording import serve_web, view
 
-    if not args.path.is_file():
-        raise ScenarioError(f"recording '{args.path}' not found")
-    view(args.path)
-    return EXIT_OK
+    if args.web:
+
+        def ready(url: str) -> None:
+            print(f"web viewer: {url}", flush=True)
+            print("(serving until Ctrl-C; from another machine, forward the two ports, e.g. ssh -L)", flush=True)
+
+        serve_web(args.path, bind=args.bind, web_port=args.web_port, grpc_port=args.port, on_ready=ready)
+        return EXIT_OK
+    return view(args.path, bind=args.bind)
 
 
 def cmd_screenshot(args) -> int:
-    from .recording import screenshot
-    from .scenario import ScenarioError
+    from .recording import check_recording, screenshot
 
-    if not args.path.is_file():
-        raise ScenarioError(f"recording '{args.path}' not found")
+    check_recording(args.path)
     print(screenshot(args.path, args.out, time_s=args.time))
     return EXIT_OK
 
@@ -233,12 +282,21 @@ def main(argv: list[str] | None = None) -> int:
         return EXIT_USAGE
     from controllers.abi import RegistryError
 
+    from .processes import ViewerError, install_signal_handlers, scope
     from .scenario import ScenarioError
 
+    install_signal_handlers()
     try:
-        return COMMANDS[args.command](args)
-    except (ScenarioError, RegistryError) as exc:
+        with scope():  # whatever the command started ends with it
+            return COMMANDS[args.command](args)
+    except (ScenarioError, RegistryError, ViewerError) as exc:
         print(f"arms: error: {exc}", file=sys.stderr)
+        return EXIT_USAGE
+    except KeyboardInterrupt:  # Ctrl-C or SIGTERM: what is finished is kept, children are ended
+        print("arms: interrupted", file=sys.stderr)
+        return EXIT_INTERRUPTED
+    except OSError as exc:  # a file or folder the command cannot read or write
+        print(f"arms: error: {exc.strerror or exc}: {exc.filename or ''}".rstrip(": "), file=sys.stderr)
         return EXIT_USAGE
 
 

@@ -282,7 +282,10 @@ class Scenario(msgspec.Struct, frozen=True, kw_only=True, dict=True):
 
     # -- rules across sections --------------------------------------------------------------
     def check(self) -> None:
+        from .network import NETWORKS
+
         model = _lookup(PLANTS, self.plant.model, "plant.model")
+        _lookup(NETWORKS, self.network.model, "network.model")
         if self.plant.default and self.plant.default not in model.kinds:
             raise ScenarioError(
                 f"plant.default = {self.plant.default!r}: plant.model = {model.name!r} runs on {', '.join(model.kinds)}"
@@ -444,7 +447,12 @@ def known_keys(model: str = "robot_arm", kind: str = "paper") -> list[str]:
 
 
 def _unknown(key: str, keys: list[str]) -> ScenarioError:
-    close = difflib.get_close_matches(key, keys, n=1)
+    """'unknown key' with the closest known key: first among the keys of the same section, matching the
+    last part (controller.epsilon -> controller.eps), then among all keys."""
+    head, _, leaf = key.rpartition(".")
+    same = {k.rpartition(".")[2]: k for k in keys if k.rpartition(".")[0] == head}
+    close = [same[m] for m in difflib.get_close_matches(leaf, list(same), n=1, cutoff=0.5)] if head else []
+    close = close or difflib.get_close_matches(key, keys, n=1)
     hint = f" (did you mean '{close[0]}'?)" if close else ""
     return ScenarioError(f"unknown key '{key}'{hint}")
 

@@ -71,7 +71,11 @@ PLANTS.register(
         make=make_numerical_mas,
         kinds=("analytic",),
         controller_defaults={"paper": PAPER_EXAMPLE1_GAINS},
-        validate_defaults={"max_rms_tracking_error_settled": 0.08, "max_abs_tracking_error_settled": 0.5},
+        validate_defaults={
+            "max_rms_tracking_error_settled": 0.08,
+            "max_abs_tracking_error_settled": 0.5,
+            "max_abs_state": 1000.0,  # x_{i,3} swings to ~730 in the transient (u_d chatters, eps = 0.001)
+        },
         doc="(48): Example 1, third-order numerical MAS",
     ),
     builtin=True,
