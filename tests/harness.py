@@ -79,3 +79,44 @@ class OneController:
             init,
         )
         return u_d, rec
+
+
+# -- processes ------------------------------------------------------------------------------------
+def processes() -> dict[int, tuple[int, str]]:
+    """{pid: (parent pid, command line)} of every process on the machine (from /proc)."""
+    import os
+
+    out = {}
+    for name in os.listdir("/proc"):
+        if not name.isdigit():
+            continue
+        try:
+            with open(f"/proc/{name}/stat") as fh:
+                stat = fh.read()
+            with open(f"/proc/{name}/cmdline", "rb") as fh:
+                cmd = fh.read().replace(b"\0", b" ").decode(errors="replace").strip()
+        except OSError:
+            continue
+        ppid = int(stat.rsplit(")", 1)[1].split()[1])
+        if stat.rsplit(")", 1)[1].split()[0] != "Z":  # zombies are gone already
+            out[int(name)] = (ppid, cmd)
+    return out
+
+
+def rerun_pids() -> set[int]:
+    """PIDs of Rerun viewer binaries (rerun_cli/rerun) now running."""
+    return {pid for pid, (_, cmd) in processes().items() if "rerun_cli/rerun" in cmd}
+
+
+def descendants(pid: int) -> set[int]:
+    procs = processes()
+    found, frontier = set(), {pid}
+    while frontier:
+        kids = {p for p, (pp, _) in procs.items() if pp in frontier} - found
+        found |= kids
+        frontier = kids
+    return found
+
+
+def alive(pid: int) -> bool:
+    return pid in processes()

@@ -126,11 +126,15 @@ def test_600s_run_memory_flat_and_weights_do_not_drift(tmp_path):
 
 
 def test_negative_control_sigma_zero_drifts(tmp_path):
-    """Without σ-modification the weights keep growing (the reason σ is there)."""
+    """Without σ-modification the weights keep growing (the reason σ is there): max ‖Ŵ‖ over the last
+    quarter exceeds the quarter before by more than 5 %, or the run stops on a weight bound."""
     res, probe = _long_run(tmp_path, "controller.sigma=[0.0,0.0]", "controller.w1_sigma=0.0", "controller.gamma1=0.0")
-    q3, q4 = _quarters(probe)
-    assert (not res.success) or q4 > 1.05 * q3, (q3, q4)
-    print("sigma = 0: max|W| q3/q4", q3, q4, res.message)
+    if not res.success:
+        assert res.failure.signal in ("W", "M1", "Delta1"), res.message  # a drift to the weight bound
+    else:
+        q3, q4 = _quarters(probe)
+        assert q4 > 1.05 * q3, (q3, q4)
+    print("sigma = 0:", _quarters(probe), res.message)
 
 
 def test_negative_control_unstable_observer_gain_is_refused(capsys):

@@ -1,5 +1,6 @@
 """Each documented choice where the paper is silent is a key that really acts."""
 
+import msgspec
 import mujoco
 import numpy as np
 import pytest
@@ -44,10 +45,28 @@ def test_contacts_flag(on):
 
 
 def test_delta0_acts_in_step_l_for_n3():
-    a = simulate(load_scenario("example1", ["simulation.duration=0.05"]), "analytic", progress=False)
-    b = simulate(
-        load_scenario("example1", ["simulation.duration=0.05", "controller.delta0=[0.1,2.0,0.1]"]),
-        "analytic",
-        progress=False,
-    )
-    assert np.max(np.abs(a.signals["u_d"] - b.signals["u_d"])) > 1e-3
+    """δ_{i,2,0} enters (29) only: with the same state, changing it moves u_d of (41) by exactly
+    −Δ[δ tanh(z_{i,2} δ/ε)]/τ_{i,2} (through ᾱ_{i,2}' = (α_{i,2} − ᾱ_{i,2})/τ_{i,2})."""
+    from harness import OneController
+
+    from controllers.graph import random_digraph
+
+    scn = load_scenario("example1")
+    rng = np.random.default_rng(4)
+    g = random_digraph(7, rng, extra_edge_prob=0.3)
+    y = rng.normal(size=7)
+    state = None
+    u = {}
+    for d in (0.1, 2.0):
+        prm = msgspec.structs.replace(scn.controller, delta0=[0.1, d, 0.1], eps=0.05)
+        c = OneController("paper", prm, g, 1e-3, 3)
+        if state is None:
+            state = {k: rng.normal(size=v.shape) * 0.3 for k, v in c.state.items()}
+        for k, v in state.items():
+            c.state[k][...] = v
+        u[d], rec = c.step(y, 0.4, 0.1)
+    z2 = rec[:, 1]
+    eps, tau2 = 0.05, scn.controller.tau[1]
+    robust = {d: d * np.tanh(z2 * d / eps) for d in (0.1, 2.0)}
+    np.testing.assert_allclose(u[2.0] - u[0.1], -(robust[2.0] - robust[0.1]) / tau2, rtol=1e-9, atol=1e-9)
+    assert np.max(np.abs(u[2.0] - u[0.1])) > 1.0

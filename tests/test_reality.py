@@ -69,12 +69,28 @@ def test_each_effect_changes_the_run(ideal, setting):
         assert res.metrics["hysteresis_inverse_max_error"] < 1e-8
 
 
-def test_sensor_noise_corrupts_the_measurement_not_the_truth(ideal):
-    res = _run("reality.sensor_noise_std=0.01", duration=0.2)
-    # y in signals is the true angle; the controller saw y + noise, so its z differs
-    z_ideal = ideal.signals["z"][: res.time.size]
-    assert np.max(np.abs(res.signals["z"][0] - z_ideal[0])) > 1e-3
-    assert np.max(np.abs(res.signals["y"][0] - ideal.signals["y"][0])) == 0.0
+def test_sensor_noise_corrupts_the_measurement_not_the_truth():
+    """The controller sees y + n, the recorded y is the arms' true angle: replaying the engine open
+    loop with the applied torques reproduces it bit for bit, and the noise recovered from the
+    controllers' own z_{i,1} = H (y + n) − b y0 is the seeded white noise of std σ."""
+    sigma = 0.01
+    res = _run(f"reality.sensor_noise_std={sigma}", duration=0.5)
+    assert res.success
+    scn = res.scenario
+    # the truth: the same plant, driven open loop by the recorded torques, gives the recorded y
+    plant = make_plant(scn, "mujoco")
+    plant.reset(res.signals["x"][0])
+    dt = scn.simulation.dt
+    for k in range(res.time.size):
+        np.testing.assert_array_equal(plant.output(), res.signals["y"][k])
+        plant.step(res.signals["u"][k], k * dt, dt)
+    # the measurement: n = H^-1 (z1 − H y + b y0) is the seeded noise, draw for draw
+    g = scn.graph()
+    z1 = res.signals["z"][:, :, 0]
+    noise = np.linalg.solve(g.H, (z1 - res.signals["y"] @ g.H.T + np.outer(res.signals["y0"], g.pinning)).T).T
+    expected = np.random.default_rng([scn.simulation.seed, 1]).normal(0.0, sigma, noise.shape)
+    np.testing.assert_allclose(noise, expected, atol=1e-10)
+    assert noise.std() == pytest.approx(sigma, rel=0.05)
 
 
 def test_analytic_plant_ignores_reality_effects(ideal):

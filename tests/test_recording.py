@@ -63,8 +63,15 @@ def test_blueprint_is_embedded(ex2_rrd):
             if f in rb.schema.names:
                 for v in rb.column(f).to_pylist():
                     found.update(v if isinstance(v, list) else [v])
-    for view in ("arms in 3D", "tracking error y_i − y0, all arms", "communication graph", "arm 1", "arm 12"):
-        assert view in names, (view, names)
+    for view in (
+        "arms in 3D",
+        "tracking error y_i − y0, all arms",
+        "tracking error, settled window [1, 2] s",
+        "communication graph",
+        "arm 1",
+        "arm 12",
+    ):
+        assert any(n == view or n.startswith(view + " ") or n.startswith(view + ",") for n in names), (view, names)
     assert {"3D", "TimeSeries", "Graph", "TextDocument"} <= classes
 
 

@@ -213,9 +213,9 @@ def test_bitwise_determinism_in_one_process_and_across_processes(tmp_path):
     assert set(m["versions"]) == {"arms", "python", "numpy", "mujoco"}
 
 
-def _sweep(out, *args):
+def _sweep(out, *args, status=0):
     """Run ``arms sweep example2 ARGS --jobs 2 --out OUT``; return the CSV rows and the summary."""
-    assert main(["sweep", "example2", *args, "--jobs", "2", "--out", str(out), "--no-progress"]) == 0
+    assert main(["sweep", "example2", *args, "--jobs", "2", "--out", str(out), "--no-progress"]) == status
     with open(out / "sweep.csv") as fh:
         rows = list(csv.DictReader(fh))
     return rows, json.loads((out / "summary.json").read_text())
@@ -236,7 +236,14 @@ def test_sweep_20_seeds_random_topologies(tmp_path):
 
 def test_sweep_survives_failing_cases(tmp_path):
     rows, s = _sweep(
-        tmp_path / "sweep", "--seeds", "0:3", "--set", "controller.rho=[1e5,1e5]", "--set", "simulation.duration=3"
+        tmp_path / "sweep",
+        "--seeds",
+        "0:3",
+        "--set",
+        "controller.rho=[1e5,1e5]",
+        "--set",
+        "simulation.duration=3",
+        status=1,  # a case failed
     )
     assert len(rows) == 3 and all(r["success"] == "False" and "diverged" in r["message"] for r in rows)
     assert s["failed"] == 3

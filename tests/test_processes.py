@@ -1,0 +1,99 @@
+"""No process outlives the command that started it: the screenshot viewer ends after a good shot,
+a failed one and an interruption (SIGINT, SIGTERM), checked by PID; servers bind to 127.0.0.1."""
+
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import pytest
+from harness import alive, descendants, rerun_pids
+
+from arms.cli import main
+from arms.processes import Child
+
+
+@pytest.fixture(scope="module")
+def rrd(tmp_path_factory):
+    out = tmp_path_factory.mktemp("proc")
+    assert main(["run", "example2", "--duration", "1", "--out", str(out), "--no-progress"]) == 0
+    return out / "run.rrd"
+
+
+def _vulkan():
+    return os.path.exists("/usr/share/vulkan/icd.d") and any(os.scandir("/usr/share/vulkan/icd.d"))
+
+
+def test_child_process_group_ends_with_stop():
+    """A child and its own children end together (the group is signalled)."""
+    c = Child([sys.executable, "-c", "import subprocess, time; subprocess.Popen(['sleep', '60']); time.sleep(60)"])
+    deadline = time.time() + 10
+    while not descendants(c.pid) and time.time() < deadline:
+        time.sleep(0.05)
+    kids = descendants(c.pid)
+    assert kids, "the grandchild did not start"
+    c.stop()
+    assert not alive(c.pid) and not any(alive(k) for k in kids)
+
+
+@pytest.mark.skipif(not _vulkan(), reason="no Vulkan driver (mesa-vulkan-drivers) for the headless viewer")
+def test_screenshot_leaves_no_viewer_running(rrd, tmp_path):
+    before = rerun_pids()
+    assert main(["screenshot", str(rrd), "--out", str(tmp_path / "a.png")]) == 0
+    assert (tmp_path / "a.png").stat().st_size > 10_000
+    assert rerun_pids() - before == set()
+
+
+def test_failed_screenshot_leaves_no_viewer_and_says_why(rrd, tmp_path, capsys):
+    """Without a Vulkan driver the viewer fails; its real reason is reported and nothing stays."""
+    before = rerun_pids()
+    env_icd = os.environ.get("VK_ICD_FILENAMES")
+    os.environ["VK_ICD_FILENAMES"] = str(tmp_path / "no-such-driver.json")  # no graphics adapter
+    try:
+        rc = main(["screenshot", str(rrd), "--out", str(tmp_path / "b.png")])
+    finally:
+        if env_icd is None:
+            os.environ.pop("VK_ICD_FILENAMES")
+        else:
+            os.environ["VK_ICD_FILENAMES"] = env_icd
+    err = capsys.readouterr().err
+    assert rc == 2 and len(err.strip().splitlines()) == 1, err
+    assert "adapter" in err.lower() or "vulkan" in err.lower(), err
+    assert rerun_pids() - before == set()
+
+
+@pytest.mark.skipif(not _vulkan(), reason="no Vulkan driver (mesa-vulkan-drivers) for the headless viewer")
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT])
+def test_interrupted_screenshot_ends_its_viewer(rrd, tmp_path, sig):
+    p = subprocess.Popen(
+        [sys.executable, "-m", "arms.cli", "screenshot", str(rrd), "--out", str(tmp_path / "c.png")],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    deadline = time.time() + 60
+    viewers: set[int] = set()
+    while not viewers and time.time() < deadline:
+        viewers = {pid for pid in descendants(p.pid) if pid in rerun_pids()}
+        time.sleep(0.1)
+    assert viewers, "the viewer did not start"
+    p.send_signal(sig)
+    _, err = p.communicate(timeout=30)
+    assert p.returncode == 130 and "interrupted" in err
+    assert not any(alive(v) for v in viewers)
+
+
+@pytest.mark.skipif(not _vulkan(), reason="no Vulkan driver (mesa-vulkan-drivers) for the headless viewer")
+def test_viewer_listens_on_localhost_only():
+    from arms.recording import spawn_viewer
+
+    child, url = spawn_viewer(detach=False, headless=True)
+    try:
+        port = int(url.rsplit(":", 1)[1].split("/")[0])
+        listening = subprocess.run(["ss", "-ltnp"], capture_output=True, text=True).stdout
+        lines = [ln for ln in listening.splitlines() if f":{port} " in ln]
+        assert lines and all("127.0.0.1:" in ln for ln in lines), lines
+    finally:
+        child.stop()
+    assert not alive(child.pid)
