@@ -73,7 +73,7 @@ def build_parser() -> argparse.ArgumentParser:
     v = sub.add_parser("validate", help="headless validation against the scenario's criteria (exit 0 or 1)")
     _scenario_args(v)
     v.add_argument("--out", type=Path, default=None, help="output folder (default runs/NAME-validate-TIME)")
-    sw = sub.add_parser("sweep", help="many seeds (and random topologies) in parallel, one CSV row per case")
+    sw = sub.add_parser("sweep", help="a campaign: seeds × topologies × a parameter grid, resumable, on Dask")
     sw.add_argument("scenario", help="bundled name or path to a TOML file")
     sw.add_argument("--seeds", required=True, help="A:B runs seeds A..B-1; K runs seed K")
     sw.add_argument(
@@ -84,10 +84,36 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="KEY=VALUE",
         help="fixed override for every case (repeatable)",
     )
-    sw.add_argument("--topology", default=None, help="random:N, a random digraph of N followers per seed")
+    sw.add_argument(
+        "--grid",
+        action="append",
+        default=[],
+        metavar="KEY=[V1, V2, ...]",
+        help="values of a key to sweep, a TOML array (repeatable: cartesian product)",
+    )
+    sw.add_argument(
+        "--topology",
+        action="append",
+        default=None,
+        metavar="random:N",
+        help="a random digraph of N followers per seed (repeatable); default the scenario's graph",
+    )
     sw.add_argument("--plant", default=None, help="plant kind (default: the scenario's)")
-    sw.add_argument("--jobs", type=int, default=os.cpu_count() or 1, help="parallel worker processes")
-    sw.add_argument("--out", type=Path, required=True, help="output folder (sweep.csv, summary.json)")
+    sw.add_argument(
+        "--jobs",
+        type=int,
+        default=os.cpu_count() or 1,
+        help="worker processes of the local Dask cluster (default: the number of cores)",
+    )
+    sw.add_argument(
+        "--scheduler",
+        default=None,
+        metavar="ADDRESS",
+        help="run on a Dask cluster that is already running (e.g. tcp://HOST:8786) instead",
+    )
+    sw.add_argument("--serial", action="store_true", help="run the cases one by one in this process")
+    sw.add_argument("--fresh", action="store_true", help="start over: discard the rows already in OUT")
+    sw.add_argument("--out", type=Path, required=True, help="output folder (sweep.csv, summary.json, ...)")
     sw.add_argument("--no-progress", action="store_true", help="no progress bar")
     vw = sub.add_parser("view", help="open a recording in the Rerun viewer (native window, or --web)")
     vw.add_argument("path", type=Path, help="a .rrd file")
@@ -221,23 +247,43 @@ def cmd_figures(args) -> int:
 
 
 def cmd_sweep(args) -> int:
+    from .campaigns import parse_grid, parse_seeds, parse_topology, sweep
     from .scenario import ScenarioError
-    from .sweep import parse_seeds, parse_topology, sweep
 
     seeds = parse_seeds(args.seeds)
-    topo = parse_topology(args.topology)
+    topologies = [parse_topology(t) for t in (args.topology or [None])]
+    grid = parse_grid(args.grid)
     if args.jobs < 1:
         raise ScenarioError(f"--jobs {args.jobs}: must be >= 1")
+    if args.scheduler and args.serial:
+        raise ScenarioError("--scheduler and --serial exclude each other")
+    _check_out(args.out)
     rows, summary = sweep(
-        args.scenario, seeds, args.overrides, topo, args.jobs, args.out, args.plant, progress=not args.no_progress
+        args.scenario,
+        seeds,
+        args.overrides,
+        topologies,
+        grid,
+        args.plant,
+        out=args.out,
+        jobs=args.jobs,
+        scheduler=args.scheduler,
+        serial=args.serial,
+        fresh=args.fresh,
+        progress=not args.no_progress,
     )
     q = summary["rms_tracking_error_settled"]
-    print(f"{summary['cases']} cases, {summary['succeeded']} succeeded, {summary['failed']} failed")
-    if q:
-        print("RMS settled tracking error: " + ", ".join(f"{k} {v:.4g}" for k, v in q.items()))
+    resumed = f" ({summary['resumed_from']} already done)" if summary["resumed_from"] else ""
+    print(f"{summary['cases']} cases{resumed}, {summary['succeeded']} succeeded, {summary['failed']} failed")
+    if summary["succeeded"]:
+        lo, hi = q["median_ci95"]
+        print(
+            f"RMS settled tracking error: median {q['median']:.4g} (95% CI {lo:.4g}-{hi:.4g}), p90 {q['p90']:.4g}, "
+            f"max {q['max']:.4g}"
+        )
     for f in summary["failures"][:10]:
         print(f"  seed {f['seed']}: {f['message']}")
-    print(f"outputs written to {args.out} (sweep.csv, summary.json)")
+    print(f"outputs written to {args.out} (sweep.csv, sweep.parquet, summary.json, summary.png)")
     return EXIT_FAILED if summary["failed"] else EXIT_OK
 
 

@@ -531,8 +531,18 @@ def load_scenario(name_or_path: str, overrides: list[str] | tuple = (), **direct
     )
 
 
-def build_scenario(raw: dict, *, source: str = "", base: Path | None = None, graph_from_file: bool = True) -> Scenario:
-    """Validate the nested tables ``raw`` (as a TOML file gives them) into a :class:`Scenario`."""
+def build_scenario(
+    raw: dict,
+    *,
+    source: str = "",
+    base: Path | None = None,
+    graph_from_file: bool = True,
+    graph: Graph | None = None,
+) -> Scenario:
+    """Validate the nested tables ``raw`` (as a TOML file gives them) into a :class:`Scenario`.
+
+    ``graph`` gives the communication graph by value (then ``graph.file`` is only its name).
+    """
     raw = copy.deepcopy(raw)
     plant_raw = raw.get("plant", {}) if isinstance(raw.get("plant", {}), dict) else {}
     model_name = plant_raw.get("model", PlantSection().model)
@@ -577,7 +587,9 @@ def build_scenario(raw: dict, *, source: str = "", base: Path | None = None, gra
     controller = _convert("controller", ctrl_raw, kind.Params)
     graph_path = ""
     gfile = sections["graph"].file
-    if Path(gfile).suffix:
+    if graph is not None:
+        pass
+    elif Path(gfile).suffix:
         gp = Path(gfile)
         if not gp.is_absolute() and graph_from_file and base is not None:
             gp = base / gp
@@ -605,6 +617,9 @@ def build_scenario(raw: dict, *, source: str = "", base: Path | None = None, gra
         )
     except FieldError as exc:
         raise ScenarioError(str(exc)) from None
+    if graph is not None:
+        graph.check_spanning_tree()
+        scn.__dict__["_graph"] = graph
     # rules that need the graph: per-agent values have one entry or N
     N = scn.graph().n_agents
     for sec, obj in (("hysteresis", scn.hysteresis), ("reality.plant_hysteresis", scn.reality.plant_hysteresis)):

@@ -1,0 +1,159 @@
+"""The cases of a campaign: seeds × topologies × grid points, each a fully resolved scenario.
+
+A case travels by value: its resolved scenario (the nested tables of a TOML file) and its graph
+(adjacency and pinning), so a worker on another machine needs no file of this one.  Its key is a
+hash of everything that defines it (the resolved scenario, the graph, the plant), so a resumed
+campaign skips exactly the cases already done, whatever changed around them.
+
+Random topologies (``random:N``) are the class :func:`controllers.graph.random_digraph` draws from
+``numpy.random.default_rng([seed, N])``: a random tree grown from follower 1 (pinned with
+b_1 = 4), extra edges with probability 0.1, weights uniform on [0.5, 2].  The class is pinned by a
+test (the graphs' hashes for a few seeds), so that results on it stay comparable.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import itertools
+import json
+import tomllib
+from dataclasses import dataclass, field
+from typing import Any
+
+import msgspec
+import numpy as np
+
+from controllers.graph import Graph, random_digraph
+
+from ..scenario import Scenario, ScenarioError, load_scenario, parse_override
+
+__all__ = ["Case", "parse_seeds", "parse_topology", "parse_grid", "random_topology", "build_cases", "graph_payload"]
+
+
+@dataclass(frozen=True)
+class Case:
+    """One closed-loop run of a campaign, self-contained."""
+
+    key: str
+    seed: int
+    topology: str
+    plant: str
+    raw: dict  # the resolved scenario, as nested tables
+    graph: dict  # {"name", "adjacency", "pinning"}
+    grid: dict = field(default_factory=dict)  # {dotted key: value} of its grid point
+
+    def scenario(self) -> Scenario:
+        """The case's scenario, built from its values alone (no file is read)."""
+        from ..scenario import build_scenario
+
+        g = Graph(
+            np.asarray(self.graph["adjacency"], float),
+            np.asarray(self.graph["pinning"], float),
+            name=self.graph["name"],
+        )
+        return build_scenario(self.raw, source=f"campaign case {self.key}", graph=g)
+
+
+def parse_seeds(text: str) -> range:
+    """``A:B`` -> seeds A..B−1 (B exclusive, like Python slices); ``K`` -> the single seed K."""
+    try:
+        if ":" in text:
+            a, b = (int(v) for v in text.split(":", 1))
+        else:
+            a = int(text)
+            b = a + 1
+    except ValueError:
+        raise ScenarioError(f"--seeds {text!r}: expected A:B with integers A < B") from None
+    if b <= a or a < 0:
+        raise ScenarioError(f"--seeds {text!r}: expected A:B with integers 0 <= A < B")
+    return range(a, b)
+
+
+def parse_topology(text: str | None) -> int | None:
+    """``random:N`` -> N followers; None or ``scenario`` -> the scenario's graph."""
+    if text is None or text == "scenario":
+        return None
+    kind, _, n = text.partition(":")
+    if kind != "random" or not n.isdigit() or int(n) < 1:
+        raise ScenarioError(f"--topology {text!r}: expected random:N with N >= 1, or scenario")
+    return int(n)
+
+
+def parse_grid(texts: list[str]) -> list[tuple[str, list]]:
+    """``KEY=[V1, V2, ...]`` (a TOML array, so list-valued keys work) -> [(KEY, [V1, V2, ...])]."""
+    out = []
+    for text in texts:
+        if "=" not in text:
+            raise ScenarioError(f"--grid {text!r}: expected KEY=[V1, V2, ...]")
+        key, raw = text.split("=", 1)
+        try:
+            values = tomllib.loads(f"v = {raw}")["v"]
+        except tomllib.TOMLDecodeError as exc:
+            raise ScenarioError(f"--grid {text!r}: the values must be a TOML array ({exc})") from None
+        if not isinstance(values, list) or not values:
+            raise ScenarioError(f"--grid {text!r}: the values must be a non-empty TOML array [V1, V2, ...]")
+        if key.strip() in (k for k, _ in out):
+            raise ScenarioError(f"--grid {key.strip()!r} is given twice")
+        out.append((key.strip(), values))
+    return out
+
+
+def random_topology(n: int, seed: int) -> Graph:
+    """The random digraph of ``n`` followers for ``seed`` (the class of ``--topology random:N``)."""
+    g = random_digraph(n, np.random.default_rng([seed, n]))
+    return Graph(g.adjacency, g.pinning, name=f"random{n}_seed{seed}")
+
+
+def graph_payload(g: Graph) -> dict:
+    return {"name": g.name, "adjacency": g.adjacency.tolist(), "pinning": g.pinning.tolist()}
+
+
+def _toml_literal(v: Any) -> str:
+    import tomli_w
+
+    return tomli_w.dumps({"v": v}).split("=", 1)[1].strip()
+
+
+def _key(raw: dict, graph: dict, plant: str) -> str:
+    body = {k: v for k, v in raw.items() if k not in ("name", "description", "version")}
+    blob = json.dumps({"scenario": body, "graph": graph, "plant": plant}, sort_keys=True, default=str)
+    return hashlib.sha1(blob.encode()).hexdigest()[:16]
+
+
+def build_cases(
+    scenario: str,
+    seeds: range,
+    overrides: list[str],
+    topologies: list[int | None],
+    grid: list[tuple[str, list]],
+    plant: str | None,
+) -> tuple[Scenario, list[Case]]:
+    """Every case of the campaign (grid points × topologies × seeds), validated before any runs."""
+    base = load_scenario(scenario, overrides)  # bad input fails here, before any case
+    kind = base.check_plant(plant)
+    for key, _ in grid:
+        parse_override(f"{key}=0")
+    cases: list[Case] = []
+    points = list(itertools.product(*[[(k, v) for v in vals] for k, vals in grid])) if grid else [()]
+    for point in points:
+        sets = [*overrides, *(f"{k}={_toml_literal(v)}" for k, v in point)]
+        scn_point = load_scenario(scenario, sets) if point else base
+        for topo in topologies:
+            for seed in seeds:
+                if topo is not None:
+                    g = random_topology(topo, seed)
+                    label = f"random:{topo}"
+                else:
+                    g = scn_point.graph()
+                    label = "scenario"
+                scn = msgspec.structs.replace(
+                    scn_point, simulation=msgspec.structs.replace(scn_point.simulation, seed=seed)
+                )
+                raw = scn.as_dict()
+                raw["graph"] = {"file": g.name or "inline"}
+                payload = graph_payload(g)
+                cases.append(Case(_key(raw, payload, kind), seed, label, kind, raw, payload, dict(point)))
+    keys = [c.key for c in cases]
+    if len(set(keys)) != len(keys):
+        raise ScenarioError("two cases of this campaign are the same (a grid value repeated?)")
+    return base, cases

@@ -1,0 +1,227 @@
+"""Running a campaign's cases: in this process, on a local Dask cluster, or on a running one.
+
+- ``serial``: one case after another in this process (debugging, and the reference the tests
+  hold the parallel engines to).
+- ``local`` (the default): a Dask ``LocalCluster`` of ``jobs`` worker processes, one thread each
+  (MuJoCo's and numba's state is per process), every port bound to 127.0.0.1, started and ended
+  by the command; each worker dies with the command even if the command is killed (SIGKILL)
+  (``PR_SET_PDEATHSIG``).
+- ``--scheduler ADDRESS``: the cases go to a cluster that is already running (``dask scheduler`` /
+  ``dask worker``, or dask-jobqueue on a batch system, docs/campaigns.md).
+
+Workers import the project once and reuse it for every case; a case travels with its resolved
+scenario and graph by value.  A case that raises, or whose worker dies under it, is a failed
+row with its message; it is never retried silently (``allowed-failures = 0`` on the local
+scheduler).  Submissions are bounded (a window of in-flight cases), so a campaign of 10⁵ cases
+does not hold 10⁵ payloads at once.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import os
+import signal
+import socket
+import time
+from collections.abc import Callable
+
+from .cases import Case
+from .table import METRIC_COLUMNS
+
+__all__ = ["run_case", "Engine", "SerialEngine", "DaskEngine", "make_engine"]
+
+
+def run_case(case: Case) -> dict:
+    """One case (in a worker); never raises for a case's own failure: that is a row."""
+    t0 = time.perf_counter()
+    row = {
+        "key": case.key,
+        "seed": case.seed,
+        "topology": case.topology,
+        "plant": case.plant,
+        "grid": case.grid,
+        "success": False,
+        "message": "",
+        "controller": case.raw.get("controller", {}).get("kind", ""),
+        "worker": f"{socket.gethostname()}:{os.getpid()}",
+    }
+    from controllers.abi import RegistryError
+
+    from ..scenario import ScenarioError
+    from ..simulate import simulate
+
+    try:
+        scn = case.scenario()
+        g = scn.graph()
+        row["n_agents"] = g.n_agents
+        row["lemma2_min_real_part"] = g.lemma2_min_real_part()
+        res = simulate(scn, case.plant, progress=False)
+        for k in METRIC_COLUMNS:
+            row[k] = res.metrics.get(k, float("nan"))
+        row["success"] = res.success
+        row["message"] = res.message
+    except (ScenarioError, RegistryError, ValueError) as exc:  # a case the scenario rules refuse
+        row["message"] = f"{type(exc).__name__}: {exc}".splitlines()[0]
+    row["case_wall_s"] = time.perf_counter() - t0
+    return row
+
+
+def failed_row(case: Case, message: str) -> dict:
+    return {
+        "key": case.key,
+        "seed": case.seed,
+        "topology": case.topology,
+        "plant": case.plant,
+        "grid": case.grid,
+        "success": False,
+        "message": message,
+    }
+
+
+class Engine:
+    """``run(cases, on_row)``: every case once; ``on_row(row)`` as each finishes."""
+
+    name = "engine"
+    workers = 1
+
+    def run(self, cases: list[Case], on_row: Callable[[dict], None]) -> None:
+        raise NotImplementedError
+
+    def close(self) -> None:
+        pass
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
+class SerialEngine(Engine):
+    name = "serial"
+
+    def run(self, cases, on_row) -> None:
+        for case in cases:
+            on_row(run_case(case))
+
+
+def _die_with_parent() -> None:
+    """In a worker process: get SIGKILL when the process that started it dies (Linux)."""
+    try:
+        libc = ctypes.CDLL("libc.so.6", use_errno=True)
+        libc.prctl(1, signal.SIGKILL)  # PR_SET_PDEATHSIG
+    except (OSError, AttributeError):  # not Linux: the cluster still ends on a normal exit or signal
+        pass
+
+
+def _warm() -> int:
+    """In a worker: import the project and load its compiled loop once, before any case."""
+    import arms.simulate  # noqa: F401
+    from arms.loop import run_chunk  # noqa: F401
+
+    return os.getpid()
+
+
+class DaskEngine(Engine):
+    """A Dask cluster: local (started and ended here) or at ``scheduler`` (already running)."""
+
+    def __init__(self, jobs: int = 2, scheduler: str | None = None, window: int | None = None):
+        import dask
+        from distributed import Client, LocalCluster, WorkerPlugin
+
+        class DieWithParent(WorkerPlugin):
+            name = "arms-die-with-parent"
+
+            def setup(self, worker):
+                _die_with_parent()
+
+        self.cluster = None
+        t0 = time.perf_counter()
+        if scheduler is None:
+            self.name = "local"
+            config = {
+                "distributed.scheduler.allowed-failures": 0,  # a case that kills its worker is not retried
+                "distributed.scheduler.worker-saturation": 1.0,  # one case per worker at a time, none queued on it
+                "distributed.worker.daemon": False,
+                "distributed.admin.tick.limit": "60s",
+            }
+            with dask.config.set(config):
+                self.cluster = LocalCluster(
+                    n_workers=jobs,
+                    threads_per_worker=1,
+                    processes=True,
+                    host="127.0.0.1",
+                    dashboard_address=None,
+                    worker_dashboard_address=None,
+                    silence_logs=50,
+                )
+            self.client = Client(self.cluster)
+            self.client.register_plugin(DieWithParent())
+        else:
+            self.name = "scheduler"
+            self.client = Client(scheduler, timeout=20)
+        self.workers = max(1, len(self.client.scheduler_info(n_workers=-1).get("workers", {})) or jobs)
+        self.client.run(_warm)
+        self.start_s = time.perf_counter() - t0
+        self.window = window or 8 * self.workers
+
+    def run(self, cases, on_row) -> None:
+        from distributed import as_completed
+
+        pending = iter(cases)
+        futures = {}
+
+        def submit_next():
+            case = next(pending, None)
+            if case is None:
+                return None
+            fut = self.client.submit(run_case, case, key=f"case-{case.key}", pure=False, retries=0)
+            futures[fut] = case
+            return fut
+
+        for _ in range(self.window):
+            if submit_next() is None:
+                break
+        ac = as_completed(list(futures))
+        try:
+            for fut in ac:
+                case = futures.pop(fut)
+                if fut.status == "finished":
+                    row = fut.result()
+                else:
+                    exc = fut.exception()
+                    name = type(exc).__name__
+                    if name == "KilledWorker":
+                        msg = "worker failed: its process died while running this case (not retried)"
+                    else:
+                        msg = f"worker failed: {name}: {exc}".splitlines()[0]
+                    row = failed_row(case, msg)
+                fut.release()
+                on_row(row)
+                nxt = submit_next()
+                if nxt is not None:
+                    ac.add(nxt)
+        finally:
+            for fut in list(futures):
+                fut.cancel()
+
+    def close(self) -> None:
+        try:
+            self.client.close(timeout=10)
+        except Exception:  # noqa: BLE001 - closing on an interrupt: the cluster close below still runs
+            pass
+        if self.cluster is not None:
+            try:
+                self.cluster.close(timeout=10)
+            except Exception:  # noqa: BLE001
+                pass
+            self.cluster = None
+
+    def worker_pids(self) -> list[int]:
+        return list(self.client.run(os.getpid).values())
+
+
+def make_engine(jobs: int, scheduler: str | None, serial: bool) -> Engine:
+    if serial:
+        return SerialEngine()
+    return DaskEngine(jobs=jobs, scheduler=scheduler)
