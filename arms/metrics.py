@@ -26,6 +26,8 @@ class MetricsAccumulator:
         self.max_u_win = self.max_applied_win = 0.0
         self.tv = z.copy()
         self.last_ud = None
+        self.sent = self.arrived = 0.0
+        self.age_sum, self.age_n, self.age_max = 0.0, 0, 0.0
 
     def update(self, c: dict) -> None:
         if c["time"].size == 0:
@@ -50,6 +52,13 @@ class MetricsAccumulator:
         self.max_x = max(self.max_x, float(np.max(np.abs(c["x"]))))
         if "W_norm" in c:
             self.max_w = max(self.max_w, float(np.max(c["W_norm"])))
+        net = c.get("net")
+        if net is not None and net.shape[1] >= 4:
+            self.sent += float(net[:, 0].sum())
+            self.arrived += float(net[:, 1].sum())
+            self.age_sum += float(net[:, 2].sum())
+            self.age_n += net.shape[0]
+            self.age_max = max(self.age_max, float(net[:, 3].max()))
         if self.last_ud is not None:
             self.tv += np.abs(ud[0] - self.last_ud)
         self.tv += np.sum(np.abs(np.diff(ud, axis=0)), axis=0)
@@ -95,6 +104,16 @@ def compute_metrics(scn, prep, acc: MetricsAccumulator, steps: int, wall: float,
         "max_abs_state": acc.max_x if have else nan,
         "max_W_norm": acc.max_w if have else nan,
     }
+    ideal = acc.age_n == 0  # the ideal network records no statistics: every message, at once
+    out["network"] = {
+        "model": "ideal" if ideal else scn.network.model,
+        "delivered_fraction": 1.0 if ideal else (acc.arrived / acc.sent if acc.sent else float("nan")),
+        "mean_message_age_s": 0.0 if ideal else acc.age_sum / acc.age_n,
+        "max_message_age_s": 0.0 if ideal else acc.age_max,
+        "messages_sent": None if ideal else acc.sent,
+    }
+    if prep.network.info.get("schedule"):
+        out["network"]["schedule"] = prep.network.info["schedule"]
     extra = getattr(prep.built.kind, "metrics", None)
     if extra is not None:
         out.update(extra(scn.controller))

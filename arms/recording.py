@@ -199,7 +199,7 @@ class RunRecorder:
         self._closed = False
 
     # -- static parts --------------------------------------------------------------------
-    def begin_run(self, root: str, scn, graph, plant_kind: str) -> None:
+    def begin_run(self, root: str, scn, graph, plant_kind: str, network: dict | None = None) -> None:
         rec = self.rec
         N = graph.n_agents
         kind = scn.controller_kind
@@ -217,7 +217,8 @@ class RunRecorder:
         lines = [f"# {scn.label} on {plant_kind}", "", f"source: `{scn.source}`", "", "| key | value |", "|---|---|"]
         lines += [f"| `{k}` | `{v}` |" for k, v in _flatten(scn.as_dict()).items()]
         rec.log(f"{root}params", rr.TextDocument("\n".join(lines), media_type="text/markdown"), static=True)
-        self._log_graph(root, graph)
+        dynamic = bool((network or {}).get("links")) and bool((network or {}).get("per_link"))
+        self._log_graph(root, graph, static_edges=not dynamic)
         nn = [_pad(i, N) for i in range(N)]
         rec.log(f"{root}leader/y0", rr.SeriesLines(colors=[[235, 235, 235]], widths=[1.5], names=["y0"]), static=True)
         for i in range(N):
@@ -237,8 +238,15 @@ class RunRecorder:
                     )
         if scn.plant_model.has_arms:
             state["kin"] = self._log_arm_geometry(root, scn, N, offset=self._offsets.get(root, 0.0))
+        links = (network or {}).get("links")
+        if links and (network or {}).get("per_link"):
+            state["links"] = [("leader" if a == 0 else str(a), str(b)) for a, b in links]
+            state["up"] = None
+            rec.log(f"{root}network/delivered_per_sample", rr.SeriesLines(names=["arrived / sent"]), static=True)
+            for a, b in state["links"]:
+                rec.log(f"{root}network/links/{a}_to_{b}/age", rr.SeriesLines(names=[f"age {a}→{b} [s]"]), static=True)
 
-    def _log_graph(self, root: str, graph) -> None:
+    def _log_graph(self, root: str, graph, static_edges: bool = True) -> None:
         N = graph.n_agents
         ids = ["leader"] + [str(i + 1) for i in range(N)]
         labels = ["leader"] + [f"agent {i + 1}" for i in range(N)]
@@ -264,7 +272,8 @@ class RunRecorder:
             for j in np.flatnonzero(graph.adjacency[i] > 0):
                 edges.append((str(j + 1), str(i + 1)))
                 rows.append(f"| {j + 1} | {i + 1} | {graph.adjacency[i, j]:g} |")
-        self.rec.log(f"{root}graph", rr.GraphEdges(edges, graph_type="directed"), static=True)
+        if static_edges:  # else the edges that are up are logged over time (network models that switch links)
+            self.rec.log(f"{root}graph", rr.GraphEdges(edges, graph_type="directed"), static=True)
         self.rec.log(f"{root}graph/weights", rr.TextDocument("\n".join(rows), media_type="text/markdown"), static=True)
 
     def _log_arm_geometry(self, root: str, scn, N: int, offset: float):
@@ -336,7 +345,7 @@ class RunRecorder:
         keep = ((np.arange(k0, k0 + rows)) % self.every) == 0
         if not keep.any():
             return
-        names = ("time", "y0", "x", *SCALAR_SIGNALS, *st["ctrl"])
+        names = ("time", "y0", "x", *SCALAR_SIGNALS, *st["ctrl"], *(("net",) if "net" in c and st.get("links") else ()))
         part = {name: c[name][keep] for name in names}
         st.setdefault("pending", []).append(part)
         st["pending_rows"] = st.get("pending_rows", 0) + int(keep.sum())
@@ -374,6 +383,8 @@ class RunRecorder:
                     send(f"{base}/{name}", indexes=idx, columns=rr.Scalars.columns(scalars=c[name][:, i]))
             if obs is not None:
                 send(f"{base}/observer_error", indexes=idx, columns=rr.Scalars.columns(scalars=obs[:, i, :]))
+        if "net" in c and st.get("links"):
+            self._send_links(root, st, c, idx)
         kin = st["kin"]
         if kin is not None:
             q = c["y"]
@@ -386,6 +397,25 @@ class RunRecorder:
                 send(f"{path}/link_visual", indexes=idx, columns=rr.Capsules3D.columns(colors=cols[:, i]))
         # Without a flush the stream keeps every sent chunk in memory until the file is closed.
         self.rec.flush()
+
+    def _send_links(self, root: str, st: dict, c: dict, idx) -> None:
+        """Per-link message age over time, the delivered share, and the graph's edges whenever the set
+        of links that are up changes (the graph view shows those up at the time cursor)."""
+        net = c["net"]
+        L = len(st["links"])
+        send = self.rec.send_columns
+        sent = np.maximum(net[:, 0], 1.0)
+        send(f"{root}network/delivered_per_sample", indexes=idx, columns=rr.Scalars.columns(scalars=net[:, 1] / sent))
+        for ln, (a, b) in enumerate(st["links"]):
+            send(f"{root}network/links/{a}_to_{b}/age", indexes=idx, columns=rr.Scalars.columns(scalars=net[:, 4 + ln]))
+        up = net[:, 4 + L : 4 + 2 * L] > 0.5
+        for r in range(up.shape[0]):
+            if st["up"] is None or not np.array_equal(up[r], st["up"]):
+                st["up"] = up[r].copy()
+                self.rec.set_time(TIMELINE, duration=float(c["time"][r]))
+                edges = [e for e, u in zip(st["links"], up[r], strict=True) if u]
+                self.rec.log(f"{root}graph", rr.GraphEdges(edges, graph_type="directed"))
+        self.rec.reset_time()
 
     def end_run(self, root: str, metrics: dict) -> None:
         self._send(root)

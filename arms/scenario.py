@@ -35,6 +35,7 @@ from controllers.graph import Graph, GraphError
 from controllers.hysteresis import BoucWenParams
 from controllers.section import FieldError, Section, doc
 
+from .network import NetworkSection
 from .paths import asset_dir
 from .plants import PLANTS
 from .plants.mujoco_arms import MujocoOptions
@@ -133,12 +134,6 @@ class Reality(Section, frozen=True):
     )
 
 
-class NetworkSection(Section, frozen=True):
-    """``[network]``: how messages travel (docs/network-effects.md)."""
-
-    model: Annotated[str, doc("network model: ideal (the paper's assumption), or a registered one")] = "ideal"
-
-
 class Bounds(Section, frozen=True):
     """``[bounds]``: divergence bounds; a value beyond one stops the run (exit 3)."""
 
@@ -176,6 +171,8 @@ SECTIONS: dict[str, type] = {
     "validate": Validate,
 }
 TOP_KEYS = {"name": str, "description": str, "version": int}
+# files a scenario names, resolved like graph.file (see load_scenario): key -> (bundled folder, suffix)
+FILE_KEYS = {"network.schedule": ("graphs/switching", ".toml"), "network.trace": ("traces", ".csv")}
 
 
 class Scenario(msgspec.Struct, frozen=True, kw_only=True, dict=True):
@@ -275,10 +272,12 @@ class Scenario(msgspec.Struct, frozen=True, kw_only=True, dict=True):
             )
         return kind
 
-    def build_network(self, graph: Graph, message_size: int):
+    def build_network(self, graph: Graph, message_size: int, chunk_rows: int = 2000):
         from .network import NETWORKS
 
-        return NETWORKS.get(self.network.model)(graph, message_size, section=self.network, scn=self)
+        return NETWORKS.get(self.network.model)(
+            graph, message_size, section=self.network, scn=self, chunk_rows=chunk_rows
+        )
 
     # -- rules across sections --------------------------------------------------------------
     def check(self) -> None:
@@ -306,6 +305,10 @@ class Scenario(msgspec.Struct, frozen=True, kw_only=True, dict=True):
             raise ScenarioError(f"simulation.dt = {sim.dt}: larger than simulation.duration = {sim.duration}")
         if sim.settle_start >= sim.duration:
             raise ScenarioError(f"simulation.settle_start = {sim.settle_start}: must be < duration = {sim.duration}")
+        net = self.network
+        steps = net.period / sim.dt
+        if net.period and abs(steps - round(steps)) > 1e-9 * max(1.0, steps):
+            raise ScenarioError(f"network.period = {net.period}: must be a multiple of simulation.dt = {sim.dt}")
         if ctrl.inverse not in ("exact", "euler", "none"):
             raise ScenarioError(f"controller.inverse = {ctrl.inverse!r}: must be one of exact, euler, none")
 
@@ -323,7 +326,7 @@ class Scenario(msgspec.Struct, frozen=True, kw_only=True, dict=True):
         out["controller"] = {**msgspec.to_builtins(self.controller), "kind": self.controller_ref}
         for key in ("initial", "simulation", "recording", "mujoco", "reality", "network", "bounds", "validate"):
             out[key] = msgspec.to_builtins(getattr(self, key))
-        return out
+        return _drop_none(out)
 
     def to_toml(self, header: str = "") -> str:
         import tomli_w
@@ -391,6 +394,11 @@ def _read_graph(ref: str, resolved: str) -> Graph:
     except (GraphError, KeyError, ValueError, TypeError, tomllib.TOMLDecodeError) as exc:
         raise ScenarioError(f"graph.file = {ref!r}: {exc}") from None
     return g
+
+
+def _drop_none(d: dict) -> dict:
+    """The tables without unset (None) values: TOML has no null, and unset is the default."""
+    return {k: (_drop_none(v) if isinstance(v, dict) else v) for k, v in d.items() if v is not None}
 
 
 def _flatten(d: dict, prefix: str = "") -> dict[str, Any]:
@@ -526,6 +534,18 @@ def load_scenario(name_or_path: str, overrides: list[str] | tuple = (), **direct
     for key, value in sets:
         _set_path(raw, key, value)
     graph_from_cli = any(k == "graph.file" for k, _ in sets)
+    for key, (folder, suffix) in FILE_KEYS.items():
+        # a bare name is a bundled file; a file named in the scenario file is relative to its folder, on the
+        # command line relative to here
+        sec, _, leaf = key.partition(".")
+        value = _get(raw, [sec, leaf])
+        if not isinstance(value, str) or not value or Path(value).is_absolute():
+            continue
+        if not Path(value).suffix:
+            raw[sec][leaf] = str(asset_dir() / folder / f"{value}{suffix}")
+        else:
+            from_cli = any(k == key for k, _ in sets)
+            raw[sec][leaf] = str((Path.cwd() if from_cli else path.parent) / value)
     return build_scenario(
         raw, source=str(path), base=path.parent, graph_from_file=not graph_from_cli and from_file_graph is not None
     )

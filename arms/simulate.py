@@ -178,7 +178,8 @@ def prepare(scn: Scenario, plant_kind: str | None = None, chunk_steps: int = 200
     y_init = plant.output()
 
     ckind = scn.controller_kind
-    network = scn.build_network(graph, ckind.message_size)
+    rows = max(1, min(int(chunk_steps), K, max(100, 200_000 // max(N, 1))))
+    network = scn.build_network(graph, ckind.message_size, chunk_rows=rows)
     setup = ControllerSetup(
         n_agents=N,
         order=n,
@@ -216,7 +217,6 @@ def prepare(scn: Scenario, plant_kind: str | None = None, chunk_steps: int = 200
     plant.state(work.meas)
     initialise(ctrl, work, np.ascontiguousarray(network.nbr_index, np.int64), Y0[0], Y0D[0], built.width)
     noise_std = scn.reality.sensor_noise_std if kind == "mujoco" else 0.0
-    rows = max(1, min(int(chunk_steps), K, max(100, 200_000 // max(N, 1))))
     return Prepared(
         scn,
         kind,
@@ -274,6 +274,8 @@ class Chunks:
             "theta": ch.theta[:rows],
             "applied": ch.applied[:rows],
         }
+        if ch.net.shape[1] >= 4:  # a network model with statistics: sent, arrived, mean and max age, per link
+            out["net"] = ch.net[:rows]
         col = 0
         for name, width in self.signals.items():
             block = ch.rec[:rows, :, col : col + width]
@@ -382,7 +384,7 @@ def simulate(
     rec_time = rec_setup = 0.0
     if recorder is not None:
         t_rec = time.perf_counter()
-        recorder.begin_run(root, scn, scn.graph(), prep.kind)
+        recorder.begin_run(root, scn, scn.graph(), prep.kind, network=prep.network.info)
         rec_setup = time.perf_counter() - t_rec
     failure: Failure | None = None
     k = 0

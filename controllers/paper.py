@@ -306,6 +306,11 @@ def agent_laws(i, yi, cnt, recv, w_i, b_i, lead_i, pv, xhat_i, W_i, M1_i, D1_i, 
 
     Fills ``work`` = (psi, phi, nn, z, alpha, abar_dot, y_nbr) and returns (u_d, z_{i,1}, d_i + b_i,
     tanh(z_{i,1}/ε)).  With ``init`` it first sets ᾱ(0) = α(0), filter by filter.
+
+    An agent that hears nobody at this sample (d_i + b_i = 0: every one of its links is down, which
+    only a switching topology or link failures can cause) has no (23): it takes z_{i,1} = 0 and
+    holds its virtual control, α_{i,1} = ᾱ_{i,1}, so its inner loop keeps the velocity it was last
+    asked for and its step-1 adaptive laws only leak, until a link comes back.
     """
     rho, tau, eps, lg, delta0 = pv[0], pv[1], pv[2], pv[3], pv[4]
     psi_c, psi_w2, phi_c, phi_w2 = pv[8], pv[9], pv[10], pv[11]
@@ -321,15 +326,19 @@ def agent_laws(i, yi, cnt, recv, w_i, b_i, lead_i, pv, xhat_i, W_i, M1_i, D1_i, 
             acc += W_i[k, j] * psi[j]
         nn[k] = acc
     z1, db = consensus_error(yi, b_i, lead_i[0], w_i, y_nbr, cnt)
+    if db > 0.0:
+        sx = 0.0
+        for k in range(cnt):
+            sx += w_i[k] * recv[i, k, 1]
+        th1 = math.tanh(z1 / eps)
+        mphi = 0.0
+        for j in range(phi.size):
+            mphi += M1_i[j] * phi[j]
+        alpha[0] = virtual_control_1(z1, db, sx, b_i, lead_i[1], mphi, D1_i, th1, rho[0])
+    else:  # it hears nobody (every link down): (23) is undefined; it holds its filtered virtual control
+        z1, th1 = 0.0, 0.0
+        alpha[0] = abar_i[0]
     z[0] = z1
-    sx = 0.0
-    for k in range(cnt):
-        sx += w_i[k] * recv[i, k, 1]
-    th1 = math.tanh(z1 / eps)
-    mphi = 0.0
-    for j in range(phi.size):
-        mphi += M1_i[j] * phi[j]
-    alpha[0] = virtual_control_1(z1, db, sx, b_i, lead_i[1], mphi, D1_i, th1, rho[0])
     obs_err = xhat_i[0] - yi
     ud = 0.0
     for k in range(1, n):

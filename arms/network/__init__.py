@@ -13,14 +13,67 @@ graph.  A new network model is one module and one registry line (docs/extending.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Annotated, Any
 
+import msgspec
 import numpy as np
 
 from controllers._jit import JIT_DISABLED, entry
 from controllers.abi import DELIVER, Registry
+from controllers.section import FieldError, Section, doc
 
-__all__ = ["NETWORKS", "BuiltNetwork", "ideal"]
+__all__ = ["NETWORKS", "BuiltNetwork", "NetworkSection", "ideal"]
+
+
+class NetworkSection(Section, frozen=True):
+    """``[network]``: how messages travel (every effect off by default: the paper's ideal network)."""
+
+    model: Annotated[str, doc("network model: standard (the effects below), ideal, or a registered one")] = "standard"
+    delay: Annotated[float, doc("constant transport delay on every link", "s"), msgspec.Meta(ge=0)] = 0.0
+    jitter: Annotated[
+        float, doc("extra delay per message, uniform on [0, jitter]; may reorder", "s"), msgspec.Meta(ge=0)
+    ] = 0.0
+    loss: Annotated[float, doc("long-run fraction of messages lost"), msgspec.Meta(ge=0, le=1)] = 0.0
+    loss_burst: Annotated[
+        float | None,
+        doc(
+            "mean length of a run of consecutive losses [messages]; unset = "
+            "independent drops, set = a Gilbert–Elliott channel"
+        ),
+    ] = None
+    quantization: Annotated[
+        float, doc("step of a uniform quantizer on each transmitted value (0 = off)"), msgspec.Meta(ge=0)
+    ] = 0.0
+    period: Annotated[
+        float, doc("broadcast period, a multiple of simulation.dt (0 = every sample)", "s"), msgspec.Meta(ge=0)
+    ] = 0.0
+    leader: Annotated[bool, doc("the leader's (y0, ẏ0) to the pinned agents go through the network too")] = True
+    schedule: Annotated[
+        str,
+        doc(
+            "switching topology: a TOML file of switches = [[t_start, graph file], ...] (optional repeat = period [s])"
+        ),
+    ] = ""
+    link_mtbf: Annotated[
+        float, doc("random link failures: mean time between failures of each link (0 = none)", "s"), msgspec.Meta(ge=0)
+    ] = 0.0
+    link_mttr: Annotated[float, doc("random link failures: mean time to repair", "s"), msgspec.Meta(ge=0)] = 0.0
+    trace: Annotated[
+        str, doc("a recorded trace to replay: CSV t_send,from,to,delay (delay in s or 'lost'; 0 = the leader)")
+    ] = ""
+
+    def check(self) -> None:
+        if self.loss_burst is not None:
+            low = max(1.0, self.loss / (1.0 - self.loss)) if self.loss < 1.0 else 1.0
+            if self.loss_burst < low:
+                raise FieldError(
+                    ("loss_burst", "loss"),
+                    f"no Gilbert–Elliott channel has mean loss {self.loss} with "
+                    f"mean burst {self.loss_burst}: the burst must be >= max(1, loss/(1 - loss)) = "
+                    f"{low:.4g}",
+                )
+        if (self.link_mtbf > 0) != (self.link_mttr > 0):
+            raise FieldError(("link_mtbf", "link_mttr"), "random link failures need both > 0 (or both 0)")
 
 
 @dataclass
@@ -73,7 +126,7 @@ def deliver_ideal(NP, INP, NS, k, t, sent, lead_sent, recv, age, w, b, lead, sta
         lead[i, 2] = 0.0
 
 
-def ideal(graph, message_size: int, **_: Any) -> BuiltNetwork:
+def ideal(graph, message_size: int, section=None, scn=None, chunk_rows: int = 0) -> BuiltNetwork:
     """The ideal network over ``graph``: no delay, no loss, every sample, fixed links."""
     idx, wgt = graph.neighbours
     N, K = idx.shape
@@ -83,5 +136,12 @@ def ideal(graph, message_size: int, **_: Any) -> BuiltNetwork:
     return BuiltNetwork(deliver_ideal, NP, INP, np.zeros(1), idx, count, np.array(wgt), np.array(graph.pinning))
 
 
+def _standard():
+    from .standard import standard
+
+    return standard
+
+
 NETWORKS: Registry = Registry("network model", "arms.networks")
+NETWORKS.register("standard", lazy=_standard, builtin=True)
 NETWORKS.register("ideal", ideal, builtin=True)
