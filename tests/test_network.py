@@ -1,0 +1,324 @@
+"""Networked messages: with every effect off a run is the ideal one bit for bit; a delay of k samples
+is the ideal loop fed by hand with k-sample-old messages; loss, bursts, switching, failures, traces
+and the refusal of bad values."""
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from arms.cli import main
+from arms.loop import actuate
+from arms.scenario import ScenarioError, load_scenario
+from arms.simulate import prepare, simulate
+from controllers.abi import call_broadcast, call_step
+from controllers.graph import Graph
+
+SHORT = "simulation.duration=0.4"
+
+
+def _run(*sets, plant="analytic", scenario="example2"):
+    return simulate(load_scenario(scenario, [SHORT, *sets]), plant, progress=False)
+
+
+def _same(a, b, skip=("net",)):
+    assert a.message == b.message
+    for name, x in a.signals.items():
+        if name not in skip:
+            np.testing.assert_array_equal(x, b.signals[name], err_msg=name)
+
+
+@pytest.mark.parametrize("plant", ["analytic", "mujoco"])
+def test_zero_effects_are_the_ideal_run_bit_for_bit(plant):
+    ref = _run(plant=plant)
+    assert ref.metrics["network"]["model"] == "ideal"
+    for sets in (["network.delay=0.0", "network.loss=0.0", "network.period=0.001"], ["network.model=ideal"]):
+        _same(_run(*sets, plant=plant), ref, skip=())
+
+
+def _by_hand(scn, d: int):
+    """The ideal loop with every message (the leader's too) k = d samples old: the messages of the first
+    d samples are the one of t = 0, which reaches every receiver."""
+    prep = prepare(scn, "analytic")
+    ctrl, act, net = prep.ctrl, prep.act, prep.network
+    plant = prep.plant
+    N, dt, K = prep.n_agents, scn.simulation.dt, prep.n_samples
+    idx = np.ascontiguousarray(net.nbr_index, np.int64)
+    w, b = np.array(net.weights, float), np.array(net.pinning, float)
+    history, ys, uds = [], [], []
+    for k in range(K):
+        x = plant.state()
+        meas = np.ascontiguousarray(x)
+        sent = np.zeros((N, prep.built.message_size))
+        call_broadcast(ctrl.broadcast, ctrl.P, ctrl.IP, ctrl.S, meas, sent)
+        history.append((sent, prep.Y0[k], prep.Y0D[k]))
+        kk = max(0, k - d)
+        old, y0, y0d = history[kk]
+        recv = np.ascontiguousarray(old[idx])
+        age = np.full(idx.shape, (k - kk) * dt)
+        lead = np.zeros((N, 3))
+        lead[:, 0], lead[:, 1], lead[:, 2] = y0, y0d, (k - kk) * dt
+        u_d = np.zeros(N)
+        rec = np.zeros((N, prep.built.width))
+        assert call_step(ctrl.step, ctrl.P, ctrl.IP, ctrl.S, k * dt, meas, recv, age, w, b, lead, u_d, rec, 0) == 0
+        v, u, th = np.zeros(N), np.zeros(N), np.zeros(N)
+        actuate(act, u_d, v, u, th)
+        ys.append(x[:, 0].copy())
+        uds.append(u_d.copy())
+        plant.step(u, k * dt, dt)
+    return np.array(ys), np.array(uds)
+
+
+@pytest.mark.parametrize("d", [1, 3, 7])
+def test_a_delay_of_k_samples_is_the_ideal_loop_fed_k_sample_old_messages(d):
+    scn = load_scenario("example2", [SHORT, f"network.delay={d * 0.001}"])
+    res = simulate(scn, "analytic", progress=False)
+    y, u_d = _by_hand(load_scenario("example2", [SHORT]), d)
+    np.testing.assert_array_equal(res.signals["y"], y)
+    np.testing.assert_array_equal(res.signals["u_d"], u_d)
+    ages = res.signals["net"][:, 4 : 4 + 17]  # 16 follower links of Fig. 4 and the leader's
+    np.testing.assert_allclose(ages[d:], d * 1e-3, rtol=0, atol=1e-12)
+
+
+def _trace(tmp_path, rows) -> Path:
+    p = tmp_path / "trace.csv"
+    p.write_text("t_send,from,to,delay\n" + "".join(f"{t},{a},{b},{d}\n" for t, a, b, d in rows))
+    return p
+
+
+def test_a_link_that_loses_everything_holds_its_first_message(tmp_path):
+    """Loss = 1 on link 1 -> 2 only (a trace): agent 2 keeps agent 1's message of t = 0 for ever."""
+    trace = _trace(tmp_path, [(0.0, 1, 2, "lost")])
+    res = _run(f'network.trace="{trace}"')
+    scn = res.scenario
+    net = scn.build_network(scn.graph(), 2)
+    links = net.info["links"]
+    L = len(links)
+    ln = links.index((1, 2))
+    ages = res.signals["net"][:, 4 : 4 + L]
+    np.testing.assert_allclose(ages[:, ln], res.time, atol=1e-12)  # the age is the time: never refreshed
+    others = np.delete(ages, ln, axis=1)
+    assert np.all(others == 0.0)
+    # and agent 2's consensus error is that of y_1(0): z_{2,1} = Σ a_2j (y_2 − y_j) with y_1 held at t = 0
+    g = scn.graph()
+    y, z = res.signals["y"], res.signals["z"][:, :, 0]
+    held = y.copy()
+    held[:, 0] = y[0, 0]
+    expected = (g.adjacency[1] * (y[:, 1:2] - held)).sum(axis=1) + g.pinning[1] * (y[:, 1] - res.signals["y0"])
+    np.testing.assert_allclose(z[:, 1], expected, atol=1e-12)
+
+
+@pytest.mark.parametrize("burst", [None, 4.0])
+def test_long_run_loss_and_burst_length(burst):
+    sets = ["simulation.duration=20", "network.loss=0.2"] + ([f"network.loss_burst={burst}"] if burst else [])
+    res = simulate(load_scenario("example2", sets), "analytic", progress=False)
+    net = res.signals["net"]
+    L = 17
+    ages = net[:, 4 : 4 + L]
+    fresh = np.isclose(ages, 0.0)  # at period = dt a packet arrived this sample iff its age is 0
+    lost = ~fresh[1:]
+    assert lost.mean() == pytest.approx(0.2, abs=0.01)
+    runs = []
+    for col in lost.T:
+        edges = np.flatnonzero(np.diff(np.concatenate([[0], col.astype(int), [0]])))
+        runs += list(edges[1::2] - edges[::2])
+    expected = burst if burst else 1.0 / (1.0 - 0.2)
+    assert np.mean(runs) == pytest.approx(expected, rel=0.05)
+    assert res.metrics["network"]["delivered_fraction"] == pytest.approx(0.8, abs=0.01)
+
+
+def _schedule(tmp_path, switches, repeat=None) -> Path:
+    p = tmp_path / "schedule.toml"
+    rows = ", ".join(f'[{t}, "{f}"]' for t, f in switches)
+    p.write_text(f"switches = [{rows}]\n" + (f"repeat = {repeat}\n" if repeat else ""))
+    return p
+
+
+FIG4 = Path(__file__).resolve().parents[1] / "assets" / "graphs" / "fig4_reconstruction.toml"
+
+
+def test_a_schedule_of_identical_graphs_is_the_fixed_graph(tmp_path):
+    sched = _schedule(tmp_path, [(0.0, FIG4), (0.1, FIG4), (0.25, FIG4)])
+    _same(_run(f'network.schedule="{sched}"'), _run())
+
+
+def test_a_switch_changes_the_neighbours_exactly_at_its_start(tmp_path):
+    g = Graph.from_toml(FIG4)
+    a = g.adjacency.copy()
+    a[4, 1] = 0.0  # agent 5 stops hearing agent 2 (it still hears nobody else: it is its only link)
+    a[4, 2] = 1.5  # and hears agent 3 instead
+    other = tmp_path / "other.toml"
+    Graph(a, g.pinning, name="other").to_toml(other)
+    sched = _schedule(tmp_path, [(0.0, FIG4), (0.123, other)])
+    res = _run(f'network.schedule="{sched}"')
+    scn = res.scenario
+    net = scn.build_network(scn.graph(), 2)
+    links = net.info["links"]
+    L = len(links)
+    weights = res.signals["net"][:, 4 + L : 4 + 2 * L]
+    k = 123
+    for link, before, after in (((2, 5), 2.0, 0.0), ((3, 5), 0.0, 1.5), ((1, 2), 1.0, 1.0)):
+        col = weights[:, links.index(link)]
+        assert np.all(col[:k] == before) and np.all(col[k:] == after), link
+
+
+def test_an_agent_that_hears_nobody_holds_its_virtual_control(tmp_path):
+    """Every link of agent 5 down for 0.1 s: (23) is undefined; z_{5,1} = 0 and the run stays finite."""
+    g = Graph.from_toml(FIG4)
+    a = g.adjacency.copy()
+    a[4, :] = 0.0
+    gap = tmp_path / "gap.toml"
+    Graph(a, g.pinning, name="gap").to_toml(gap)
+    sched = _schedule(tmp_path, [(0.0, FIG4), (0.1, gap), (0.2, FIG4)])
+    res = _run(f'network.schedule="{sched}"')
+    assert res.success
+    z = res.signals["z"][:, 4, 0]
+    t = res.time
+    window = (t >= 0.1 - 1e-9) & (t < 0.2 - 1e-9)
+    assert np.all(z[window] == 0.0) and np.all(z[~window][1:] != 0.0)
+    assert np.all(np.isfinite(res.signals["u_d"]))
+    s = res.metrics["network"]["schedule"]
+    assert [x["leader_reaches_all"] for x in s["graphs"]] == [True, False, True] and s["union_leader_reaches_all"]
+
+
+def test_same_seed_same_drops_across_processes(tmp_path):
+    sets = [
+        "network.loss=0.3",
+        "network.loss_burst=2.0",
+        "network.jitter=0.004",
+        "network.link_mtbf=0.2",
+        "network.link_mttr=0.05",
+        "simulation.seed=7",
+    ]
+    here = _run(*sets)
+    code = (
+        "import sys, numpy as np\nfrom arms.scenario import load_scenario\nfrom arms.simulate import simulate\n"
+        "r = simulate(load_scenario('example2', sys.argv[1:]), 'analytic', progress=False)\n"
+        "np.savez(sys.argv[1].split('=')[0] + '.npz', net=r.signals['net'], y=r.signals['y'])\n"
+    )
+    r = subprocess.run([sys.executable, "-c", code, SHORT, *sets], cwd=tmp_path, capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    there = np.load(tmp_path / "simulation.duration.npz")
+    np.testing.assert_array_equal(there["net"], here.signals["net"])
+    np.testing.assert_array_equal(there["y"], here.signals["y"])
+    other = _run(*sets[:-1], "simulation.seed=8")
+    assert not np.array_equal(other.signals["net"], here.signals["net"])  # the seed matters
+
+
+BAD = [
+    (["network.delay=-0.001"], "network.delay"),
+    (["network.jitter=-1"], "network.jitter"),
+    (["network.loss=1.5"], "network.loss"),
+    (["network.loss=-0.1"], "network.loss"),
+    (["network.loss=0.5", "network.loss_burst=0.5"], "network.loss_burst"),
+    (["network.loss=0.8", "network.loss_burst=2.0"], "max(1, loss/(1 - loss)) = 4"),
+    (["network.period=0.0015"], "network.period"),
+    (["network.link_mtbf=1.0"], "network.link_mtbf"),
+    (["network.quantization=-0.1"], "network.quantization"),
+    (["network.schedule=nope.toml"], "network.schedule"),
+    (["network.trace=nope.csv"], "network.trace"),
+    (["network.model=carrier_pigeon"], "network.model"),
+]
+
+
+@pytest.mark.parametrize("sets, field", BAD, ids=[b[1] for b in BAD])
+def test_bad_network_values_are_refused_naming_the_key(sets, field, tmp_path, capsys):
+    argv = ["run", "example2", "--duration", "0.2", "--no-progress", "--no-rrd", "--out", str(tmp_path / "o")]
+    for s_ in sets:
+        argv += ["--set", s_]
+    assert main(argv) == 2
+    err = capsys.readouterr().err
+    assert len(err.strip().splitlines()) == 1 and field in err, err
+
+
+def test_schedules_of_other_sizes_or_never_spanning_are_refused(tmp_path):
+    small = tmp_path / "small.toml"
+    Graph(np.zeros((3, 3)), np.array([1.0, 1.0, 1.0]), name="s").to_toml(small)
+    with pytest.raises(ScenarioError, match=r"different N: \[3, 12\]"):
+        _run(f'network.schedule="{_schedule(tmp_path, [(0.0, FIG4), (0.1, small)])}"')
+    g = Graph.from_toml(FIG4)
+    cut = g.adjacency.copy()
+    cut[11, :] = 0.0  # agent 12 never hears anyone
+    never = tmp_path / "never.toml"
+    Graph(cut, g.pinning, name="never").to_toml(never)
+    with pytest.raises(ScenarioError, match="never reached"):
+        _run(f'network.schedule="{_schedule(tmp_path, [(0.0, never)])}"')
+    bad_trace = tmp_path / "bad.csv"
+    bad_trace.write_text("t,from,to\n0,1,2\n")
+    with pytest.raises(ScenarioError, match="t_send,from,to,delay"):
+        _run(f'network.trace="{bad_trace}"')
+
+
+@pytest.mark.parametrize("plant", ["analytic", "mujoco"])
+def test_delay_and_loss_on_both_plants_report_delivery_and_ages(plant, tmp_path):
+    out = tmp_path / plant
+    argv = [
+        "run",
+        "example2",
+        "--plant",
+        plant,
+        "--set",
+        "network.delay=0.005",
+        "--set",
+        "network.loss=0.1",
+        "--duration",
+        "4",
+        "--no-progress",
+        "--no-rrd",
+        "--out",
+        str(out),
+    ]
+    assert main(argv) == 0
+    m = json.loads((out / "metrics.json").read_text())["network"]
+    assert m["delivered_fraction"] == pytest.approx(0.9, abs=0.01)
+    assert m["mean_message_age_s"] >= 0.005 and m["max_message_age_s"] >= 0.005
+
+
+def test_quantization_rounds_every_transmitted_value():
+    q = 0.01
+    res = _run(f"network.quantization={q}")
+    z1 = res.signals["z"][:, :, 0]
+    y, y0 = res.signals["y"], res.signals["y0"]
+    g = res.scenario.graph()
+    yq, y0q = q * np.floor(y / q + 0.5), q * np.floor(y0 / q + 0.5)
+    expected = (g.degree + g.pinning) * y - yq @ g.adjacency.T - np.outer(y0q, g.pinning)
+    np.testing.assert_allclose(z1[1:], expected[1:], atol=1e-12)
+
+
+def test_a_slower_broadcast_holds_messages_between_broadcasts():
+    res = _run("network.period=0.005")
+    ages = res.signals["net"][:, 4]
+    np.testing.assert_allclose(ages, (np.arange(ages.size) % 5) * 1e-3, atol=1e-12)
+
+
+def test_the_recording_shows_link_ages_and_the_edges_up_over_time(tmp_path):
+    from arms.recording import read_recording
+
+    out = tmp_path / "rec"
+    argv = [
+        "run",
+        "example2",
+        "--plant",
+        "analytic",
+        "--duration",
+        "2",
+        "--set",
+        "network.link_mtbf=0.5",
+        "--set",
+        "network.link_mttr=0.1",
+        "--set",
+        "network.delay=0.002",
+        "--out",
+        str(out),
+        "--no-progress",
+    ]
+    assert main(argv) == 0
+    ents = read_recording(out / "run.rrd")
+    assert ents["/network/links/1_to_2/age"]["rows"] == 200 and ents["/network/links/leader_to_1/age"]["rows"] == 200
+    assert ents["/network/delivered_per_sample"]["rows"] == 200
+    res = json.loads((out / "metrics.json").read_text())
+    assert ents["/graph"]["rows"] > 3  # the set of edges up changes with the failures
+    assert res["network"]["delivered_fraction"] < 1.0
