@@ -110,12 +110,17 @@ def sweep(
         table.close()
         if own and engine is not None:
             engine.close()
-    keys = {c.key for c in cases}
-    rows, seen = [], set()
-    for r in table.rows():  # each case of this campaign exactly once
-        if r["key"] in keys and r["key"] not in seen:
-            seen.add(r["key"])
-            rows.append(r)
+    order = {c.key: n for n, c in enumerate(cases)}
+    first: dict[str, dict] = {}
+    others = []
+    for r in table.rows():  # each case of this campaign exactly once; rows of other cases are kept after
+        if r["key"] in order:
+            first.setdefault(r["key"], r)
+        else:
+            others.append(r)
+    rows = sorted(first.values(), key=lambda r: order[r["key"]])
+    if len(rows) == len(cases):  # complete: the table in the campaign's order (seeds, topologies, grid)
+        table.rewrite(rows + others)
     table.write_parquet()
     grid_cols = [f"grid:{k}" for k in grid_keys]
     summary = summarise(rows, grid_cols)

@@ -25,7 +25,7 @@ import numpy as np
 
 from controllers.graph import Graph, random_digraph
 
-from ..scenario import Scenario, ScenarioError, load_scenario, parse_override
+from ..scenario import Scenario, ScenarioError, load_scenario
 
 __all__ = ["Case", "parse_seeds", "parse_topology", "parse_grid", "random_topology", "build_cases", "graph_payload"]
 
@@ -129,15 +129,16 @@ def build_cases(
     plant: str | None,
 ) -> tuple[Scenario, list[Case]]:
     """Every case of the campaign (grid points × topologies × seeds), validated before any runs."""
-    base = load_scenario(scenario, overrides)  # bad input fails here, before any case
-    kind = base.check_plant(plant)
-    for key, _ in grid:
-        parse_override(f"{key}=0")
-    cases: list[Case] = []
     points = list(itertools.product(*[[(k, v) for v in vals] for k, vals in grid])) if grid else [()]
+
+    def sets_of(point) -> list[str]:
+        return [*overrides, *(f"{k}={_toml_literal(v)}" for k, v in point)]
+
+    base = load_scenario(scenario, sets_of(points[0]))  # bad input fails here, before any case
+    kind = base.check_plant(plant)
+    cases: list[Case] = []
     for point in points:
-        sets = [*overrides, *(f"{k}={_toml_literal(v)}" for k, v in point)]
-        scn_point = load_scenario(scenario, sets) if point else base
+        scn_point = load_scenario(scenario, sets_of(point)) if point else base
         for topo in topologies:
             for seed in seeds:
                 if topo is not None:

@@ -151,7 +151,7 @@ class DaskEngine(Engine):
                     threads_per_worker=1,
                     processes=True,
                     host="127.0.0.1",
-                    dashboard_address=None,
+                    dashboard_address="127.0.0.1:0",  # its HTTP endpoints on a free local port
                     worker_dashboard_address=None,
                     silence_logs=50,
                 )

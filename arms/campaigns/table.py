@@ -82,6 +82,16 @@ class Table:
         with open(self.path, newline="") as fh:
             return list(csv.DictReader(fh))
 
+    def rewrite(self, rows: list[dict]) -> None:
+        """Replace the file by ``rows`` (the campaign's order), atomically: what was on disk stays whole
+        until the new file is complete."""
+        tmp = self.path.with_suffix(".csv.tmp")
+        with open(tmp, "w", newline="") as fh:
+            w = csv.DictWriter(fh, fieldnames=self.columns, extrasaction="ignore")
+            w.writeheader()
+            w.writerows(rows)
+        tmp.replace(self.path)
+
     def write_parquet(self) -> Path | None:
         """A Parquet copy of the CSV (pyarrow comes with rerun-sdk)."""
         try:
