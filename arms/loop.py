@@ -110,7 +110,7 @@ class Chunk(NamedTuple):
     net: np.ndarray  # (C, S) the network model's statistics
 
 
-@law
+@law(inline="always")
 def actuate(a, u_d, v_out, u_out, th_out):
     """Steps 4–5 for every agent: the inverse, then the plant-side Bouc–Wen element.
 
@@ -143,7 +143,7 @@ def actuate(a, u_d, v_out, u_out, th_out):
     return code
 
 
-@law
+@law(inline="always")
 def sample(ctrl, net, act, work, ch, j, k, t):
     """One sample (steps 2–5) on the measured work.meas; writes row j of the chunk.
 

@@ -300,7 +300,7 @@ def broadcast(P, IP, S, meas, sent):
         sent[i, 1] = S[i * n + 1]
 
 
-@law
+@law(inline="always")
 def agent_laws(i, yi, cnt, recv, w_i, b_i, lead_i, pv, xhat_i, W_i, M1_i, D1_i, abar_i, lyapunov, init, work):
     """Agent i at one sample: Ψ, Φ, (16), (23), the filter rates, (29), (35), (41).
 

@@ -4,8 +4,8 @@ The paper gives no centres or widths.  The project's choice (docs/paper-notes.md
 evenly spaced on [lo, hi] on every input coordinate ("diagonal" centres μ_j = c_j·1_q), one
 width η for all nodes.  For the neighbour network Φ_{i,1}(ȳ_i), ȳ_i = [y_i, y_j for j ∈ N_i],
 the input dimension q_i = 1 + |N_i| differs per agent; with diagonal centres the squared
-distance splits into a sum over the coordinates, computed per agent from its own output and
-the outputs in its neighbours' messages.
+distance is V + q·(c − μ)² (μ and V the mean and spread of the coordinates), a Gaussian in the
+centre again, so a whole row of the basis costs three or four exponentials (:func:`_gaussian_row`).
 
 :func:`psi_basis` and :func:`phi_basis` are the laws (one agent, compiled and plain);
 :func:`scalar_basis`, :func:`neighbour_basis` apply them over the agent axis, and
@@ -75,26 +75,62 @@ def gaussian_basis(z: np.ndarray, centres: np.ndarray, widths: np.ndarray) -> np
 
 
 @law
-def psi_basis(y, centres, width2, out):
-    """Ψ(y_i) for a scalar input, into ``out`` (p,).  # (1), (10)"""
-    for j in range(centres.size):
-        d = y - centres[j]
-        out[j] = math.exp(-d * d / width2)
+def _gaussian_row(mu, q, anchor0, centres, width2, out):
+    """out[j] = exp(−anchor0/width2 − q (c_j − μ)²/width2) for evenly spaced centres c_j.
+
+    The Gaussians of neighbouring centres differ by a factor that itself changes by a constant:
+    e_{j+1}/e_j = exp((2q(μ − c_j)Δ − qΔ²)/w²), and that ratio is multiplied by κ = exp(−2qΔ²/w²)
+    from one centre to the next.  So the row takes three exponentials, evaluated at the centre
+    nearest to μ (where the value is largest) and carried outwards by products, instead of one
+    per centre; each product adds one rounding (≲ p·1e-16 relative).
+    """
+    p = centres.size
+    if not (math.isfinite(mu) and math.isfinite(anchor0)):
+        for j in range(p):  # a non-finite input gives the direct formula's NaN / 0 per centre
+            out[j] = math.exp(-(anchor0 + q * (centres[j] - mu) ** 2) / width2)
+        return
+    delta = (centres[p - 1] - centres[0]) / (p - 1)
+    jc = int(round((mu - centres[0]) / delta))
+    jc = min(max(jc, 0), p - 1)
+    d = mu - centres[jc]
+    qd2 = q * delta * delta
+    kappa = math.exp(-2.0 * qd2 / width2)
+    e0 = math.exp(-(anchor0 + q * d * d) / width2)
+    out[jc] = e0
+    e, r = e0, math.exp((2.0 * q * d * delta - qd2) / width2)
+    for j in range(jc + 1, p):
+        e *= r
+        r *= kappa
+        out[j] = e
+    e, r = e0, math.exp((-2.0 * q * d * delta - qd2) / width2)
+    for j in range(jc - 1, -1, -1):
+        e *= r
+        r *= kappa
+        out[j] = e
+
+
+@law
+def psi_basis(y, centres, width2, out):  # (1), (10)
+    """Ψ(y_i) for a scalar input, into ``out`` (p,): Ψ_j = exp(−(y_i − c_j)²/η²)."""
+    _gaussian_row(y, 1.0, 0.0, centres, width2, out)
 
 
 @law
 def phi_basis(y, y_nbr, count, centres, width2, out):
     """Φ_{i,1}(ȳ_i), ȳ_i = [y_i, y_nbr[0..count−1]], diagonal centres, into ``out`` (p1,).
 
-    ‖ȳ_i − c·1‖² = (y_i − c)² + Σ_k (y_nbr[k] − c)².
+    With the q = 1 + count coordinates of mean μ and V = Σ (v − μ)²,
+    ‖ȳ_i − c·1‖² = Σ (v − c)² = V + q (c − μ)²: a Gaussian in c again.
     """
-    for j in range(centres.size):
-        d = y - centres[j]
-        d2 = d * d
-        for k in range(count):
-            e = y_nbr[k] - centres[j]
-            d2 += e * e
-        out[j] = math.exp(-d2 / width2)
+    q = 1.0 + count
+    s1 = y
+    for k in range(count):
+        s1 += y_nbr[k]
+    mu = s1 / q
+    v = (y - mu) * (y - mu)
+    for k in range(count):
+        v += (y_nbr[k] - mu) * (y_nbr[k] - mu)
+    _gaussian_row(mu, q, v, centres, width2, out)
 
 
 def scalar_basis(y: np.ndarray, layout: RBFLayout) -> np.ndarray:

@@ -20,6 +20,26 @@ def test_rbf_fits_smooth_function_on_its_domain(f):
     assert np.max(np.abs(scalar_basis(np.array([40.0]), lay))) < 1e-100
 
 
+@pytest.mark.parametrize("nodes", [2, 3, 12, 40])
+def test_scalar_basis_recurrence_matches_the_direct_formula(nodes):
+    # Ψ is evaluated by products carried out from the nearest centre (3 exponentials a row);
+    # against one exponential per centre it must agree to a few roundings, inside, at the
+    # edges and far outside the centres, where values underflow the same way.
+    lay = RBFLayout(lo=-3, hi=3, nodes=nodes, width=2.0)
+    y = np.concatenate([np.linspace(-12, 12, 2001), [-3.0, 3.0, 0.0, 1e-300]])
+    x = (y[:, None] - lay.centres[None, :]) ** 2 / lay.width**2
+    direct = np.exp(-x)
+    got = scalar_basis(y, lay)
+    big = direct > 1e-250
+    # exp(−x) itself carries a relative error ~ x·eps, so the bound grows with the exponent
+    rel = np.abs(got - direct)[big] / direct[big] / (1.0 + x[big])
+    assert rel.max() < nodes * 1e-16 + 2e-16, rel.max()
+    assert np.abs(got - direct).max() < nodes * 1e-16
+    assert np.all(got[~big] < 1e-240)
+    nan = scalar_basis(np.array([np.nan, np.inf]), lay)
+    assert np.isnan(nan[0]).all() and (nan[1] == 0).all()
+
+
 def test_neighbour_basis_equals_general_basis_on_stacked_inputs():
     rng = np.random.default_rng(0)
     g = random_digraph(15, rng, extra_edge_prob=0.3)
