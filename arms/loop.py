@@ -23,7 +23,7 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
-from controllers._jit import law
+from controllers._jit import law, unowned
 from controllers.abi import failure_code
 from controllers.hysteresis import NEWTON_MAX_ITER, bouc_wen_output, inverse_euler, inverse_newton, theta_flow
 
@@ -217,13 +217,23 @@ def initialise(ctrl, work, nbr_index, y0, y0dot, width):
     ctrl.step(ctrl.P, ctrl.IP, ctrl.S, 0.0, work.meas, work.recv, work.age, work.w, work.b, work.lead, u_d, rec, 1)
 
 
-@law
+@law(nogil=True)
 def run_chunk(ctrl, net, act, plant, work, ch, k0, rows, dt, noise, noisy):
     """``rows`` samples from sample k0 with the plant in the loop.
 
     Returns (rows written, failure code, engine warning): the row of a failing sample is
     written, and the plant is not advanced past it.
     """
+    # the caller holds every array for the call: no reference counting in the loop
+    ctrl, net, act, plant, work, ch, noise = (
+        unowned(ctrl),
+        unowned(net),
+        unowned(act),
+        unowned(plant),
+        unowned(work),
+        unowned(ch),
+        unowned(noise),
+    )
     N = work.meas.shape[0]
     for j in range(rows):
         k = k0 + j

@@ -62,12 +62,12 @@ CACHE_DIR = _set_cache_dir()
 import numba  # noqa: E402  (after the cache folder is chosen)
 from numba import types  # noqa: E402
 from numba.core import cgutils  # noqa: E402
-from numba.extending import intrinsic  # noqa: E402
+from numba.extending import intrinsic, overload  # noqa: E402
 
 numba.config.CACHE_DIR = str(CACHE_DIR)
 JIT_DISABLED = bool(numba.config.DISABLE_JIT)
 
-__all__ = ["law", "entry", "JIT_DISABLED", "CACHE_DIR", "f8_array", "i4_array", "voidptr"]
+__all__ = ["law", "entry", "unowned", "shaped", "JIT_DISABLED", "CACHE_DIR", "f8_array", "i4_array", "voidptr"]
 
 
 def _cacheable(fn) -> bool:
@@ -129,6 +129,49 @@ class Entry:
         return self.py_func(*args)
 
 
+# -- arrays without reference counting, for the inner loops ----------------------------------------
+def unowned(a):
+    """``a`` as a view that takes no part in numba's reference counting (plain Python: ``a``);
+    for a tuple (or named tuple), the same tuple with every array in it so.
+
+    Compiled code counts references to an array's memory with an atomic increment and decrement
+    for every view, slice and call that passes it; in the per-sample loops these atomics cost
+    more than the arithmetic.  A view whose memory record is null skips them.  The caller must
+    keep ``a`` alive while the view is in use, which holds for the arguments of an entry point
+    during the call (the loop owns the arrays).  Never return such a view or store it.
+    """
+    return a
+
+
+def _unowned_value(context, builder, ty, val):
+    """``val`` of type ``ty`` as a new reference whose arrays (also inside tuples) have no memory record."""
+    if isinstance(ty, types.Array):
+        view = cgutils.create_struct_proxy(ty)(context, builder, value=val)
+        view.meminfo = cgutils.get_null_value(view.meminfo.type)
+        view.parent = cgutils.get_null_value(view.parent.type)
+        return view._getvalue()
+    if isinstance(ty, types.BaseTuple):
+        out = val
+        for k, item in enumerate(ty.types):
+            out = builder.insert_value(out, _unowned_value(context, builder, item, builder.extract_value(val, k)), k)
+        return out
+    context.nrt.incref(builder, ty, val)
+    return val
+
+
+@intrinsic
+def _unowned(typingctx, obj):
+    def codegen(context, builder, signature, args):
+        return _unowned_value(context, builder, signature.args[0], args[0])
+
+    return obj(obj), codegen
+
+
+@overload(unowned)
+def _unowned_overload(a):
+    return lambda a: _unowned(a)
+
+
 # -- raw memory, for engines whose state lives in C structs (MuJoCo's mjData) --------------------
 @intrinsic
 def voidptr(typingctx, addr):
@@ -158,6 +201,23 @@ def _pointer_cast(item):
 
 _f8ptr = _pointer_cast(types.float64)
 _i4ptr = _pointer_cast(types.int32)
+
+
+def shaped(a, shape):
+    """The contiguous float64 array ``a`` seen with ``shape`` (no copy; plain Python: ``a.reshape``).
+
+    Compiled, it is a view without reference counting (see :func:`unowned`, same contract) and
+    without the checks of ``reshape``, which calls into a C helper: the caller gives a shape whose
+    size is ``a.size``.
+    """
+    return a.reshape(shape)
+
+
+@overload(shaped, inline="always")
+def _shaped_overload(a, shape):
+    if isinstance(a, types.Array) and a.dtype == types.float64:
+        return lambda a, shape: numba.carray(_f8ptr(a.ctypes.data), shape)
+    return None
 
 
 @numba.njit(cache=True)

@@ -144,6 +144,24 @@ def bouc_wen_f(theta, s, beta, chi, m):
 
 
 @law
+def bouc_wen_df(theta, s, beta, chi, m):
+    """∂f/∂θ of (5): −m|θ|^(m−1)(s·β + χ·sign θ)."""
+    a = abs(theta)
+    sg = 1.0 if theta >= 0.0 else -1.0
+    if m == 2.0:
+        return -2.0 * a * (s * beta + chi * sg)
+    return -m * a ** (m - 1.0) * (s * beta + chi * sg)
+
+
+@law
+def _tanh_pos(x):
+    """tanh(x) for x >= 0 from one expm1 (−e/(2 + e), e = expm1(−2x)): the same accuracy as
+    ``math.tanh``, without its branches."""
+    e = math.expm1(-2.0 * x)
+    return -e / (2.0 + e)
+
+
+@law
 def _flow_up_m2(theta0, dv, beta, chi):
     """Exact flow of dθ/dv = f(θ, +1) over dv >= 0 for m = 2.
 
@@ -159,7 +177,7 @@ def _flow_up_m2(theta0, dv, beta, chi):
         tb = math.tan(b * dv)
         return min((tb - q) / (1.0 + q * tb) / b, 0.0)
     w = min(max(a * max(theta0, 0.0), 0.0), 1.0)  # aθ0 on the tanh branch
-    t = math.tanh(a * max(dv - dv_star, 0.0))
+    t = _tanh_pos(a * max(dv - dv_star, 0.0))
     return (t + w) / (1.0 + w * t) / a
 
 
@@ -227,7 +245,9 @@ def inverse_newton(theta1, v_prev, u_d, rho1, rho2, beta, chi, m):
 
     Solves ρ1·(v_prev + Δv) + ρ2·θ_flow(θ1, Δv) = u_d for Δv.  The left side is monotone in Δv
     (du/dv = ρ1 + ρ2·f > 0) and, along the branch sign(Δv), concave towards the root, so Newton's
-    method converges monotonically from one side; it starts at its first step from Δv = 0.  The
+    method converges monotonically from one side.  The first step, from Δv = 0, is Halley's
+    (third order): it may overshoot the root, but Newton's next step on the concave side lands
+    short of it again, and converges from there; on average it saves one evaluation of the flow.  The
     residual tolerance is rounding, 1e-15·(|Δu| + 1), for the closed forms; for solve_ivp it is the
     accuracy of its flow (residuals stall at ~1e-11: the adaptive integrator's output is not
     smooth below that), 1e-10 + 1e-13·|Δu|.
@@ -240,7 +260,11 @@ def inverse_newton(theta1, v_prev, u_d, rho1, rho2, beta, chi, m):
         tol = 1e-15 * (abs(du) + 1.0)
     else:
         tol = 1e-10 + 1e-13 * abs(du)
-    dv = du / (rho1 + rho2 * bouc_wen_f(theta1, s, beta, chi, m))  # Newton's first step from Δv = 0
+    # the first step from Δv = 0 is Halley's (θ'' = f·∂f/∂θ along the path): one flow fewer on average
+    f0 = bouc_wen_f(theta1, s, beta, chi, m)
+    d1 = rho1 + rho2 * f0
+    d2 = rho2 * f0 * bouc_wen_df(theta1, s, beta, chi, m)
+    dv = 2.0 * du * d1 / (2.0 * d1 * d1 + du * d2)
     th = theta1
     for it in range(NEWTON_MAX_ITER):
         th = theta_flow(theta1, dv, beta, chi, m)

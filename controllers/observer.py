@@ -83,7 +83,7 @@ def zoh_matrices(l_gain: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]
     return e[:n, :n], e[:n, n:]
 
 
-@law
+@law(inline="always")
 def observer_drive(nn, l_gain, y, u_d, w):
     """The drive w = Ŵᵀ·Ψ(y) + l·y + e_n·u_d of x̂' = A_i·x̂ + w, one agent, into ``w`` (n,).  # (12)"""
     n = nn.size
@@ -92,7 +92,7 @@ def observer_drive(nn, l_gain, y, u_d, w):
     w[n - 1] += u_d
 
 
-@law
+@law(inline="always")
 def observer_update(ad, bd, xhat, w, scratch):
     """x̂ ← A_d·x̂ + B_d·w in place (one agent; ``scratch`` (n,) is work space)."""
     n = xhat.size

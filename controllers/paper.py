@@ -28,11 +28,11 @@ from typing import Annotated, ClassVar, Literal
 import msgspec
 import numpy as np
 
-from ._jit import entry, law
+from ._jit import entry, law, shaped, unowned
 from .abi import BROADCAST, STEP, failure_code
 from .built import BuiltController
 from .observer import check_hurwitz, observer_drive, observer_matrix, observer_update, zoh_matrices
-from .rbf import RBFLayout, phi_basis, psi_basis
+from .rbf import RBFLayout, phi_basis, psi_basis, row_ratio
 from .section import ControllerSection, FieldError, doc
 
 __all__ = ["PaperParams", "PaperController", "step", "broadcast"]
@@ -118,7 +118,7 @@ class PaperParams(ControllerSection, tag="paper"):
 # ---------------------------------------------------------------------------------------------
 # The laws, for one agent
 # ---------------------------------------------------------------------------------------------
-@law
+@law(inline="always")
 def consensus_error(y, b, y0, w, y_nbr, count):  # (16)
     """z_{i,1} = Σ_j a_ij (y_i − y_j) + b_i (y_i − y0), computed as (d_i + b_i)·y_i − Σ_j a_ij y_j − b_i y0
     from the current link weights w (a_ij) and the outputs y_nbr in the messages; returns (z_{i,1}, d_i + b_i)."""
@@ -239,8 +239,9 @@ def _p_offsets(N, n, p, p1):
     o_phic = o_psiw + 1
     o_phiw = o_phic + p1
     o_bnd = o_phiw + N
-    end = o_bnd + 2
-    return o_rho, o_tau, o_eps, o_l, o_d0, o_ad, o_bd, o_fac, o_psic, o_psiw, o_phic, o_phiw, o_bnd, end
+    o_kap = o_bnd + 2
+    end = o_kap + 1 + N
+    return o_rho, o_tau, o_eps, o_l, o_d0, o_ad, o_bd, o_fac, o_psic, o_psiw, o_phic, o_phiw, o_bnd, o_kap, end
 
 
 @law
@@ -265,23 +266,25 @@ def _views(P, IP, S):
         P[o[2]],  # eps
         P[o[3] : o[3] + n],  # l
         P[o[4] : o[4] + n],  # delta0
-        P[o[5] : o[5] + n * n].reshape((n, n)),  # A_d
-        P[o[6] : o[6] + n * n].reshape((n, n)),  # B_d
-        P[o[7] : o[7] + 2 * nf].reshape((nf, 2)),  # leaky factors
+        shaped(P[o[5] : o[5] + n * n], (n, n)),  # A_d
+        shaped(P[o[6] : o[6] + n * n], (n, n)),  # B_d
+        shaped(P[o[7] : o[7] + 2 * nf], (nf, 2)),  # leaky factors
         P[o[8] : o[8] + p],  # psi centres
         P[o[9]],  # psi width²
         P[o[10] : o[10] + p1],  # phi centres
         P[o[11] : o[11] + N],  # phi width² per agent
         P[o[12]],  # bound on x̂
         P[o[12] + 1],  # bound on weights
+        P[o[13]],  # κ of the Ψ rows
+        P[o[13] + 1 : o[13] + 1 + N],  # κ of each agent's Φ row
     )
     s = _s_offsets(N, n, p, p1)
     sv = (
-        S[s[0] : s[1]].reshape((N, n)),  # x̂
-        S[s[1] : s[2]].reshape((N, n, p)),  # Ŵ
-        S[s[2] : s[3]].reshape((N, p1)),  # M̂_1
+        shaped(S[s[0] : s[1]], (N, n)),  # x̂
+        shaped(S[s[1] : s[2]], (N, n, p)),  # Ŵ
+        shaped(S[s[2] : s[3]], (N, p1)),  # M̂_1
         S[s[3] : s[4]],  # Δ̂_1
-        S[s[4] : s[5]].reshape((N, n - 1)),  # ᾱ
+        shaped(S[s[4] : s[5]], (N, n - 1)),  # ᾱ
     )
     return pv, sv
 
@@ -313,13 +316,13 @@ def agent_laws(i, yi, cnt, recv, w_i, b_i, lead_i, pv, xhat_i, W_i, M1_i, D1_i, 
     asked for and its step-1 adaptive laws only leak, until a link comes back.
     """
     rho, tau, eps, lg, delta0 = pv[0], pv[1], pv[2], pv[3], pv[4]
-    psi_c, psi_w2, phi_c, phi_w2 = pv[8], pv[9], pv[10], pv[11]
+    psi_c, psi_w2, phi_c, phi_w2, psi_k, phi_k = pv[8], pv[9], pv[10], pv[11], pv[14], pv[15]
     psi, phi, nn, z, alpha, abar_dot, y_nbr = work
     n = xhat_i.size
     for k in range(cnt):
         y_nbr[k] = recv[i, k, 0]
-    psi_basis(yi, psi_c, psi_w2, psi)  # Ψ(y_i)
-    phi_basis(yi, y_nbr, cnt, phi_c, phi_w2[i], phi)  # Φ_{i,1}(ȳ_i)
+    psi_basis(yi, psi_c, psi_w2, psi_k, psi)  # Ψ(y_i)
+    phi_basis(yi, y_nbr, cnt, phi_c, phi_w2[i], phi_k[i], phi)  # Φ_{i,1}(ȳ_i)
     for k in range(n):
         acc = 0.0
         for j in range(psi.size):
@@ -360,85 +363,107 @@ def agent_laws(i, yi, cnt, recv, w_i, b_i, lead_i, pv, xhat_i, W_i, M1_i, D1_i, 
 
 
 @law
-def _work(n, p, p1, K):
-    return (np.empty(p), np.empty(p1), np.empty(n), np.empty(n), np.empty(n), np.empty(n), np.empty(max(K, 1)))
+def scratch_size(n, p, p1, K):
+    """Length of the scratch tail of S: Ψ, Φ, Ŵᵀ Ψ, z, α, ᾱ', neighbour outputs, observer drive and its work."""
+    return p + p1 + 5 * n + max(K, 1) + 2 * n
+
+
+@law
+def _scratch(S, IP):
+    """Views of the scratch tail of S (after the state; overwritten at every sample, never read before written)."""
+    N, n, p, p1, K = IP[0], IP[1], IP[2], IP[3], IP[4]
+    o = _s_offsets(N, n, p, p1)[-1]
+    psi = S[o : o + p]
+    o += p
+    phi = S[o : o + p1]
+    o += p1
+    nn = S[o : o + n]
+    z = S[o + n : o + 2 * n]
+    alpha = S[o + 2 * n : o + 3 * n]
+    abar_dot = S[o + 3 * n : o + 4 * n]
+    wv = S[o + 4 * n : o + 5 * n]
+    obs = S[o + 5 * n : o + 6 * n]
+    y_nbr = S[o + 6 * n : o + 6 * n + max(K, 1)]
+    return (psi, phi, nn, z, alpha, abar_dot, y_nbr), wv, obs
+
+
+@law(inline="always")
+def _leaky_update(x, a, c, g, basis, bound):
+    """One sample of a leaky law over a vector, in place (:func:`leaky_step` per entry); returns
+    (‖x‖ before the update, whether an entry after it is beyond ``bound`` or NaN)."""
+    acc = 0.0
+    bad = False
+    for j in range(x.size):
+        old = x[j]
+        acc += old * old
+        new = leaky_step(old, a, c, g, basis[j])
+        x[j] = new
+        bad |= not abs(new) <= bound
+    return math.sqrt(acc), bad
 
 
 @entry(STEP)
 def step(P, IP, S, t, meas, recv, age, w, b, lead, u_d, rec, init):
     """One sample of every agent's controller: (16)–(41), the adaptive laws and the observer (12)."""
-    N, n, p, p1, K = IP[0], IP[1], IP[2], IP[3], IP[4]
+    # the loop holds every array for the call: no reference counting inside (see controllers._jit.unowned)
+    P, IP, S, meas, recv, w, b, lead, u_d, rec = unowned((P, IP, S, meas, recv, w, b, lead, u_d, rec))
+    N, n, p = IP[0], IP[1], IP[2]
     w1_update, lyapunov = IP[5] == 1, IP[6] == 1
     counts = IP[HEADER : HEADER + N]
     pv, sv = _views(P, IP, S)
     lg, ad, bd, fac, max_state, max_weight = pv[3], pv[5], pv[6], pv[7], pv[12], pv[13]
     xhat, W, M1, D1, abar = sv
-    work = _work(n, p, p1, K)
+    work, wv, obs = _scratch(S, IP)
     psi, phi, nn, z, alpha = work[0], work[1], work[2], work[3], work[4]
-    wv = np.empty(n)
-    scratch = np.empty(n)
     code = 0
     for i in range(N):
         yi = meas[i, 0]
+        xh, Wi = xhat[i], W[i]
         ud, z1, db, th1 = agent_laws(
-            i,
-            yi,
-            counts[i],
-            recv,
-            w[i],
-            b[i],
-            lead[i],
-            pv,
-            xhat[i],
-            W[i],
-            M1[i],
-            D1[i],
-            abar[i],
-            lyapunov,
-            init,
-            work,
+            i, yi, counts[i], recv, w[i], b[i], lead[i], pv, xh, Wi, M1[i], D1[i], abar[i], lyapunov, init, work
         )
         if init:
             continue
         u_d[i] = ud
-        # recorded: the state that computed u_d
+        # recorded: the state that computed u_d (the norms are taken inside the updates, before them)
         for k in range(n):
             rec[i, k] = z[k]
-            rec[i, n + k] = xhat[i, k]
-            acc = 0.0
-            for j in range(p):
-                acc += W[i, k, j] * W[i, k, j]
-            rec[i, 2 * n + k] = math.sqrt(acc)
-        rec[i, 3 * n] = D1[i]
-        acc = 0.0
-        for j in range(p1):
-            acc += M1[i, j] * M1[i, j]
-        rec[i, 3 * n + 1] = math.sqrt(acc)
+            rec[i, n + k] = xh[k]
         # adaptive laws, one sample each
         dz = db * z1
-        update_M1(M1[i], phi, dz, fac[0, 0], fac[0, 1])
-        D1[i] = update_Delta1(D1[i], dz, th1, fac[1, 0], fac[1, 1])
-        if w1_update:  # Ŵ_{i,1}: the project's law (gradient on y_i − x̂_{i,1}); else held
-            update_W(W[i, 0], psi, yi - xhat[i, 0], fac[2, 0], fac[2, 1])
-        for k in range(1, n):
-            update_W(W[i, k], psi, z[k], fac[2 + k, 0], fac[2 + k, 1])
+        norm_m1, bad_m1 = _leaky_update(M1[i], fac[0, 0], fac[0, 1], dz, phi, max_weight)  # (23)
+        rec[i, 3 * n] = D1[i]
+        D1[i] = update_Delta1(D1[i], dz, th1, fac[1, 0], fac[1, 1])  # (24)
+        rec[i, 3 * n + 1] = norm_m1
+        bad_w = False
+        for k in range(n):  # (29), (35), (41); Ŵ_{i,1}: the project's law (gradient on y_i − x̂_{i,1}), else held
+            if k == 0 and not w1_update:
+                acc = 0.0
+                for j in range(p):
+                    acc += Wi[0, j] * Wi[0, j]
+                    bad_w |= not abs(Wi[0, j]) <= max_weight
+                rec[i, 2 * n] = math.sqrt(acc)
+            else:
+                drive = yi - xh[0] if k == 0 else z[k]
+                norm_k, bad_k = _leaky_update(Wi[k], fac[2 + k, 0], fac[2 + k, 1], drive, psi, max_weight)
+                rec[i, 2 * n + k] = norm_k
+                bad_w |= bad_k
         for k in range(n - 1):  # filters: ᾱ' = (α − ᾱ)/τ
             abar[i, k] = leaky_step(abar[i, k], fac[2 + n + k, 0], fac[2 + n + k, 1], alpha[k], 1.0)
         # observer: x̂ ← A_d x̂ + B_d w
         observer_drive(nn, lg, yi, ud, wv)
-        observer_update(ad, bd, xhat[i], wv, scratch)
-        if code == 0:  # "not <=" also catches NaN
+        observer_update(ad, bd, xh, wv, obs)
+        if code == 0:  # "not <=" also catches NaN; the order: x̂, Ŵ, M̂_1, Δ̂_1
+            bad_x = False
             for k in range(n):
-                if not abs(xhat[i, k]) <= max_state:
-                    code = failure_code(i, 0)
-            for k in range(n):
-                for j in range(p):
-                    if code == 0 and not abs(W[i, k, j]) <= max_weight:
-                        code = failure_code(i, 1)
-            for j in range(p1):
-                if code == 0 and not abs(M1[i, j]) <= max_weight:
-                    code = failure_code(i, 2)
-            if code == 0 and not abs(D1[i]) <= max_weight:
+                bad_x |= not abs(xh[k]) <= max_state
+            if bad_x:
+                code = failure_code(i, 0)
+            elif bad_w:
+                code = failure_code(i, 1)
+            elif bad_m1:
+                code = failure_code(i, 2)
+            elif not abs(D1[i]) <= max_weight:
                 code = failure_code(i, 3)
     return code
 
@@ -450,7 +475,7 @@ def rates(P, IP, S, rates_table, meas, recv, w, b, lead, u_d, dS):
     ``rates_table`` (nf, 2) holds (γ, σ) of each law x' = γ·(g·basis − σ·x) in the order of the
     leaky factors.  Used by the benchmark's closed loop in ``solve_ivp``.
     """
-    N, n, p, p1, K = IP[0], IP[1], IP[2], IP[3], IP[4]
+    N, n, p, p1 = IP[0], IP[1], IP[2], IP[3]
     w1_update, lyapunov = IP[5] == 1, IP[6] == 1
     counts = IP[HEADER : HEADER + N]
     pv, sv = _views(P, IP, S)
@@ -462,9 +487,8 @@ def rates(P, IP, S, rates_table, meas, recv, w, b, lead, u_d, dS):
     dM1 = dS[o[2] : o[3]].reshape((N, p1))
     dD1 = dS[o[3] : o[4]]
     dabar = dS[o[4] : o[5]].reshape((N, n - 1))
-    work = _work(n, p, p1, K)
+    work, wv, _ = _scratch(S, IP)
     psi, phi, nn, z, abar_dot = work[0], work[1], work[2], work[3], work[5]
-    wv = np.empty(n)
     for i in range(N):
         yi = meas[i, 0]
         ud, z1, db, th1 = agent_laws(
@@ -524,6 +548,7 @@ class PaperController:
         fac += [leaky_factors(prm.gain[k], prm.sigma[k], dt, prm.discretization) for k in range(1, n)]
         fac += [leaky_factors(1.0 / t, 1.0, dt, prm.discretization) for t in prm.tau]
         counts = np.asarray(setup.nbr_count, np.int64)
+        phi_w2 = prm.phi.width2(1.0 + counts)
         P = np.concatenate(
             [
                 prm.rho,
@@ -537,8 +562,10 @@ class PaperController:
                 prm.psi.centres,
                 [float(prm.psi.width**2)],
                 prm.phi.centres,
-                prm.phi.width2(1.0 + counts),
+                phi_w2,
                 [setup.bounds[0], setup.bounds[2]],
+                [row_ratio(1.0, prm.psi.centres, float(prm.psi.width**2))],
+                [row_ratio(1.0 + c, prm.phi.centres, w2) for c, w2 in zip(counts, phi_w2, strict=True)],
             ]
         ).astype(float)
         assert P.size == _p_offsets(N, n, p, p1)[-1]
@@ -553,7 +580,7 @@ class PaperController:
             int(prm.stepn_coupling == "lyapunov"),
         ]
         IP[HEADER:] = counts
-        S = np.zeros(_s_offsets(N, n, p, p1)[-1])
+        S = np.zeros(_s_offsets(N, n, p, p1)[-1] + scratch_size(n, p, p1, int(setup.n_slots)))
         state = self.state_views(S, N, n, p, p1)
         # initial conditions (Sect. 4): Ŵ_i(0), M̂_{i,1}(0) ~ N(0, std²), Δ̂_{i,1}(0) = |N(0, std²)|
         init = setup.initial

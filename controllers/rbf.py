@@ -5,7 +5,7 @@ evenly spaced on [lo, hi] on every input coordinate ("diagonal" centres μ_j = c
 width η for all nodes.  For the neighbour network Φ_{i,1}(ȳ_i), ȳ_i = [y_i, y_j for j ∈ N_i],
 the input dimension q_i = 1 + |N_i| differs per agent; with diagonal centres the squared
 distance is V + q·(c − μ)² (μ and V the mean and spread of the coordinates), a Gaussian in the
-centre again, so a whole row of the basis costs three or four exponentials (:func:`_gaussian_row`).
+centre again, so a whole row of the basis costs two exponentials (:func:`_gaussian_row`).
 
 :func:`psi_basis` and :func:`phi_basis` are the laws (one agent, compiled and plain);
 :func:`scalar_basis`, :func:`neighbour_basis` apply them over the agent axis, and
@@ -23,7 +23,7 @@ import numpy as np
 from ._jit import law
 from .section import FieldError, Section, doc
 
-__all__ = ["RBFLayout", "gaussian_basis", "psi_basis", "phi_basis", "scalar_basis", "neighbour_basis"]
+__all__ = ["RBFLayout", "gaussian_basis", "psi_basis", "phi_basis", "row_ratio", "scalar_basis", "neighbour_basis"]
 
 
 class RBFLayout(Section, frozen=True):
@@ -75,14 +75,24 @@ def gaussian_basis(z: np.ndarray, centres: np.ndarray, widths: np.ndarray) -> np
 
 
 @law
-def _gaussian_row(mu, q, anchor0, centres, width2, out):
+def row_ratio(q, centres, width2):
+    """κ = exp(−2qΔ²/η²) of :func:`_gaussian_row` for evenly spaced centres Δ apart (a constant of
+    the layout, the input dimension q and the width: computed once per agent)."""
+    p = centres.size
+    delta = (centres[p - 1] - centres[0]) / (p - 1)
+    return math.exp(-2.0 * q * delta * delta / width2)
+
+
+@law(inline="always")
+def _gaussian_row(mu, q, anchor0, centres, width2, kappa, out):
     """out[j] = exp(−anchor0/width2 − q (c_j − μ)²/width2) for evenly spaced centres c_j.
 
     The Gaussians of neighbouring centres differ by a factor that itself changes by a constant:
     e_{j+1}/e_j = exp((2q(μ − c_j)Δ − qΔ²)/w²), and that ratio is multiplied by κ = exp(−2qΔ²/w²)
-    from one centre to the next.  So the row takes three exponentials, evaluated at the centre
-    nearest to μ (where the value is largest) and carried outwards by products, instead of one
-    per centre; each product adds one rounding (≲ p·1e-16 relative).
+    (:func:`row_ratio`) from one centre to the next; the ratio going down is κ over the ratio
+    going up.  So the row takes two exponentials, evaluated at the centre nearest to μ (where the
+    value is largest) and carried outwards by products, instead of one per centre; each product
+    adds one rounding (≲ p·1e-16 relative).
     """
     p = centres.size
     if not (math.isfinite(mu) and math.isfinite(anchor0)):
@@ -94,30 +104,31 @@ def _gaussian_row(mu, q, anchor0, centres, width2, out):
     jc = min(max(jc, 0), p - 1)
     d = mu - centres[jc]
     qd2 = q * delta * delta
-    kappa = math.exp(-2.0 * qd2 / width2)
     e0 = math.exp(-(anchor0 + q * d * d) / width2)
     out[jc] = e0
-    e, r = e0, math.exp((2.0 * q * d * delta - qd2) / width2)
+    r_up = math.exp((2.0 * q * d * delta - qd2) / width2)
+    e, r = e0, r_up
     for j in range(jc + 1, p):
         e *= r
         r *= kappa
         out[j] = e
-    e, r = e0, math.exp((-2.0 * q * d * delta - qd2) / width2)
+    e, r = e0, kappa / r_up
     for j in range(jc - 1, -1, -1):
         e *= r
         r *= kappa
         out[j] = e
 
 
-@law
-def psi_basis(y, centres, width2, out):  # (1), (10)
-    """Ψ(y_i) for a scalar input, into ``out`` (p,): Ψ_j = exp(−(y_i − c_j)²/η²)."""
-    _gaussian_row(y, 1.0, 0.0, centres, width2, out)
+@law(inline="always")
+def psi_basis(y, centres, width2, kappa, out):  # (1), (10)
+    """Ψ(y_i) for a scalar input, into ``out`` (p,): Ψ_j = exp(−(y_i − c_j)²/η²); κ = row_ratio(1, ...)."""
+    _gaussian_row(y, 1.0, 0.0, centres, width2, kappa, out)
 
 
-@law
-def phi_basis(y, y_nbr, count, centres, width2, out):
-    """Φ_{i,1}(ȳ_i), ȳ_i = [y_i, y_nbr[0..count−1]], diagonal centres, into ``out`` (p1,).
+@law(inline="always")
+def phi_basis(y, y_nbr, count, centres, width2, kappa, out):
+    """Φ_{i,1}(ȳ_i), ȳ_i = [y_i, y_nbr[0..count−1]], diagonal centres, into ``out`` (p1,);
+    κ = row_ratio(1 + count, ...).
 
     With the q = 1 + count coordinates of mean μ and V = Σ (v − μ)²,
     ‖ȳ_i − c·1‖² = Σ (v − c)² = V + q (c − μ)²: a Gaussian in c again.
@@ -130,7 +141,7 @@ def phi_basis(y, y_nbr, count, centres, width2, out):
     v = (y - mu) * (y - mu)
     for k in range(count):
         v += (y_nbr[k] - mu) * (y_nbr[k] - mu)
-    _gaussian_row(mu, q, v, centres, width2, out)
+    _gaussian_row(mu, q, v, centres, width2, kappa, out)
 
 
 def scalar_basis(y: np.ndarray, layout: RBFLayout) -> np.ndarray:
@@ -138,8 +149,10 @@ def scalar_basis(y: np.ndarray, layout: RBFLayout) -> np.ndarray:
     y = np.asarray(y, float)
     out = np.empty((y.size, int(layout.nodes)))
     c = layout.centres
+    w2 = float(layout.width**2)
+    kappa = row_ratio(1.0, c, w2)
     for i in range(y.size):
-        psi_basis(float(y[i]), c, float(layout.width**2), out[i])
+        psi_basis(float(y[i]), c, w2, kappa, out[i])
     return out
 
 
@@ -154,5 +167,6 @@ def neighbour_basis(
     c = layout.centres
     for i in range(y.size):
         nb = np.ascontiguousarray(np.asarray(msg_y, float)[nbr_index[i]])
-        phi_basis(float(y[i]), nb, int(nbr_count[i]), c, float(w2[i]), out[i])
+        kappa = row_ratio(1.0 + nbr_count[i], c, float(w2[i]))
+        phi_basis(float(y[i]), nb, int(nbr_count[i]), c, float(w2[i]), kappa, out[i])
     return out

@@ -33,8 +33,8 @@ def test_scalar_basis_recurrence_matches_the_direct_formula(nodes):
     big = direct > 1e-250
     # exp(−x) itself carries a relative error ~ x·eps, so the bound grows with the exponent
     rel = np.abs(got - direct)[big] / direct[big] / (1.0 + x[big])
-    assert rel.max() < nodes * 1e-16 + 2e-16, rel.max()
-    assert np.abs(got - direct).max() < nodes * 1e-16
+    assert rel.max() < (nodes + 2) * 2e-16, rel.max()
+    assert np.abs(got - direct).max() < (nodes + 2) * 1e-16
     assert np.all(got[~big] < 1e-240)
     nan = scalar_basis(np.array([np.nan, np.inf]), lay)
     assert np.isnan(nan[0]).all() and (nan[1] == 0).all()
