@@ -188,7 +188,9 @@ def compare(
     """Run both plants of a robot-arm scenario with the same seed and controller.
 
     Returns ``{"analytic": RunResult, "mujoco": RunResult, "max_abs_output_difference": ...,
-    "max_abs_control_difference": ...}`` (differences over every sample).
+    "max_abs_control_difference": ..., "compared_samples": ...}``: the differences are taken in
+    the loop over every sample both runs reached, at full precision, whatever is stored (the
+    analytic run's y and u_d are kept at full rate for it: N·K·16 bytes).
     """
     from .simulate import simulate
 
@@ -200,27 +202,30 @@ def compare(
     if path is not None or connect is not None:
         rec = _recorder(scn, path, ["analytic/", "mujoco/"], connect=connect, offsets={"analytic/": -0.6})
     results = {}
+    reference = _FullRate(scn)
+    difference = _Difference(reference)
     try:
-        for kind in ("analytic", "mujoco"):
-            results[kind] = simulate(scn, kind, progress=progress, recorder=rec, root=f"{kind}/")
+        for kind, sink in (("analytic", reference), ("mujoco", difference)):
+            results[kind] = simulate(scn, kind, progress=progress, recorder=rec, root=f"{kind}/", sinks=(sink,))
             if out is not None:
                 write_run(results[kind], Path(out) / kind, figures=figures)
     finally:
         if rec is not None:
             rec.close()
     a, b = results["analytic"], results["mujoco"]
-    n = min(a.time.size, b.time.size)
     nan = float("nan")
+    n = difference.samples
     out_d = {
         "analytic": a,
         "mujoco": b,
-        "max_abs_output_difference": float(np.max(np.abs(a["y"][:n] - b["y"][:n]))) if n else nan,
-        "max_abs_control_difference": float(np.max(np.abs(a["u_d"][:n] - b["u_d"][:n]))) if n else nan,
+        "max_abs_output_difference": difference.y if n else nan,
+        "max_abs_control_difference": difference.u_d if n else nan,
+        "compared_samples": n,
     }
     if out is not None:
         comp = {
             "scenario": scn.label,
-            **{k: v for k, v in out_d.items() if k.startswith("max")},
+            **{k: v for k, v in out_d.items() if k.startswith("max") or k == "compared_samples"},
             "analytic": a.metrics,
             "mujoco": b.metrics,
         }
@@ -230,6 +235,38 @@ def compare(
 
             comparison_figures(a, b, Path(out))
     return out_d
+
+
+class _FullRate:
+    """A sink that keeps y and u_d of every sample (float64), for :func:`compare`."""
+
+    def __init__(self, scn: Scenario):
+        K = int(round(scn.simulation.duration / scn.simulation.dt))
+        N = scn.graph().n_agents
+        self.y = np.full((K, N), np.nan)
+        self.u_d = np.full((K, N), np.nan)
+        self.samples = 0
+
+    def update(self, k0: int, view: dict) -> None:
+        n = view["y"].shape[0]
+        self.y[k0 : k0 + n] = view["y"]
+        self.u_d[k0 : k0 + n] = view["u_d"]
+        self.samples = k0 + n
+
+
+class _Difference:
+    """A sink that takes max |y − y_ref| and max |u_d − u_d,ref| sample by sample against a :class:`_FullRate`."""
+
+    def __init__(self, ref: _FullRate):
+        self.ref, self.y, self.u_d, self.samples = ref, 0.0, 0.0, 0
+
+    def update(self, k0: int, view: dict) -> None:
+        n = min(view["y"].shape[0], self.ref.samples - k0)
+        if n <= 0:
+            return
+        self.y = max(self.y, float(np.max(np.abs(view["y"][:n] - self.ref.y[k0 : k0 + n]))))
+        self.u_d = max(self.u_d, float(np.max(np.abs(view["u_d"][:n] - self.ref.u_d[k0 : k0 + n]))))
+        self.samples = k0 + n
 
 
 @dataclass
@@ -255,7 +292,7 @@ def validation_rows(scn: Scenario, res) -> list[tuple[str, float, float, bool]]:
     unit = scn.plant_model.output_unit
     u = f" [{unit}]" if unit else ""
     v = scn.validate
-    finite = all(np.all(np.isfinite(x)) for x in res.signals.values())
+    finite = bool(m.get("all_signals_finite", False))  # checked in the loop, at every sample
     rows = [
         ("run completed without divergence", 0.0 if res.success else 1.0, 0.0, res.success),
         ("all signals finite", 0.0 if finite else 1.0, 0.0, finite),

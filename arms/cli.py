@@ -38,6 +38,11 @@ def _scenario_args(p: argparse.ArgumentParser, plant: bool = True) -> None:
         metavar="KEY=VALUE",
         help="override a scenario key, e.g. --set controller.eps=0.05 (repeatable)",
     )
+    p.add_argument(
+        "--full-rate",
+        action="store_true",
+        help="store every sample in float64 in signals.npz (default: 100 Hz, float32; metrics use every sample)",
+    )
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.add_argument("--rrd", type=Path, default=None, help="Rerun recording path (default OUT/run.rrd)")
     p.add_argument("--no-rrd", action="store_true", help="do not write a Rerun recording file")
@@ -134,7 +139,8 @@ def build_parser() -> argparse.ArgumentParser:
 def _load(args):
     from .api import load
 
-    return load(args.scenario, *args.overrides, duration=args.duration, dt=args.dt, seed=args.seed)
+    full = ["simulation.store_every=1", "simulation.store_dtype=float64"] if getattr(args, "full_rate", False) else []
+    return load(args.scenario, *full, *args.overrides, duration=args.duration, dt=args.dt, seed=args.seed)
 
 
 def _default_out(scn, what: str) -> Path:

@@ -28,10 +28,13 @@ class MetricsAccumulator:
         self.last_ud = None
         self.sent = self.arrived = 0.0
         self.age_sum, self.age_n, self.age_max = 0.0, 0, 0.0
+        self.finite = True
 
     def update(self, c: dict) -> None:
         if c["time"].size == 0:
             return
+        if self.finite:  # every signal of every sample (what validate checks), not only what is stored
+            self.finite = all(bool(np.isfinite(a).all()) for a in c.values())
         err = c["y"] - c["y0"][:, None]
         win = (c["time"] >= self.t0) & (c["time"] <= self.t1)
         self.sq_tot += np.sum(err**2, axis=0)
@@ -103,6 +106,7 @@ def compute_metrics(scn, prep, acc: MetricsAccumulator, steps: int, wall: float,
         "hysteresis_inverse_max_error": acc.max_inv if have else nan,
         "max_abs_state": acc.max_x if have else nan,
         "max_W_norm": acc.max_w if have else nan,
+        "all_signals_finite": acc.finite,
     }
     ideal = acc.age_n == 0  # the ideal network records no statistics: every message, at once
     out["network"] = {

@@ -24,7 +24,7 @@ import difflib
 import re
 import tomllib
 from pathlib import Path
-from typing import Annotated, Any, Literal
+from typing import Annotated, Any, ClassVar, Literal
 
 import msgspec
 import numpy as np
@@ -105,13 +105,31 @@ class Simulation(Section, frozen=True):
     dt: Annotated[float, doc("control sample time", "s"), msgspec.Meta(gt=0)] = 0.001
     seed: Annotated[int, doc("seed of every random draw of the run"), msgspec.Meta(ge=0)] = 0
     store_every: Annotated[
-        int, doc("keep every k-th sample in signals.npz (metrics use every sample)", "samples"), msgspec.Meta(ge=1)
-    ] = 1
+        int,
+        doc(
+            "keep every k-th sample in signals.npz; 0: every sample up to 100 Hz, i.e. max(1, round(0.01 s/dt))"
+            " (metrics, compare and validate use every sample)",
+            "samples",
+        ),
+        msgspec.Meta(ge=0),
+    ] = 0
+    store_dtype: Annotated[
+        Literal["float32", "float64"], doc("precision of the stored signals (time is always float64)")
+    ] = "float32"
     backend: Annotated[
         Literal["auto", "compiled", "stepwise"],
         doc("closed loop: plant inside compiled code, or the plant's Python step between compiled samples"),
     ] = "auto"
     settle_start: Annotated[float, doc("start of the settled window; negative = duration/2", "s")] = -1.0
+
+    STORE_PERIOD: ClassVar[float] = 0.01  # [s] the automatic storage period (store_every = 0)
+
+    @property
+    def stride(self) -> int:
+        """The samples between two stored rows (``store_every``, or the automatic choice for 0)."""
+        if self.store_every:
+            return int(self.store_every)
+        return max(1, int(round(self.STORE_PERIOD / self.dt)))
 
 
 class Recording(Section, frozen=True):

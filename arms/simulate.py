@@ -9,7 +9,8 @@
   Python, or any plant under ``NUMBA_DISABLE_JIT=1``).  Each returns how many samples it did
   and a :class:`Failure` or None.
 - Each chunk goes to the sinks: the running metrics (every sample), the stored signals
-  (decimated by ``simulation.store_every``), the recorder.
+  (:class:`Storage`, every ``simulation.store_every``-th sample), the recorder, and any sink the
+  caller adds (``compare`` diffs its two plants at full rate this way).
 
 Only numerical failures (a value beyond its bound or NaN, an engine warning, a numerical method
 that fails) end a run as "diverged"; a programming error raises.
@@ -356,6 +357,42 @@ def choose_backend(prep: Prepared, chunks: Chunks):
 
 
 # ---------------------------------------------------------------------------------------------
+class Storage:
+    """The stored signals: every ``stride``-th sample, in ``dtype`` (time always float64).
+
+    Arrays for the whole run are allocated at the first chunk and filled in place, so memory is
+    what is stored (rows = ceil(K/stride)), with no copy at the end.
+    """
+
+    def __init__(self, n_samples: int, stride: int, dtype: str):
+        self.K, self.stride, self.dtype = int(n_samples), int(stride), np.dtype(dtype)
+        self.arrays: dict[str, np.ndarray] = {}
+        self.rows = 0
+
+    def update(self, k0: int, view: dict[str, np.ndarray]) -> None:
+        first = (-k0) % self.stride  # the first row of this chunk on the storage grid
+        if not self.arrays:
+            total = -(-self.K // self.stride)
+            for name, arr in view.items():
+                dtype = np.float64 if name == "time" else self.dtype
+                self.arrays[name] = np.empty((total, *arr.shape[1:]), dtype)
+        n = 0
+        for name, arr in view.items():
+            rows = arr[first :: self.stride]
+            n = rows.shape[0]
+            self.arrays[name][self.rows : self.rows + n] = rows
+        self.rows += n
+
+    def signals(self, shapes: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+        """The stored rows by name (views); empty arrays of the right shape if nothing was stored."""
+        if not self.arrays:
+            return {
+                name: np.empty((0, *a.shape[1:]), np.float64 if name == "time" else self.dtype)
+                for name, a in shapes.items()
+            }
+        return {name: arr[: self.rows] for name, arr in self.arrays.items()}
+
+
 def simulate(
     scn: Scenario,
     plant_kind: str | None = None,
@@ -364,67 +401,91 @@ def simulate(
     recorder=None,
     root: str = "",
     chunk_steps: int = 2000,
+    sinks: tuple = (),
 ) -> RunResult:
     """Run the closed loop of ``scn`` on ``plant_kind`` and return a :class:`RunResult`.
 
     Signals come in chunks of samples.  Each chunk updates the metrics (at full rate), goes to
-    ``recorder`` (an :class:`arms.recording.RunRecorder`, under entity root ``root``) and is
-    kept, decimated by ``simulation.store_every``, for ``signals.npz``; memory therefore grows
-    only with what is stored.
+    ``recorder`` (an :class:`arms.recording.RunRecorder`, under entity root ``root``) and to each
+    of ``sinks`` (objects with ``update(k0, view)``, called with the full-rate chunk), and is
+    kept, every ``simulation.store_every``-th sample in ``simulation.store_dtype``, for
+    ``signals.npz``; memory therefore grows only with what is stored.
+
+    The compiled loop runs in a worker thread (it releases the interpreter) on one of two chunk
+    buffers while this thread hands the other one to the metrics, the sinks and the recorder: on
+    two cores the loop does not wait for its outputs.
     """
+    from concurrent.futures import ThreadPoolExecutor
+    from contextlib import nullcontext
+
     from .progress import progress_bar
 
     prep = prepare(scn, plant_kind, chunk_steps)
-    chunks = Chunks(prep)
-    backend = choose_backend(prep, chunks)
+    buffers = (Chunks(prep), Chunks(prep))
+    backends = [choose_backend(prep, b) for b in buffers]
     N, K, C = prep.n_agents, prep.n_samples, prep.chunk_rows
-    store_every = scn.simulation.store_every
+    dt = scn.simulation.dt
     acc = MetricsAccumulator(scn.settle_window, N, estimate=prep.built.kind.estimate)
-    stored: dict[str, list] = {}
+    store = Storage(K, scn.simulation.stride, scn.simulation.store_dtype)
     rec_time = rec_setup = 0.0
     if recorder is not None:
         t_rec = time.perf_counter()
         recorder.begin_run(root, scn, scn.graph(), prep.kind, network=prep.network.info)
         rec_setup = time.perf_counter() - t_rec
     failure: Failure | None = None
-    k = 0
     bar = progress_bar(K, f"{scn.name} on {prep.kind}", enabled=progress)
     noise_zero = np.zeros((1, N))
+
+    def launch(pool, k: int, which: int):
+        """Fill the inputs of the chunk from sample k into buffer ``which`` and start it."""
+        rows = min(C, K - k)
+        ch = buffers[which].ch
+        ch.y0[:rows] = prep.Y0[k : k + rows]
+        ch.y0dot[:rows] = prep.Y0D[k : k + rows]
+        if prep.network.refill is not None:
+            prep.network.refill(k, rows)
+        noise = prep.noise_rng.normal(0.0, prep.noise_std, (rows, N)) if prep.noise_std > 0 else noise_zero
+        return pool.submit(backends[which].run, k, rows, noise)
+
+    k = 0
+    hold = getattr(prep.plant, "hold", None)
     t_start = time.perf_counter()
     try:
-        while k < K and failure is None:
-            rows = min(C, K - k)
-            ch = chunks.ch
-            ch.y0[:rows] = prep.Y0[k : k + rows]
-            ch.y0dot[:rows] = prep.Y0D[k : k + rows]
-            if prep.network.refill is not None:
-                prep.network.refill(k, rows)
-            noise = prep.noise_rng.normal(0.0, prep.noise_std, (rows, N)) if prep.noise_std > 0 else noise_zero
-            try:
-                done, code, warn = backend.run(k, rows, noise)
-            except NumericalError as exc:  # e.g. the general-m Bouc–Wen flow (solve_ivp) failed
-                done, code, warn = 0, 0, 0
-                failure = Failure(k * scn.simulation.dt, type(exc).__name__, None, float("nan"), str(exc))
-            if code:
-                failure = _code_failure(prep, chunks, code, done - 1)
-            elif warn:
-                failure = _warning_failure(prep, warn, (k + done - 1) * scn.simulation.dt)
-            if done:
-                view = chunks.view(done)
-                acc.update(view)
-                keep = (np.arange(k, k + done) % store_every) == 0
-                for name, arr in view.items():
-                    stored.setdefault(name, []).append(arr[keep].copy())
-                if recorder is not None:
-                    t_rec = time.perf_counter()
-                    recorder.log_chunk(root, view)
-                    rec_time += time.perf_counter() - t_rec
-            k += done
-            if failure is None:
-                w = prep.plant.warnings()
-                if w:
-                    failure = _warning_failure(prep, w, k * scn.simulation.dt)
-            bar.update(k)
+        with (
+            hold() if hold is not None else nullcontext(),
+            ThreadPoolExecutor(max_workers=1, thread_name_prefix="arms-loop") as pool,
+        ):
+            which = 0
+            fut = launch(pool, 0, 0) if K > 0 else None
+            while fut is not None:
+                try:
+                    done, code, warn = fut.result()
+                except NumericalError as exc:  # e.g. the general-m Bouc–Wen flow (solve_ivp) failed
+                    done, code, warn = 0, 0, 0
+                    failure = Failure(k * dt, type(exc).__name__, None, float("nan"), str(exc))
+                if code:
+                    failure = _code_failure(prep, buffers[which], code, done - 1)
+                elif warn:
+                    failure = _warning_failure(prep, warn, (k + done - 1) * dt)
+                k0, k = k, k + done
+                if failure is None:
+                    w = prep.plant.warnings()
+                    if w:
+                        failure = _warning_failure(prep, w, k * dt)
+                # the next chunk runs while this one goes to the metrics, the sinks and the recorder
+                fut = launch(pool, k, 1 - which) if (failure is None and k < K) else None
+                if done:
+                    view = buffers[which].view(done)
+                    acc.update(view)
+                    store.update(k0, view)
+                    for sink in sinks:
+                        sink.update(k0, view)
+                    if recorder is not None:
+                        t_rec = time.perf_counter()
+                        recorder.log_chunk(root, view)
+                        rec_time += time.perf_counter() - t_rec
+                bar.update(k)
+                which = 1 - which
         if failure is None:
             failure = _final_check(prep, scn.simulation.duration)
     finally:
@@ -433,13 +494,15 @@ def simulate(
             t_rec = time.perf_counter()
             recorder.flush(root)
             rec_time += time.perf_counter() - t_rec
-    wall = time.perf_counter() - t_start - rec_time
-    shapes = chunks.view(0)
-    sig = {name: (np.concatenate(stored[name]) if name in stored else np.empty(shapes[name].shape)) for name in shapes}
+    elapsed = time.perf_counter() - t_start
+    wall = elapsed - rec_time
+    sig = store.signals(buffers[0].view(0))
     metrics = compute_metrics(scn, prep, acc, k, wall, failure)
-    metrics["backend"] = backend.name
+    metrics["backend"] = backends[0].name
+    metrics["loop_elapsed_s"] = elapsed
     metrics["recording_wall_time_s"] = rec_time + rec_setup
     metrics["recording_setup_s"] = rec_setup
+    metrics["store_every"] = store.stride
     res = RunResult(scn, prep.kind, sig, metrics, failure)
     if recorder is not None:
         recorder.end_run(root, metrics)

@@ -130,7 +130,7 @@ def _workers_of(pid: int) -> set[int]:
     return {p for p in descendants(pid) if "multiprocessing.spawn" in procs.get(p, (0, ""))[1]}
 
 
-def _start_long_sweep(out: Path, cases: int = 24):
+def _start_long_sweep(out: Path, cases: int = 24, duration: float = 6.0):
     argv = [
         sys.executable,
         "-m",
@@ -140,7 +140,7 @@ def _start_long_sweep(out: Path, cases: int = 24):
         "--seeds",
         f"0:{cases}",
         "--set",
-        "simulation.duration=6",
+        f"simulation.duration={duration}",
         "--jobs",
         "2",
         "--out",
@@ -227,8 +227,12 @@ def test_killed_sweep_keeps_its_rows_leaves_no_worker_and_resumes(sig, tmp_path)
 
 def test_a_worker_killed_under_a_case_fails_that_case_only(tmp_path):
     out = tmp_path / "wk"
-    p = _start_long_sweep(out, cases=8)
+    # cases of ~2 s, so that the kill lands inside a case, not on the boundary between two (a
+    # worker killed just as it is handed its next case fails that one as well, which Dask counts
+    # as processing there)
+    p = _start_long_sweep(out, cases=8, duration=30.0)
     _wait_rows(out, 1, p)
+    time.sleep(0.5)  # both workers are inside a case now
     victim = sorted(_workers_of(p.pid))[0]
     os.kill(victim, signal.SIGKILL)
     _, err = p.communicate(timeout=300)

@@ -20,7 +20,7 @@ def _finite_metrics(m):
 @pytest.fixture(scope="module")
 def example1(tmp_path_factory):
     out = tmp_path_factory.mktemp("ex1")
-    assert main(["run", "example1", "--out", str(out), "--no-progress"]) == 0
+    assert main(["run", "example1", "--out", str(out), "--no-progress", "--full-rate"]) == 0
     return out, json.loads((out / "metrics.json").read_text())
 
 
@@ -53,6 +53,23 @@ def test_example1_meets_the_tracking_bound(example1):
         assert (out / fig).stat().st_size > 10_000
 
 
+def test_default_storage_is_100_hz_float32_and_the_metrics_stay_full_rate(tmp_path):
+    # the same run stored at full rate and by default: the metrics are the same numbers (they
+    # are taken in the loop), the stored rows are every 10th sample, rounded to float32
+    import arms
+
+    full = arms.run("example2", "analytic", duration=2.0, simulation__store_every=1, simulation__store_dtype="float64")
+    slim = arms.run("example2", "analytic", duration=2.0)
+    assert slim.metrics["store_every"] == 10 and full.metrics["store_every"] == 1
+    for key in ("rms_tracking_error_settled", "max_abs_state", "control_total_variation_per_s", "max_W_norm"):
+        assert slim.metrics[key] == full.metrics[key], key
+    assert slim["time"].dtype == np.float64 and slim["y"].dtype == np.float32
+    assert slim["y"].shape == (200, 12)
+    np.testing.assert_array_equal(slim["time"], full["time"][::10])
+    np.testing.assert_array_equal(slim["y"], full["y"][::10].astype(np.float32))
+    np.testing.assert_array_equal(slim["W_norm"], full["W_norm"][::10].astype(np.float32))
+
+
 def test_example2_on_both_plants_and_their_difference(example2_compare):
     out, c = example2_compare
     for kind in ("analytic", "mujoco"):
@@ -65,8 +82,20 @@ def test_example2_on_both_plants_and_their_difference(example2_compare):
     assert c["max_abs_output_difference"] <= 1e-3
     a = np.load(out / "analytic" / "signals.npz")
     b = np.load(out / "mujoco" / "signals.npz")
-    assert c["max_abs_output_difference"] == pytest.approx(np.abs(a["y"] - b["y"]).max(), rel=1e-12)
+    # the stored rows (every 10th, float32) are a subset of what the loop compared
+    assert c["compared_samples"] == 20000
+    assert np.abs(a["y"] - b["y"]).max() <= c["max_abs_output_difference"] + 1e-6
     assert (out / "comparison.png").stat().st_size > 10_000
+
+
+def test_compare_takes_its_differences_at_every_sample():
+    import arms
+
+    c = arms.compare("example2", duration=1.0, simulation__store_every=1, simulation__store_dtype="float64")
+    a, b = c["analytic"], c["mujoco"]
+    assert c["compared_samples"] == 1000 == a["y"].shape[0]
+    assert c["max_abs_output_difference"] == np.abs(a["y"] - b["y"]).max()
+    assert c["max_abs_control_difference"] == np.abs(a["u_d"] - b["u_d"]).max()
 
 
 def test_validate_passes_on_default_and_names_a_failing_row(capsys, tmp_path):

@@ -46,11 +46,12 @@ def test_the_worked_examples_run(namespace):
     assert paper.metrics["rms_tracking_error_settled"] < 0.05
     assert pd.metrics["rms_tracking_error_settled"] < 0.5
     # the recorded signal of the plug-in controller is its z_{i,1}, which is what (16) says
-    z = pd["z1"]
-    y, y0 = pd["y"], pd["y0"]
+    # (stored in float32: equal to the rounding of the stored values)
+    z = pd["z1"].astype(float)
+    y, y0 = pd["y"].astype(float), pd["y0"].astype(float)
     g = pd.scenario.graph()
     expected = y @ np.diag(g.degree + g.pinning).T - y @ g.adjacency.T - np.outer(y0, g.pinning)
-    np.testing.assert_allclose(z, expected, atol=1e-12)
+    np.testing.assert_allclose(z, expected, rtol=1e-6, atol=1e-6)
 
 
 def test_the_command_line_runs_the_plug_ins(namespace, tmp_path, capsys):

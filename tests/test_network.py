@@ -18,10 +18,11 @@ from controllers.abi import call_broadcast, call_step
 from controllers.graph import Graph
 
 SHORT = "simulation.duration=0.4"
+FULL = ["simulation.store_every=1", "simulation.store_dtype=float64"]  # these tests read every sample
 
 
 def _run(*sets, plant="analytic", scenario="example2"):
-    return simulate(load_scenario(scenario, [SHORT, *sets]), plant, progress=False)
+    return simulate(load_scenario(scenario, [SHORT, *FULL, *sets]), plant, progress=False)
 
 
 def _same(a, b, skip=("net",)):
@@ -74,9 +75,9 @@ def _by_hand(scn, d: int):
 
 @pytest.mark.parametrize("d", [1, 3, 7])
 def test_a_delay_of_k_samples_is_the_ideal_loop_fed_k_sample_old_messages(d):
-    scn = load_scenario("example2", [SHORT, f"network.delay={d * 0.001}"])
+    scn = load_scenario("example2", [SHORT, *FULL, f"network.delay={d * 0.001}"])
     res = simulate(scn, "analytic", progress=False)
-    y, u_d = _by_hand(load_scenario("example2", [SHORT]), d)
+    y, u_d = _by_hand(load_scenario("example2", [SHORT, *FULL]), d)
     np.testing.assert_array_equal(res.signals["y"], y)
     np.testing.assert_array_equal(res.signals["u_d"], u_d)
     ages = res.signals["net"][:, 4 : 4 + 17]  # 16 follower links of Fig. 4 and the leader's
@@ -113,7 +114,7 @@ def test_a_link_that_loses_everything_holds_its_first_message(tmp_path):
 
 @pytest.mark.parametrize("burst", [None, 4.0])
 def test_long_run_loss_and_burst_length(burst):
-    sets = ["simulation.duration=20", "network.loss=0.2"] + ([f"network.loss_burst={burst}"] if burst else [])
+    sets = ["simulation.duration=20", "network.loss=0.2", *FULL] + ([f"network.loss_burst={burst}"] if burst else [])
     res = simulate(load_scenario("example2", sets), "analytic", progress=False)
     net = res.signals["net"]
     L = 17
@@ -199,7 +200,7 @@ def test_same_seed_same_drops_across_processes(tmp_path):
         "r = simulate(load_scenario('example2', sys.argv[1:]), 'analytic', progress=False)\n"
         "np.savez(sys.argv[1].split('=')[0] + '.npz', net=r.signals['net'], y=r.signals['y'])\n"
     )
-    r = subprocess.run([sys.executable, "-c", code, SHORT, *sets], cwd=tmp_path, capture_output=True, text=True)
+    r = subprocess.run([sys.executable, "-c", code, SHORT, *FULL, *sets], cwd=tmp_path, capture_output=True, text=True)
     assert r.returncode == 0, r.stderr
     there = np.load(tmp_path / "simulation.duration.npz")
     np.testing.assert_array_equal(there["net"], here.signals["net"])

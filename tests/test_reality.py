@@ -6,9 +6,11 @@ import pytest
 from arms.scenario import load_scenario
 from arms.simulate import make_plant, simulate
 
+FULL = ["simulation.store_every=1", "simulation.store_dtype=float64"]  # these tests read every sample
+
 
 def _run(*sets, kind="mujoco", duration=1.0):
-    return simulate(load_scenario("example2", [*sets, f"simulation.duration={duration}"]), kind, progress=False)
+    return simulate(load_scenario("example2", [*FULL, *sets, f"simulation.duration={duration}"]), kind, progress=False)
 
 
 @pytest.fixture(scope="module")

@@ -159,7 +159,7 @@ def test_forced_divergence_exits_3_and_keeps_everything(plant, tmp_path, capsys)
     assert m["success"] is False and m["message"] in err
     assert 100 < m["steps"] < 20000
     sig = np.load(out / "signals.npz")
-    assert sig["y"].shape[0] == m["steps"]
+    assert sig["y"].shape[0] == len(range(0, m["steps"], m["store_every"]))
     ents = read_recording(out / "run.rrd")
     assert ents["/arms/01/y"]["rows"] == len(range(0, m["steps"], 10))
     assert "/metrics" in ents

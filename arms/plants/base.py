@@ -74,6 +74,9 @@ class Plant(Protocol):
     def warnings(self) -> dict[str, int]:
         """Counts of the engine's warnings (empty for analytic plants)."""
 
+    # optional: ``hold()``, a context manager the loop enters for the whole run (e.g. a process-wide
+    # engine setting the plant needs while it steps); without it, nothing is held
+
 
 @dataclass(frozen=True)
 class PlantModel:

@@ -24,13 +24,16 @@ writing ``mjData`` through the addresses of its arrays.
 
 from __future__ import annotations
 
+import ctypes
 import glob
 import math
 import os
+from contextlib import contextmanager
 from typing import Annotated, Literal
 
 import llvmlite.binding as llvm
 import mujoco
+import numba
 import numpy as np
 from numba import types
 
@@ -64,6 +67,13 @@ class MujocoOptions(Section, frozen=True):
     ] = "equivalent_torque"
     contacts: Annotated[bool, doc("collision detection (the arms cannot touch anything; off saves ~1/3)")] = False
     integrator: Annotated[Literal["RK4", "Euler", "implicitfast", "implicit"], doc("MuJoCo integrator")] = "RK4"
+    timers: Annotated[
+        bool,
+        doc(
+            "MuJoCo's profiling timers (mjData.timer) during the run; off, the engine's clock reads"
+            " (~10 % of a step here) are skipped (the testbed does not read them)"
+        ),
+    ] = False
 
 
 def arm_prefix(i: int, n_arms: int) -> str:
@@ -201,6 +211,24 @@ def _doubled(arm: mujoco.MjSpec, k: int, spacing: float) -> mujoco.MjSpec:
 
 
 # -- the compiled engine step ---------------------------------------------------------------------
+def _zero_clock():
+    """A clock for MuJoCo's profiling timers that always reads 0 (timers off, no clock reads)."""
+    return 0.0
+
+
+_NO_CLOCK: list = []
+
+
+def _no_clock():
+    """``_zero_clock`` compiled as a C function pointer (once per process), or None without numba."""
+    if JIT_DISABLED:
+        return None  # a Python callback would cost more than the clock it replaces
+    if not _NO_CLOCK:
+        compiled = numba.cfunc(types.float64(), cache=True)(_zero_clock)
+        _NO_CLOCK.append((compiled, ctypes.cast(compiled.address, ctypes.CFUNCTYPE(ctypes.c_double))))
+    return _NO_CLOCK[0][1]
+
+
 # IPP: [m, d, qpos, qvel, ctrl, qfrc_applied, actuator_force, warning counters (addresses),
 #       nq, nv, nu, N, substeps, equivalent_torque, qadr[N], dadr[N], aid[N]]
 # PP:  [a, c, ω, J_1..J_N]
@@ -265,6 +293,7 @@ class MujocoArmPlant:
         frequency: float,
         physics_substeps: int = 1,
         angle_mode: str = "equivalent_torque",
+        timers: bool = False,
     ):
         self.model, self.data = model, mujoco.MjData(model)
         self.n_agents = n_agents
@@ -272,6 +301,7 @@ class MujocoArmPlant:
         self.a, self.c, self.omega = angle_disturbance, torque_disturbance, frequency
         self.substeps = int(physics_substeps)
         self.angle_mode = angle_mode
+        self.timers = bool(timers)
         m = model
         arms = range(1, n_agents + 1)
         self.qadr = np.array([m.joint(arm_name("hinge", i, n_agents)).qposadr[0] for i in arms])
@@ -327,7 +357,23 @@ class MujocoArmPlant:
             frequency=arm.frequency,
             physics_substeps=sub,
             angle_mode=scn.mujoco.angle_disturbance,
+            timers=scn.mujoco.timers,
         )
+
+    @contextmanager
+    def hold(self):
+        """While the loop runs: MuJoCo's timers off unless ``timers`` (``mjcb_time`` is one callback
+        per process; the previous one is restored after the run, also on failure)."""
+        clock = None if self.timers else _no_clock()
+        if clock is None:
+            yield
+            return
+        previous = mujoco.get_mjcb_time()
+        mujoco.set_mjcb_time(clock)
+        try:
+            yield
+        finally:
+            mujoco.set_mjcb_time(previous)
 
     def compiled(self) -> CompiledPlant | None:
         """The compiled form (None under NUMBA_DISABLE_JIT: the Python methods step the engine)."""
