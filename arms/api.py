@@ -20,7 +20,7 @@ import numpy as np
 
 from .scenario import Scenario, ScenarioError, load_scenario
 
-__all__ = ["load", "run", "compare", "validate", "write_run", "Validation"]
+__all__ = ["load", "run", "compare", "validate", "write_run", "finish_command", "Validation"]
 
 _SHORT = {"duration": "simulation.duration", "dt": "simulation.dt", "seed": "simulation.seed"}
 
@@ -78,8 +78,12 @@ def provenance() -> dict:
     return out
 
 
-def write_run(res, out: Path, *, figures: bool = True) -> dict[str, Path]:
-    """Write a run's folder: signals.npz, metrics.json, scenario.toml (resolved, re-runnable), figures."""
+def write_run(res, out: Path, *, figures: bool = True, outputs=None) -> dict[str, Path]:
+    """Write a run's folder: signals.npz, metrics.json, scenario.toml (resolved, re-runnable), figures.
+
+    With ``outputs`` (an :class:`arms.outputs.OutputProcess`), the figures are drawn there, beside
+    this process; their paths come with its ``close()``.
+    """
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     paths = {"signals": out / "signals.npz", "metrics": out / "metrics.json", "scenario": out / "scenario.toml"}
@@ -92,7 +96,9 @@ def write_run(res, out: Path, *, figures: bool = True) -> dict[str, Path]:
     )
     header += f"\nsource: {res.scenario.source}\nrerun with: arms run {paths['scenario']}"
     paths["scenario"].write_text(res.scenario.to_toml(header))
-    if figures:
+    if figures and outputs is not None:
+        outputs.figures(out, res)
+    elif figures:
         from .figures import run_figures
 
         for p in run_figures(res, out):
@@ -101,19 +107,41 @@ def write_run(res, out: Path, *, figures: bool = True) -> dict[str, Path]:
     return paths
 
 
-def _recorder(scn, path, roots, *, connect=None, offsets=None):
+def finish_command(outputs, started: float, results: list, folders: list) -> None:
+    """End of a command: wait for its output process, then put the command's own time into each run's
+    metrics.json (``command_wall_time_s``: from the command's start until its outputs are complete)
+    and the figure and recording paths into the results."""
+    import time
+
+    reply = outputs.close() if outputs is not None else {"paths": {}}
+    total = time.perf_counter() - started
+    for res, folder in zip(results, folders, strict=True):
+        for name, p in reply["paths"].items():
+            if name == "recording":
+                res.paths["recording"] = Path(p)
+            elif folder is not None and Path(p).parent == Path(folder):
+                res.paths[Path(p).stem] = Path(p)
+        m = res.metrics
+        m["command_wall_time_s"] = total
+        m["command_real_time_factor"] = m["simulated_time"] / total if total > 0 else float("inf")
+        if folder is not None:
+            write_json(Path(folder) / "metrics.json", m)
+
+
+def _recorder(scn, path, roots, *, connect=None, offsets=None, outputs=None):
+    kw = {
+        "with_3d": scn.plant_model.has_arms,
+        "every": scn.recording.every,
+        "offsets": offsets,
+        "settle": scn.settle_window,
+        "connect": connect,
+        "detail": scn.recording.detail_agents,
+    }
+    if outputs is not None:
+        return outputs.recorder(path, roots, scn.graph().n_agents, **kw)
     from .recording import RunRecorder
 
-    return RunRecorder(
-        path,
-        roots,
-        scn.graph().n_agents,
-        with_3d=scn.plant_model.has_arms,
-        every=scn.recording.every,
-        offsets=offsets,
-        settle=scn.settle_window,
-        connect=connect,
-    )
+    return RunRecorder(path, roots, scn.graph().n_agents, **kw)
 
 
 def viewer_url(connect: str | None = None, spawn: bool = False, bind: str = "127.0.0.1") -> tuple[str | None, Any]:
@@ -122,9 +150,10 @@ def viewer_url(connect: str | None = None, spawn: bool = False, bind: str = "127
     from urllib.parse import urlparse
 
     from .processes import port_open
-    from .recording import spawn_viewer
 
     if spawn:
+        from .recording import spawn_viewer
+
         child, url = spawn_viewer(bind=bind, detach=True)
         return url, child
     if connect is None:
@@ -147,6 +176,7 @@ def run(
     progress: bool = False,
     rrd: str | Path | None = None,
     connect: str | None = None,
+    outputs=None,
     **overrides: Any,
 ):
     """Run one scenario on ``plant`` (default: the scenario's) and return an :class:`arms.RunResult`.
@@ -154,24 +184,35 @@ def run(
     With ``out``, the run's folder is written (signals.npz, metrics.json, scenario.toml and, if
     ``figures``, the figures); with ``record`` (or ``rrd``), a Rerun recording too
     (``OUT/run.rrd`` unless ``rrd`` names the file); with ``connect`` (a viewer's gRPC URL), the
-    recording is also streamed to that viewer while the run goes on.  Keyword overrides are as
-    for :func:`load`.
+    recording is also streamed to that viewer while the run goes on.  With ``outputs`` (an
+    :class:`arms.outputs.OutputProcess`, as the command line uses), the recording and the
+    figures are made in that process, beside the loop; close it to wait for them.  Keyword
+    overrides are as for :func:`load`.
     """
     from .simulate import simulate
 
     scn = load(scenario, **overrides) if overrides or not isinstance(scenario, Scenario) else scenario
     kind = scn.check_plant(plant)
     path = Path(rrd) if rrd is not None else (Path(out or ".") / "run.rrd" if record else None)
-    rec = _recorder(scn, path, [""], connect=connect) if (path is not None or connect is not None) else None
+    want = path is not None or connect is not None
+    rec = _recorder(scn, path, [""], connect=connect, outputs=outputs) if want else None
+    if outputs is not None and out is not None and figures:
+        outputs.prepare_figures(scn, kind)
+    from .simulate import RunInterrupted
+
     try:
         res = simulate(scn, kind, progress=progress, recorder=rec)
+    except RunInterrupted as exc:  # the run so far is written, then the interruption goes on
+        if out is not None:
+            write_run(exc.result, Path(out), figures=figures, outputs=outputs)
+        raise
     finally:
         if rec is not None:
             rec.close()
     if rec is not None and rec.path is not None:
         res.paths["recording"] = rec.path
     if out is not None:
-        write_run(res, Path(out), figures=figures)
+        write_run(res, Path(out), figures=figures, outputs=outputs)
     return res
 
 
@@ -183,6 +224,7 @@ def compare(
     figures: bool = True,
     progress: bool = False,
     connect: str | None = None,
+    outputs=None,
     **overrides: Any,
 ) -> dict:
     """Run both plants of a robot-arm scenario with the same seed and controller.
@@ -192,7 +234,7 @@ def compare(
     the loop over every sample both runs reached, at full precision, whatever is stored (the
     analytic run's y and u_d are kept at full rate for it: N·K·16 bytes).
     """
-    from .simulate import simulate
+    from .simulate import RunInterrupted, simulate
 
     scn = load(scenario, **overrides) if overrides or not isinstance(scenario, Scenario) else scenario
     scn.check_plant("mujoco")
@@ -200,15 +242,24 @@ def compare(
     path = Path(out) / "run.rrd" if (record and out is not None) else None
     rec = None
     if path is not None or connect is not None:
-        rec = _recorder(scn, path, ["analytic/", "mujoco/"], connect=connect, offsets={"analytic/": -0.6})
+        rec = _recorder(
+            scn, path, ["analytic/", "mujoco/"], connect=connect, offsets={"analytic/": -0.6}, outputs=outputs
+        )
     results = {}
     reference = _FullRate(scn)
     difference = _Difference(reference)
     try:
         for kind, sink in (("analytic", reference), ("mujoco", difference)):
-            results[kind] = simulate(scn, kind, progress=progress, recorder=rec, root=f"{kind}/", sinks=(sink,))
+            if outputs is not None and out is not None and figures:
+                outputs.prepare_figures(scn, kind)
+            try:
+                results[kind] = simulate(scn, kind, progress=progress, recorder=rec, root=f"{kind}/", sinks=(sink,))
+            except RunInterrupted as exc:  # the run so far is written, then the interruption goes on
+                if out is not None:
+                    write_run(exc.result, Path(out) / kind, figures=figures, outputs=outputs)
+                raise
             if out is not None:
-                write_run(results[kind], Path(out) / kind, figures=figures)
+                write_run(results[kind], Path(out) / kind, figures=figures, outputs=outputs)
     finally:
         if rec is not None:
             rec.close()
@@ -230,7 +281,9 @@ def compare(
             "mujoco": b.metrics,
         }
         write_json(Path(out) / "comparison.json", comp)
-        if figures:
+        if figures and outputs is not None:
+            outputs.comparison(Path(out), a, b)
+        elif figures:
             from .figures import comparison_figures
 
             comparison_figures(a, b, Path(out))
@@ -328,8 +381,9 @@ def validate(
     record: bool = False,
     progress: bool = False,
     connect: str | None = None,
+    outputs=None,
     **overrides: Any,
 ) -> Validation:
     """Run ``scenario`` on ``plant`` (default: the scenario's) and check its ``[validate]`` criteria."""
-    res = run(scenario, plant, out=out, record=record, progress=progress, connect=connect, **overrides)
+    res = run(scenario, plant, out=out, record=record, progress=progress, connect=connect, outputs=outputs, **overrides)
     return Validation(res, validation_rows(res.scenario, res))

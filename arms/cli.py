@@ -7,11 +7,14 @@ then are still written); 130 interrupted.
 
 from __future__ import annotations
 
-import argparse
-import os
-import sys
 import time
-from pathlib import Path
+
+STARTED = time.perf_counter()  # the command's clock (command_wall_time_s) starts when it is imported
+
+import argparse  # noqa: E402
+import os  # noqa: E402
+import sys  # noqa: E402
+from pathlib import Path  # noqa: E402
 
 EXIT_OK, EXIT_FAILED, EXIT_USAGE, EXIT_DIVERGED, EXIT_INTERRUPTED = 0, 1, 2, 3, 130
 LOCALHOST = "127.0.0.1"
@@ -157,6 +160,11 @@ def _summary(res) -> str:
         f"{m['rms_tracking_error_settled']:.4g}{u}; "
         f"max |u_d| {m['max_abs_control']:.3g}; inverse error {m['hysteresis_inverse_max_error']:.2g}; "
         f"loop {m['wall_time_s']:.2f} s (x{m['real_time_factor']:.1f} real time)"
+        + (
+            f", command {m['command_wall_time_s']:.2f} s (x{m['command_real_time_factor']:.1f})"
+            if "command_wall_time_s" in m
+            else ""
+        )
     )
 
 
@@ -180,10 +188,24 @@ def _live(args) -> str | None:
     return url
 
 
-def _run_one(args, scn, kind: str, out: Path):
-    from .api import run
+def _outputs(args):
+    """The output process of this command (recording and figures beside the loop), started by main()."""
+    out = getattr(args, "outputs", None)
+    if out is None:
+        from .outputs import OutputProcess
 
-    return run(
+        out = args.outputs = OutputProcess.start()
+    return out
+
+
+def cmd_run(args) -> int:
+    from .api import finish_command, run
+
+    outputs = _outputs(args)
+    scn = _load(args)
+    kind = scn.check_plant(args.plant)
+    out = _check_out(args.out or _default_out(scn, kind))
+    res = run(
         scn,
         kind,
         out=out,
@@ -191,14 +213,9 @@ def _run_one(args, scn, kind: str, out: Path):
         rrd=None if args.no_rrd else args.rrd,
         progress=not args.no_progress,
         connect=_live(args),
+        outputs=outputs,
     )
-
-
-def cmd_run(args) -> int:
-    scn = _load(args)
-    kind = scn.check_plant(args.plant)
-    out = _check_out(args.out or _default_out(scn, kind))
-    res = _run_one(args, scn, kind, out)
+    finish_command(outputs, STARTED, [res], [out])
     print(_summary(res))
     print(f"outputs written to {out}")
     if not res.success:
@@ -208,12 +225,16 @@ def cmd_run(args) -> int:
 
 
 def cmd_compare(args) -> int:
-    from .api import compare
+    from .api import compare, finish_command
 
+    outputs = _outputs(args)
     scn = _load(args)
     scn.check_plant("mujoco")
     out = _check_out(args.out or _default_out(scn, "compare"))
-    c = compare(scn, out=out, record=not args.no_rrd, progress=not args.no_progress, connect=_live(args))
+    c = compare(
+        scn, out=out, record=not args.no_rrd, progress=not args.no_progress, connect=_live(args), outputs=outputs
+    )
+    finish_command(outputs, STARTED, [c["analytic"], c["mujoco"]], [out / "analytic", out / "mujoco"])
     for kind in ("analytic", "mujoco"):
         print(_summary(c[kind]))
     print(f"max |y_mujoco - y_analytic| = {c['max_abs_output_difference']:.3g} {scn.plant_model.output_unit}".rstrip())
@@ -222,13 +243,17 @@ def cmd_compare(args) -> int:
 
 
 def cmd_validate(args) -> int:
-    from .api import validate
+    from .api import finish_command, validate
 
+    outputs = _outputs(args)
     scn = _load(args)
     kind = scn.check_plant(args.plant)
     out = _check_out(args.out or _default_out(scn, "validate"))
-    val = validate(scn, kind, out=out, record=not args.no_rrd, progress=not args.no_progress, connect=_live(args))
+    val = validate(
+        scn, kind, out=out, record=not args.no_rrd, progress=not args.no_progress, connect=_live(args), outputs=outputs
+    )
     res = val.result
+    finish_command(outputs, STARTED, [res], [out])
     rows = val.rows
     w = max(len(r[0]) for r in rows)
     print(f"validation of {scn.label} on {kind} ({res.metrics['steps']} steps, dt = {scn.simulation.dt} s)")
@@ -332,25 +357,86 @@ def main(argv: list[str] | None = None) -> int:
     if args.command is None:
         parser.print_help(sys.stderr)
         return EXIT_USAGE
-    from controllers.abi import RegistryError
-
-    from .processes import ViewerError, install_signal_handlers, scope
-    from .scenario import ScenarioError
+    from .processes import install_signal_handlers, scope
 
     install_signal_handlers()
     try:
         with scope():  # whatever the command started ends with it
-            return COMMANDS[args.command](args)
-    except (ScenarioError, RegistryError, ViewerError) as exc:
-        print(f"arms: error: {exc}", file=sys.stderr)
-        return EXIT_USAGE
+            if args.command in ("run", "compare", "validate"):
+                # the output process first: it imports Rerun and matplotlib while this one imports the physics
+                from .outputs import OutputProcess
+
+                args.outputs = OutputProcess.start()
+            try:
+                return COMMANDS[args.command](args)
+            except KeyboardInterrupt as exc:
+                _finish_interrupted(args, exc)
+                raise
     except KeyboardInterrupt:  # Ctrl-C or SIGTERM: what is finished is kept, children are ended
         print("arms: interrupted", file=sys.stderr)
         return EXIT_INTERRUPTED
-    except OSError as exc:  # a file or folder the command cannot read or write
+    except Exception as exc:  # noqa: BLE001 - sorted below; anything else is a programming error
+        return _failure(exc)
+
+
+def _finish_interrupted(args, exc: BaseException) -> None:
+    """After an interruption: let the output process finish what it was given (the recording up to
+    the interruption, the figures of the run so far), briefly; a second interruption ends it at once."""
+    from .simulate import RunInterrupted
+
+    outputs = getattr(args, "outputs", None)
+    if outputs is None:
+        return
+    try:
+        outputs.close(timeout=30.0)
+    except KeyboardInterrupt:
+        outputs.abort()
+    except Exception:  # noqa: BLE001 - an interrupted command reports the interruption, not this
+        outputs.abort()
+    if isinstance(exc, RunInterrupted):
+        print(f"arms: {exc.result.message}; the run up to then is written", file=sys.stderr)
+
+
+def _failure(exc: Exception) -> int:
+    """The exit status (and one line on standard error) of an error the user can act on; else re-raise."""
+    from controllers.abi import RegistryError
+
+    from .outputs import OutputError
+    from .processes import ViewerError
+    from .scenario import ScenarioError
+
+    if isinstance(exc, (ScenarioError, RegistryError, ViewerError)):
+        print(f"arms: error: {exc}", file=sys.stderr)
+        return EXIT_USAGE
+    if isinstance(exc, OutputError):  # the recording or the figures failed; the run's own files are written
+        print(f"arms: error: {exc}", file=sys.stderr)
+        return EXIT_FAILED
+    if isinstance(exc, OSError):  # a file or folder the command cannot read or write
         print(f"arms: error: {exc.strerror or exc}: {exc.filename or ''}".rstrip(": "), file=sys.stderr)
         return EXIT_USAGE
+    raise exc
+
+
+def entry() -> None:
+    """The ``arms`` console script: :func:`main`, then a quick exit.
+
+    Everything the command wrote is closed by then and its children are ended; what is left is
+    the interpreter's teardown of numba, LLVM, MuJoCo and the rest, ~0.1–0.2 s the user would
+    otherwise wait for, so the process ends without it (``os._exit``).
+    """
+    from .processes import stop_all
+
+    try:
+        code = main()
+    except SystemExit as exc:  # argparse's --help, --version
+        code = exc.code if isinstance(exc.code, int) else (0 if exc.code is None else 2)
+        if exc.code is not None and not isinstance(exc.code, int):
+            print(exc.code, file=sys.stderr)
+    stop_all()
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(code)
 
 
 if __name__ == "__main__":  # pragma: no cover
-    sys.exit(main())
+    entry()

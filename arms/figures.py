@@ -2,12 +2,19 @@
 
 Every axis names its quantity and unit (from the plant model: rad and N·m for the arms; the
 numerical MAS of Example 1 is dimensionless), every figure with several curves has a legend,
-and long signals are drawn as a min/max envelope of at most a few thousand points per curve
-(every extreme kept, so chattering stays visible) rather than every sample.
+and long signals are drawn as a min/max envelope of at most ``MAX_POINTS`` points per curve
+(every extreme kept, so chattering stays visible) rather than every sample.  Up to
+``DETAIL_AGENTS`` agents get a line each; a larger network is drawn as the band between the
+lowest and highest agent at each time, its median, and the worst agent (the largest settled
+RMS tracking error), so that a 1000-agent figure costs what a 12-agent one does.
+
+The layout is fixed (no ``tight_layout``, which draws every figure twice) and PNGs are written
+with light compression: drawing is what a run waits for at its end.
 """
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 import matplotlib
@@ -15,13 +22,16 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
+from matplotlib.ticker import FuncFormatter, MaxNLocator  # noqa: E402
 
-from controllers.hysteresis import BoucWenParams, bouc_wen_step, initial_state, inverse_step  # noqa: E402
+from .outputs import RunInfo  # noqa: E402
 
-__all__ = ["run_figures", "hysteresis_figures", "comparison_figures", "envelope"]
+__all__ = ["RunFigures", "run_figures", "hysteresis_figures", "comparison_figures", "envelope"]
 
-MAX_POINTS = 3000  # drawn per curve
+MAX_POINTS = 1500  # drawn per curve
+DETAIL_AGENTS = 24  # up to this many agents, one line each; beyond, a band, the median and the worst
 DPI = 110
+PNG = {"compress_level": 1}  # zlib level: a few hundred kB per figure, written in milliseconds
 
 
 def envelope(t: np.ndarray, y: np.ndarray, max_points: int = MAX_POINTS) -> tuple[np.ndarray, np.ndarray]:
@@ -40,94 +50,250 @@ def envelope(t: np.ndarray, y: np.ndarray, max_points: int = MAX_POINTS) -> tupl
     return tt, yy.reshape(2 * buckets, *y.shape[1:])
 
 
-def _units(result) -> tuple[str, str, str]:
+def _info(result) -> RunInfo:
+    """The :class:`arms.outputs.RunInfo` of a run result (sent along, or made from its scenario)."""
+    info = getattr(result, "info", None)
+    return info if info is not None else RunInfo.of(result.scenario, result.plant)
+
+
+def _units(info: RunInfo) -> tuple[str, str, str]:
     """(unit of y, unit of ẏ, unit of u) of the run's plant model, as ' [rad]' or ''."""
-    u = result.scenario.plant_model.output_unit
+    u = info.output_unit
     if not u:
         return "", "", ""
     return f" [{u}]", f" [{u}/s]", " [N·m]"
 
 
-def _agent_lines(ax, t, data, label_prefix, lw=0.8):
-    tt, dd = envelope(t, data)
-    cmap = plt.get_cmap("tab20")
-    for i in range(data.shape[1]):
-        ax.plot(tt, dd[:, i], lw=lw, color=cmap(i % 20), label=f"{label_prefix}{i + 1}")
+def _worst_agent(t, err, window) -> int:
+    """The agent with the largest RMS of ``err`` over the settled window (over all time if empty)."""
+    win = (t >= window[0]) & (t <= window[1])
+    e = err[win] if win.any() else err
+    return int(np.argmax(np.sqrt(np.mean(np.asarray(e, float) ** 2, axis=0))))
+
+
+def _symlog(ax, linthresh: float = 10.0) -> None:
+    """A symlog y axis with plain tick labels (the default ones are mathtext, whose parser costs
+    a tenth of a second to build in every fresh process)."""
+    ax.set_yscale("symlog", linthresh=linthresh)
+    ax.yaxis.set_major_formatter(FuncFormatter(lambda v, _pos: f"{v:g}"))
 
 
 def _legend(ax, n: int) -> None:
     ax.legend(ncol=min(n, 7), fontsize=7, loc="upper right", framealpha=0.7)
 
 
-def _save(fig, path: Path) -> Path:
-    fig.tight_layout()
-    fig.savefig(path, dpi=DPI)
+def _layout(fig, top: float = 0.94) -> None:
+    """A fixed layout (no ``tight_layout``, which draws the figure twice), few ticks, titles at a fixed height."""
+    fig.subplots_adjust(left=0.1, right=0.98, bottom=0.08, top=top, hspace=0.12)
+    for ax in fig.axes:
+        if ax.get_title():  # placed at a fixed height: matplotlib would measure every tick label for it
+            ax.set_title(ax.get_title(), y=1.0, pad=4, fontsize=9)
+        # a few ticks (each tick is a handful of artists, the largest share of the drawing)
+        for axis in (ax.xaxis, ax.yaxis):
+            if axis.get_scale() == "linear":
+                axis.set_major_locator(MaxNLocator(6))
+        ax.minorticks_off()
+
+
+def _save(fig, path: Path, top: float = 0.94) -> Path:
+    _layout(fig, top)
+    fig.savefig(path, dpi=DPI, pil_kwargs=PNG)
     plt.close(fig)
     return path
 
 
+class _Panel:
+    """One axes of agent curves: a line per agent (detail), or the band, median and worst agent."""
+
+    def __init__(self, ax, prefix: str, n_agents: int, lw: float = 0.8):
+        self.ax, self.prefix, self.N = ax, prefix, n_agents
+        self.detail = n_agents <= DETAIL_AGENTS
+        self.band = None
+        if self.detail:
+            cmap = plt.get_cmap("tab20")
+            self.lines = [
+                ax.plot([], [], lw=lw, color=cmap(i % 20), label=f"{prefix}{i + 1}")[0] for i in range(n_agents)
+            ]
+        else:
+            self.band_label = f"all {n_agents} agents (min to max)"
+            self.band = ax.fill_between(
+                [0.0, 1.0], [0.0, 0.0], [0.0, 0.0], color="tab:blue", alpha=0.25, lw=0, label=self.band_label
+            )
+            self.median = ax.plot([], [], color="tab:blue", lw=lw, label="median over agents")[0]
+            self.worst = ax.plot([], [], color="tab:red", lw=lw, label=f"{prefix}? (worst agent)")[0]
+
+    def fill(self, t, data, worst: int) -> None:
+        data = np.asarray(data)
+        if self.detail:
+            tt, dd = envelope(t, data)
+            for i, line in enumerate(self.lines):
+                line.set_data(tt, dd[:, i])
+            return
+        tt, lo = envelope(t, data.min(axis=1))
+        _, hi = envelope(t, data.max(axis=1))
+        _, med = envelope(t, np.median(data, axis=1))
+        _, w = envelope(t, data[:, worst])
+        self.band.remove()
+        self.band = self.ax.fill_between(tt, lo, hi, color="tab:blue", alpha=0.25, lw=0, label=self.band_label)
+        self.median.set_data(tt, med)
+        self.worst.set_data(tt, w)
+        self.worst.set_label(f"{self.prefix}{worst + 1} (worst agent)")
+
+
+class RunFigures:
+    """The figures of a run: outputs and leader (Fig. 5/8), observer errors (Fig. 6/9), controls
+    (Fig. 7/10).
+
+    They are built before the data (axes, labels, legends), can be drawn once on placeholder
+    data (:meth:`warm`: fonts, ticks and text layouts are then ready), and are filled and saved
+    at the end (:meth:`fill`, :meth:`save`); the output process warms them while the loop runs.
+    """
+
+    def __init__(self, info: RunInfo):
+        self.N, self.duration = info.n_agents, info.duration
+        name, plant = info.label, info.plant
+        uy, udy, uu = _units(info)
+        N = info.n_agents
+        detail = N <= DETAIL_AGENTS
+        self.figs: list[tuple[str, object, float]] = []
+        # outputs and tracking errors
+        fig, axes = plt.subplots(2, 1, figsize=(9, 6.5), sharex=True)
+        self.y = _Panel(axes[0], "y", N)
+        self.y0 = axes[0].plot([], [], "k--", lw=1.6, label="y0")[0]
+        axes[0].set_ylabel(f"output y_i, leader y0{uy}")
+        axes[0].set_title(f"{name} on {plant}: follower outputs y_i and leader y0")
+        self.e = _Panel(axes[1], "e", N)
+        axes[1].set_ylabel(f"tracking error y_i − y0{uy}")
+        axes[1].set_xlabel("t [s]")
+        self.legends = [(axes[0], N + 1 if detail else 4)] + ([] if detail else [(axes[1], 3)])
+        self.err_ax = axes[1]
+        self.figs.append(("outputs.png", fig, 0.94))
+        # observer errors, for a controller with an observer
+        self.estimate = info.estimate
+        self.obs = []
+        if self.estimate is not None:
+            n = info.order
+            fig, axes = plt.subplots(n, 1, figsize=(9, 2.3 * n + 0.6), sharex=True)
+            units = [uy, udy] + [""] * n  # angle and angular velocity of the arms; Example 1 has no units
+            for k in range(n):
+                self.obs.append(_Panel(axes[k], "agent ", N))
+                axes[k].set_ylabel(f"e_i,{k + 1} = x_i,{k + 1} − x̂_i,{k + 1}{units[k]}")
+            self.legends.append((axes[0], N if detail else 3))
+            axes[0].set_title(f"{name} on {plant}: observer errors e_i = x_i − x̂_i (colours as in the legend)")
+            axes[-1].set_xlabel("t [s]")
+            self.figs.append(("observer_errors.png", fig, 1.0 - 0.35 / (2.3 * n + 0.6)))
+        # control signals
+        fig, axes = plt.subplots(2, 1, figsize=(9, 6), sharex=True)
+        self.u = _Panel(axes[0], "u", N)
+        axes[0].set_ylabel(f"torque u_i = H(v_i){uu}")
+        _symlog(axes[0])
+        axes[0].set_title(f"{name} on {plant}: control signals (symlog scale, linear within ±10)")
+        self.v = _Panel(axes[1], "v", N)
+        axes[1].set_ylabel("actuator input v_i = H^I(u_d,i)")
+        _symlog(axes[1])
+        axes[1].set_xlabel("t [s]")
+        self.legends += [(axes[0], N if detail else 3)] + ([] if detail else [(axes[1], 3)])
+        self.figs.append(("controls.png", fig, 0.94))
+        for _, f, top in self.figs:
+            _layout(f, top)
+            for ax in f.axes:
+                ax.set_xlim(0.0, self.duration)
+
+    def warm(self) -> None:
+        """Draw every figure once on placeholder data (while there is time: before the run ends)."""
+        for _, fig, _ in self.figs:
+            fig.canvas.draw()
+
+    def fill(self, signals: dict, metrics: dict) -> bool:
+        """Put the run's stored signals in; False if there is nothing to draw."""
+        s = signals
+        t = s["time"]
+        if t.size == 0:
+            return False
+        err = s["y"] - s["y0"][:, None]
+        window = metrics["settle_window"]
+        worst = _worst_agent(t, err, window)
+        self.y.fill(t, s["y"], worst)
+        tt, y0 = envelope(t, s["y0"])
+        self.y0.set_data(tt, y0)
+        self.e.fill(t, err, worst)
+        for k, panel in enumerate(self.obs):
+            panel.fill(t, s["x"][:, :, k] - s[self.estimate][:, :, k], worst)
+        self.u.fill(t, s["u"], worst)
+        self.v.fill(t, s["v"], worst)
+        for _, fig, _ in self.figs:
+            for ax in fig.axes:
+                ax.set_xlim(float(t[0]), float(t[-1]) if t[-1] > t[0] else float(t[0]) + 1.0)
+                ax.relim()
+                ax.autoscale_view(scalex=False)
+        for ax, n in self.legends:
+            _legend(ax, n)
+        t0, _ = window
+        lim = 4 * max(metrics["max_abs_tracking_error_settled"], 1e-3)
+        if np.isfinite(lim):
+            ax = self.err_ax
+            ax.set_ylim(-lim, lim)
+            ax.axvspan(t0, t[-1], color="0.9", zorder=0)
+            ax.text(t0, lim * 0.85, " settled window (scale: 4 × its max |error|)", fontsize=8)
+        return True
+
+    def save(self, out: Path, *, parallel: bool = False) -> list[Path]:
+        """Write the figures into ``out``.  With ``parallel`` (POSIX), all but one are drawn in
+        forked copies of this process, at the same time: for a process whose other work is done
+        (the output process at the end of a run, when the command's loop no longer needs a core)."""
+        out = Path(out)
+        jobs = [(out / name, fig) for name, fig, _ in self.figs]
+        self.figs = []
+        forked = []
+        if parallel and hasattr(os, "fork") and len(jobs) > 1:
+            for path, fig in jobs[1:]:
+                try:
+                    pid = os.fork()
+                except OSError:
+                    break
+                if pid == 0:  # the copy: draw one figure, and leave at once (nothing of the parent's to tear down)
+                    code = 1
+                    try:
+                        fig.savefig(path, dpi=DPI, pil_kwargs=PNG)
+                        code = 0
+                    finally:
+                        os._exit(code)
+                forked.append((pid, path, fig))
+        done = {id(f) for _, _, f in forked}
+        for path, fig in jobs:
+            if id(fig) not in done:
+                fig.savefig(path, dpi=DPI, pil_kwargs=PNG)
+        failed = []
+        for pid, path, _ in forked:
+            _, status = os.waitpid(pid, 0)
+            if status != 0:
+                failed.append(path.name)
+        for _, fig in jobs:
+            plt.close(fig)
+        if failed:
+            raise RuntimeError(f"drawing {', '.join(failed)} failed")
+        return [path for path, _ in jobs]
+
+    def close(self) -> None:
+        for _, fig, _ in self.figs:
+            plt.close(fig)
+        self.figs = []
+
+
 def run_figures(result, out: Path) -> list[Path]:
-    """Outputs and leader (Fig. 5/8), observer errors (Fig. 6/9), controls (Fig. 7/10)."""
-    out = Path(out)
-    s = result.signals
-    t = s["time"]
-    if t.size == 0:
+    """The figures of a run (:class:`RunFigures`) from its stored signals, into ``out``."""
+    figs = RunFigures(_info(result))
+    if not figs.fill(result.signals, result.metrics):
+        figs.close()
         return []
-    name = result.scenario.label
-    uy, udy, uu = _units(result)
-    N = s["y"].shape[1]
-    paths = []
-
-    fig, axes = plt.subplots(2, 1, figsize=(9, 6.5), sharex=True)
-    _agent_lines(axes[0], t, s["y"], "y")
-    tt, y0 = envelope(t, s["y0"])
-    axes[0].plot(tt, y0, "k--", lw=1.6, label="y0")
-    axes[0].set_ylabel(f"output y_i, leader y0{uy}")
-    _legend(axes[0], N + 1)
-    axes[0].set_title(f"{name} on {result.plant}: follower outputs y_i and leader y0")
-    _agent_lines(axes[1], t, s["y"] - s["y0"][:, None], "e")
-    axes[1].set_ylabel(f"tracking error y_i − y0{uy}")
-    axes[1].set_xlabel("t [s]")
-    _legend(axes[1], N)
-    t0, _ = result.metrics["settle_window"]
-    lim = 4 * max(result.metrics["max_abs_tracking_error_settled"], 1e-3)
-    if np.isfinite(lim):
-        axes[1].set_ylim(-lim, lim)
-        axes[1].axvspan(t0, t[-1], color="0.9", zorder=0)
-        axes[1].text(t0, lim * 0.85, " settled window (scale: 4 × its max |error|)", fontsize=8)
-    paths.append(_save(fig, out / "outputs.png"))
-
-    est = result.scenario.controller_kind.estimate
-    if est is not None:  # a controller with an observer
-        n = s["x"].shape[2]
-        fig, axes = plt.subplots(n, 1, figsize=(9, 2.3 * n + 0.6), sharex=True)
-        e = s["x"] - s[est]
-        units = [uy, udy] + [""] * n  # angle and angular velocity of the arms; Example 1 has no units
-        for k in range(n):
-            _agent_lines(axes[k], t, e[:, :, k], "agent ")
-            axes[k].set_ylabel(f"e_i,{k + 1} = x_i,{k + 1} − x̂_i,{k + 1}{units[k]}")
-        _legend(axes[0], N)
-        axes[0].set_title(f"{name} on {result.plant}: observer errors e_i = x_i − x̂_i")
-        axes[-1].set_xlabel("t [s]")
-        paths.append(_save(fig, out / "observer_errors.png"))
-
-    fig, axes = plt.subplots(2, 1, figsize=(9, 6), sharex=True)
-    _agent_lines(axes[0], t, s["u"], "u")
-    axes[0].set_ylabel(f"torque u_i = H(v_i){uu}")
-    axes[0].set_yscale("symlog", linthresh=10)
-    axes[0].set_title(f"{name} on {result.plant}: control signals (symlog scale, linear within ±10)")
-    _legend(axes[0], N)
-    _agent_lines(axes[1], t, s["v"], "v")
-    axes[1].set_ylabel("actuator input v_i = H^I(u_d,i)")
-    axes[1].set_yscale("symlog", linthresh=10)
-    axes[1].set_xlabel("t [s]")
-    _legend(axes[1], N)
-    paths.append(_save(fig, out / "controls.png"))
-    return paths
+    return figs.save(out)
 
 
-def hysteresis_figures(out: Path, p: BoucWenParams | None = None, samples: int = 4000) -> list[Path]:
-    """Fig. 1 (the loop u vs v), Fig. 2 (the inverse v vs u_d), Fig. 3 (H(H^I(u_d)) = u_d)."""
+def hysteresis_figures(out: Path, p=None, samples: int = 4000) -> list[Path]:
+    """Fig. 1 (the loop u vs v), Fig. 2 (the inverse v vs u_d), Fig. 3 (H(H^I(u_d)) = u_d);
+    ``p`` a :class:`controllers.hysteresis.BoucWenParams` (default: the paper's)."""
+    from controllers.hysteresis import BoucWenParams, bouc_wen_step, initial_state, inverse_step
+
     p = p or BoucWenParams()
     out = Path(out)
     prm = f"ρ1 = {p.rho1}, ρ2 = {p.rho2}, β = {p.beta}, χ = {p.chi}, m = {p.m}"
@@ -193,7 +359,8 @@ def comparison_figures(res_a, res_b, out: Path) -> list[Path]:
     out = Path(out)
     n = min(res_a.time.size, res_b.time.size)
     t = res_a.time[:n]
-    uy, _, uu = _units(res_a)
+    info = _info(res_a)
+    uy, _, uu = _units(info)
     fig, axes = plt.subplots(3, 1, figsize=(9, 8.5), sharex=True)
     for res, style, lw in ((res_a, "-", 1.4), (res_b, "--", 0.9)):
         e = res.signals["y"][:n] - res.signals["y0"][:n, None]
@@ -209,9 +376,9 @@ def comparison_figures(res_a, res_b, out: Path) -> list[Path]:
     axes[0].set_ylabel(f"RMS over agents of y_i − y0{uy}")
     axes[0].set_yscale("log")
     axes[0].legend(fontsize=8)
-    axes[0].set_title(f"{res_a.scenario.label}: {res_a.plant} plant (solid) vs {res_b.plant} plant (dashed)")
+    axes[0].set_title(f"{info.label}: {res_a.plant} plant (solid) vs {res_b.plant} plant (dashed)")
     axes[1].set_ylabel(f"torque u_1{uu}")
-    axes[1].set_yscale("symlog", linthresh=10)
+    _symlog(axes[1])
     axes[1].legend(fontsize=8)
     axes[2].set_ylabel(f"plant difference{uy}")
     axes[2].set_xlabel("t [s]")

@@ -74,15 +74,24 @@ class Child:
     ``stop()`` ends the whole group: SIGTERM, then SIGKILL after ``grace`` seconds.
     """
 
-    def __init__(self, cmd: list[str], *, detach: bool = False, env: dict | None = None, cwd: str | None = None):
+    def __init__(
+        self,
+        cmd: list[str],
+        *,
+        detach: bool = False,
+        env: dict | None = None,
+        cwd: str | None = None,
+        pipes: bool = False,
+    ):
         self.cmd = [str(c) for c in cmd]
         self.detach = detach
         self._log = tempfile.NamedTemporaryFile(prefix="arms-child-", suffix=".log", delete=False)  # noqa: SIM115
+        # with ``pipes``, the child's stdin and stdout are pipes to this process (its stderr is the log)
         self.proc = subprocess.Popen(
             self.cmd,
-            stdin=subprocess.DEVNULL,
-            stdout=self._log,
-            stderr=subprocess.STDOUT,
+            stdin=subprocess.PIPE if pipes else subprocess.DEVNULL,
+            stdout=subprocess.PIPE if pipes else self._log,
+            stderr=self._log if pipes else subprocess.STDOUT,
             start_new_session=True,  # its own process group: stop() ends it and its children
             env=env,
             cwd=cwd,

@@ -31,17 +31,13 @@ import numpy as np
 import rerun as rr
 import rerun.blueprint as rrb
 
+from .outputs import SCALAR_SIGNALS, RecordingFeed, _pad, describe_run
 from .processes import ViewerError
 
 __all__ = ["RunRecorder", "read_recording", "screenshot", "view", "serve_web", "spawn_viewer", "ViewerError"]
 
 TIMELINE = "sim_time"
-SCALAR_SIGNALS = ("y", "u_d", "v", "u", "theta")  # every run; the controller's own signals follow
 MAX_ARM_VIEWS = 24  # per-arm plots in the blueprint's grid; all arms are recorded regardless
-
-
-def _pad(i: int, n: int) -> str:
-    return f"{i + 1:0{max(2, len(str(n)))}d}"
 
 
 def _error_colours(err: np.ndarray, scale: float) -> np.ndarray:
@@ -60,10 +56,19 @@ def blueprint(
     names: dict[str, str] | None = None,
     spacing: float = 1.0,
     settle: tuple[float, float] | None = None,
+    detail: int = 24,
 ) -> rrb.Blueprint:
     """A ready layout: 3D arms, the tracking errors (whole run, and the settled window on its own
-    scale), the graph, a grid of per-arm plots, the parameters and metrics."""
+    scale), the graph, a grid of per-arm plots, the parameters and metrics.
+
+    Up to ``detail`` arms, every arm has its own entities and a plot in the grid; beyond, the grid
+    shows the first ``detail`` arms and the error views show every arm from the packed entity
+    ``all_arms/tracking_error`` (one series per arm)."""
     names = names or {}
+    packed = n_agents > detail
+    error_contents = [f"/{r}all_arms/tracking_error" if packed else f"/{r}tracking_error/**" for r in roots]
+    every = f"all {n_agents} arms" if packed else "all arms"
+    every_settled = f", {every}" if packed else ""
     left = []
     if with_3d:
         span = max(spacing * (n_agents - 1), 1.0)
@@ -82,18 +87,13 @@ def blueprint(
                 eye_controls=eye,
             )
         )
-    errors = [
-        rrb.TimeSeriesView(
-            name="tracking error y_i − y0, all arms, whole run",
-            contents=[f"/{r}tracking_error/**" for r in roots],
-        )
-    ]
+    errors = [rrb.TimeSeriesView(name=f"tracking error y_i − y0, {every}, whole run", contents=error_contents)]
     if settle is not None:  # the settled error on its own scale: only that window is shown, so y fits it
         t0, t1 = settle
         errors.append(
             rrb.TimeSeriesView(
-                name=f"tracking error, settled window [{t0:g}, {t1:g}] s",
-                contents=[f"/{r}tracking_error/**" for r in roots],
+                name=f"tracking error{every_settled}, settled window [{t0:g}, {t1:g}] s",
+                contents=error_contents,
                 time_ranges=rrb.VisibleTimeRange(
                     TIMELINE,
                     start=rrb.TimeRangeBoundary.absolute(seconds=t0),
@@ -104,7 +104,7 @@ def blueprint(
     left.append(rrb.Horizontal(*errors) if len(errors) > 1 else errors[0])
     left.append(rrb.GraphView(name="communication graph (leader → pinned followers)", origin=f"/{roots[0]}graph"))
     per_arm = []
-    shown = min(n_agents, MAX_ARM_VIEWS)  # beyond that a grid is unreadable (and slow to build)
+    shown = min(n_agents, detail, MAX_ARM_VIEWS)  # beyond that a grid is unreadable (and slow to build)
     for i in range(shown):
         nn = _pad(i, n_agents)
         contents = []
@@ -127,26 +127,6 @@ def blueprint(
     )
 
 
-def graph_layout(graph) -> dict[str, tuple[float, float]]:
-    """Node positions: the leader on the left, each follower in the column of its depth (hops from
-    the leader), spread vertically; readable for the graphs of this testbed (up to a few dozen)."""
-    from scipy.sparse.csgraph import shortest_path
-
-    N = graph.n_agents
-    aug = np.zeros((N + 1, N + 1))
-    aug[0, 1:] = graph.pinning > 0
-    aug[1:, 1:] = (graph.adjacency > 0).T  # edge j -> i
-    depth = shortest_path(aug, directed=True, unweighted=True, indices=0)
-    pos = {"leader": (0.0, 0.0)}
-    for d in sorted(set(depth[1:][np.isfinite(depth[1:])])):
-        members = [i for i in range(N) if depth[i + 1] == d]
-        for k, i in enumerate(members):
-            pos[str(i + 1)] = (160.0 * d, 90.0 * (k - 0.5 * (len(members) - 1)))
-    for i in range(N):  # unreachable agents (not in a valid scenario) go to a last column
-        pos.setdefault(str(i + 1), (160.0 * (N + 1), 90.0 * i))
-    return pos
-
-
 class RunRecorder:
     """One ``.rrd`` file holding one or more runs under separate entity roots.
 
@@ -162,7 +142,11 @@ class RunRecorder:
     settle : the settled window [s] (a view shows the tracking error over it on its own scale).
     connect : also stream to a running viewer at this gRPC URL (``rerun+http://HOST:PORT/proxy``),
         sending every chunk as it comes; ``path`` may then be None (no file).
+    detail : arms with their own entities and views; a larger network also gets one entity per
+        signal holding every arm (``all_arms/...``), and its other arms are drawn as arrows in 3D.
     """
+
+    FLUSH_BYTES = 32 * 2**20  # pending samples are sent once they reach this size (bounds memory at large N)
 
     def __init__(
         self,
@@ -178,13 +162,16 @@ class RunRecorder:
         flush_rows: int = 2000,
         settle: tuple[float, float] | None = None,
         connect: str | None = None,
+        detail: int = 24,
     ):
         self.path = Path(path) if path is not None else None
+        self.detail = max(1, int(detail))
         self.every = max(1, int(every))
+        self.feed = RecordingFeed(self.every)
         self.flush_rows = max(1, int(flush_rows if connect is None else min(flush_rows, 50)))
         self.rec = rr.RecordingStream(application_id, recording_id=recording_id, send_properties=False)
         names = {r: r.rstrip("/") for r in roots}
-        bp = blueprint(roots, n_agents, with_3d, names, settle=settle)
+        bp = blueprint(roots, n_agents, with_3d, names, settle=settle, detail=self.detail)
         sinks = []
         if self.path is not None:
             self.path.parent.mkdir(parents=True, exist_ok=True)
@@ -200,133 +187,108 @@ class RunRecorder:
 
     # -- static parts --------------------------------------------------------------------
     def begin_run(self, root: str, scn, graph, plant_kind: str, network: dict | None = None) -> None:
+        """Log the static parts of a run (:func:`arms.outputs.describe_run`)."""
+        desc = describe_run(scn, graph, plant_kind, network, offset=self._offsets.get(root, 0.0), detail=self.detail)
+        self.begin_described(root, desc)
+
+    def begin_described(self, root: str, desc: dict) -> None:
+        """Log the static parts of a run from its description (plain data)."""
         rec = self.rec
-        N = graph.n_agents
-        kind = scn.controller_kind
+        N, n, detail = desc["N"], desc["n"], desc["detail"]
+        packed = N > detail
         state = {
             "N": N,
-            "n": scn.order,
-            "k": 0,
-            "kin": None,
-            "estimate": kind.estimate,
-            "ctrl": dict(kind.signals(scn.order)),
+            "n": n,
+            "detail": detail,
+            "packed": packed,
+            "estimate": desc["estimate"],
+            "ctrl": desc["ctrl"],
+            "arms": desc["arms"],
         }
         self._runs[root] = state
-        from .scenario import _flatten
-
-        lines = [f"# {scn.label} on {plant_kind}", "", f"source: `{scn.source}`", "", "| key | value |", "|---|---|"]
-        lines += [f"| `{k}` | `{v}` |" for k, v in _flatten(scn.as_dict()).items()]
-        rec.log(f"{root}params", rr.TextDocument("\n".join(lines), media_type="text/markdown"), static=True)
-        dynamic = bool((network or {}).get("links")) and bool((network or {}).get("per_link"))
-        self._log_graph(root, graph, static_edges=not dynamic)
-        nn = [_pad(i, N) for i in range(N)]
+        self.feed.begin(root, desc["ctrl"], desc["links"] is not None)
+        rec.log(f"{root}params", rr.TextDocument(desc["params"], media_type="text/markdown"), static=True)
+        self._log_graph(root, desc["graph"], N)
         rec.log(f"{root}leader/y0", rr.SeriesLines(colors=[[235, 235, 235]], widths=[1.5], names=["y0"]), static=True)
-        for i in range(N):
-            rec.log(f"{root}tracking_error/{nn[i]}", rr.SeriesLines(names=[f"e{i + 1}"]), static=True)
-            if kind.estimate is not None:
+        for i in range(detail):  # the arms with their own entities
+            nn = _pad(i, N)
+            rec.log(f"{root}tracking_error/{nn}", rr.SeriesLines(names=[f"e{i + 1}"]), static=True)
+            if desc["estimate"] is not None:
                 rec.log(
-                    f"{root}arms/{nn[i]}/observer_error",
-                    rr.SeriesLines(names=[f"e{i + 1},{k + 1}" for k in range(scn.order)]),
+                    f"{root}arms/{nn}/observer_error",
+                    rr.SeriesLines(names=[f"e{i + 1},{k + 1}" for k in range(n)]),
                     static=True,
                 )
-            for name, width in state["ctrl"].items():
+            for name, width in desc["ctrl"].items():
                 if width > 1 and name != "z":
                     rec.log(
-                        f"{root}arms/{nn[i]}/{name}",
+                        f"{root}arms/{nn}/{name}",
                         rr.SeriesLines(names=[f"{name}{i + 1},{k + 1}" for k in range(width)]),
                         static=True,
                     )
-        if scn.plant_model.has_arms:
-            state["kin"] = self._log_arm_geometry(root, scn, N, offset=self._offsets.get(root, 0.0))
-        links = (network or {}).get("links")
-        if links and (network or {}).get("per_link"):
-            state["links"] = [("leader" if a == 0 else str(a), str(b)) for a, b in links]
+        if packed:  # every arm, one entity per signal (one series per arm)
+            for name in ("tracking_error", *SCALAR_SIGNALS):
+                prefix = "e" if name == "tracking_error" else name
+                rec.log(
+                    f"{root}all_arms/{name}", rr.SeriesLines(names=[f"{prefix}{i + 1}" for i in range(N)]), static=True
+                )
+        if desc["arms"] is not None:
+            self._log_arm_geometry(root, desc["arms"], N, detail)
+        if desc["links"]:
+            state["links"] = desc["links"]
             state["up"] = None
             rec.log(f"{root}network/delivered_per_sample", rr.SeriesLines(names=["arrived / sent"]), static=True)
             for a, b in state["links"]:
                 rec.log(f"{root}network/links/{a}_to_{b}/age", rr.SeriesLines(names=[f"age {a}→{b} [s]"]), static=True)
 
-    def _log_graph(self, root: str, graph, static_edges: bool = True) -> None:
-        N = graph.n_agents
-        ids = ["leader"] + [str(i + 1) for i in range(N)]
-        labels = ["leader"] + [f"agent {i + 1}" for i in range(N)]
-        colors = [[60, 130, 230]] + [[230, 120, 40]] * N
-        layout = graph_layout(graph)
+    def _log_graph(self, root: str, g: dict, N: int) -> None:
         self.rec.log(
             f"{root}graph",
             rr.GraphNodes(
-                ids,
-                labels=labels,
-                colors=colors,
-                positions=[layout[k] for k in ids],
+                g["ids"],
+                labels=g["labels"],
+                colors=[[60, 130, 230]] + [[230, 120, 40]] * N,
+                positions=g["positions"],
                 radii=[14] * (N + 1),
                 show_labels=True,
             ),
             static=True,
         )
-        edges, rows = [], ["| from | to | weight |", "|---|---|---|"]
-        for i in range(N):
-            if graph.pinning[i] > 0:
-                edges.append(("leader", str(i + 1)))
-                rows.append(f"| leader | {i + 1} | {graph.pinning[i]:g} |")
-            for j in np.flatnonzero(graph.adjacency[i] > 0):
-                edges.append((str(j + 1), str(i + 1)))
-                rows.append(f"| {j + 1} | {i + 1} | {graph.adjacency[i, j]:g} |")
-        if static_edges:  # else the edges that are up are logged over time (network models that switch links)
-            self.rec.log(f"{root}graph", rr.GraphEdges(edges, graph_type="directed"), static=True)
-        self.rec.log(f"{root}graph/weights", rr.TextDocument("\n".join(rows), media_type="text/markdown"), static=True)
+        if g["static_edges"]:  # else the edges that are up are logged over time (network models that switch links)
+            self.rec.log(f"{root}graph", rr.GraphEdges(g["edges"], graph_type="directed"), static=True)
+        self.rec.log(f"{root}graph/weights", rr.TextDocument(g["weights"], media_type="text/markdown"), static=True)
 
-    def _log_arm_geometry(self, root: str, scn, N: int, offset: float):
-        """Static visual geoms of the MJCF model; returns what the per-step transforms need."""
-        import mujoco
-
-        from .plants.mujoco_arms import arm_name, build_scene
-
-        arm = scn.arm
-        m = build_scene(
-            N, J=arm.per_arm("J", N), K=arm.per_arm("K", N), g=arm.g, w=arm.per_arm("w", N), link_length=arm.link_length
-        )
-        d = mujoco.MjData(m)
-        mujoco.mj_kinematics(m, d)
+    def _log_arm_geometry(self, root: str, arms: dict, N: int, detail: int) -> None:
+        """Static visual geoms of the MJCF model for the detail arms; the bases of the others as points."""
         rec = self.rec
-        visual: dict[int, list[int]] = {}  # body id -> its visual geoms (group 2)
-        for g in np.flatnonzero(m.geom_group == 2):
-            visual.setdefault(int(m.geom_bodyid[g]), []).append(int(g))
-        link_ids, axes = [], []
-        for i in range(N):
-            base = m.body(arm_name("base", i + 1, N)).id
-            link = m.body(arm_name("link", i + 1, N)).id
-            jnt = m.joint(arm_name("hinge", i + 1, N))
-            link_ids.append(link)
-            axes.append(np.array(jnt.axis))
+        for i in range(detail):
             bpath = f"{root}world/arm{_pad(i, N)}/base"
-            pos = d.xpos[base] + np.array([0.0, offset, 0.0])
-            rec.log(bpath, rr.Transform3D(translation=pos, quaternion=_xyzw(d.xquat[base])), static=True)
-            for body, path in ((base, bpath), (link, f"{bpath}/link")):
-                for g in visual.get(body, ()):
-                    self._log_geom(m, g, f"{path}/{m.geom(g).name.split('/')[1]}", colour=body == base)
-        return {
-            "link_pos": [m.body_pos[b].copy() for b in link_ids],
-            "link_quat": [m.body_quat[b].copy() for b in link_ids],
-            "axes": axes,
-        }
+            rec.log(
+                bpath,
+                rr.Transform3D(translation=arms["base_pos"][i], quaternion=_xyzw(arms["base_quat"][i])),
+                static=True,
+            )
+            for g in arms["geoms"][i]:
+                path = bpath if g["body"] == "base" else f"{bpath}/link"
+                self._log_geom(g, f"{path}/{g['name']}")
+        if N > detail:
+            rec.log(
+                f"{root}world/other_arms/bases",
+                rr.Points3D(arms["base_pos"][detail:], radii=0.03, colors=[[64, 64, 72]]),
+                static=True,
+            )
 
-    def _log_geom(self, m, g: int, path: str, colour: bool) -> None:
-        import mujoco
-
-        kind, size = m.geom_type[g], m.geom_size[g]
-        pos, quat = m.geom_pos[g], _xyzw(m.geom_quat[g])
-        rgba = (m.mat_rgba[m.geom_matid[g]] if m.geom_matid[g] >= 0 else m.geom_rgba[g]) * 255
-        col = [rgba.astype(np.uint8)] if colour else None
-        if kind == mujoco.mjtGeom.mjGEOM_CAPSULE:
-            rot = _rotmat(m.geom_quat[g])
-            start = pos - rot @ np.array([0.0, 0.0, size[1]])
+    def _log_geom(self, g: dict, path: str) -> None:
+        size, pos, quat = g["size"], g["pos"], _xyzw(g["quat"])
+        col = [g["rgba"]] if g["rgba"] is not None else None
+        if g["kind"] == "capsule":
+            start = pos - _rotmat(g["quat"]) @ np.array([0.0, 0.0, size[1]])
             arch = rr.Capsules3D(
                 lengths=[2 * size[1]], radii=[size[0]], translations=[start], quaternions=[quat], colors=col
             )
-        elif kind == mujoco.mjtGeom.mjGEOM_SPHERE:
+        elif g["kind"] == "sphere":
             arch = rr.Ellipsoids3D(half_sizes=[[size[0]] * 3], centers=[pos], colors=col, fill_mode="solid")
-        elif kind == mujoco.mjtGeom.mjGEOM_CYLINDER:
+        elif g["kind"] == "cylinder":
             arch = rr.Cylinders3D(
                 lengths=[2 * size[1]], radii=[size[0]], centers=[pos], quaternions=[quat], colors=col, fill_mode="solid"
             )
@@ -336,20 +298,18 @@ class RunRecorder:
 
     # -- per-chunk parts ---------------------------------------------------------------------
     def log_chunk(self, root: str, c: dict) -> None:
-        """Take one chunk of the loop's signals; keep every ``every``-th sample and send
-        in columns once ``flush_rows`` logged samples are pending (and at the end)."""
+        """Take one chunk of the loop's signals; keep every ``every``-th sample (:class:`RecordingFeed`)."""
+        part = self.feed.select(root, c)
+        if part is not None:
+            self.log_rows(root, part)
+
+    def log_rows(self, root: str, part: dict) -> None:
+        """Take samples already selected; send them in columns once ``flush_rows`` are pending."""
         st = self._runs[root]
-        rows = c["time"].size
-        k0 = st["k"]
-        st["k"] += rows
-        keep = ((np.arange(k0, k0 + rows)) % self.every) == 0
-        if not keep.any():
-            return
-        names = ("time", "y0", "x", *SCALAR_SIGNALS, *st["ctrl"], *(("net",) if "net" in c and st.get("links") else ()))
-        part = {name: c[name][keep] for name in names}
         st.setdefault("pending", []).append(part)
-        st["pending_rows"] = st.get("pending_rows", 0) + int(keep.sum())
-        if st["pending_rows"] >= self.flush_rows:
+        st["pending_rows"] = st.get("pending_rows", 0) + int(part["time"].size)
+        st["pending_bytes"] = st.get("pending_bytes", 0) + sum(a.nbytes for a in part.values())
+        if st["pending_rows"] >= self.flush_rows or st["pending_bytes"] >= self.FLUSH_BYTES:
             self._send(root)
 
     def flush(self, root: str) -> None:
@@ -359,18 +319,18 @@ class RunRecorder:
     def _send(self, root: str) -> None:
         st = self._runs[root]
         parts = st.pop("pending", [])
-        st["pending_rows"] = 0
+        st["pending_rows"] = st["pending_bytes"] = 0
         if not parts:
             return
         c = {name: np.concatenate([p[name] for p in parts]) for name in parts[0]}
-        N = st["N"]
+        N, detail = st["N"], st["detail"]
         send = self.rec.send_columns
         idx = [rr.TimeColumn(TIMELINE, duration=c["time"])]
         err = c["y"] - c["y0"][:, None]
         send(f"{root}leader/y0", indexes=idx, columns=rr.Scalars.columns(scalars=c["y0"]))
         est = st["estimate"]
         obs = c["x"] - c[est] if est is not None else None
-        for i in range(N):
+        for i in range(detail):
             nn = _pad(i, N)
             base = f"{root}arms/{nn}"
             send(f"{root}tracking_error/{nn}", indexes=idx, columns=rr.Scalars.columns(scalars=err[:, i]))
@@ -383,18 +343,34 @@ class RunRecorder:
                     send(f"{base}/{name}", indexes=idx, columns=rr.Scalars.columns(scalars=c[name][:, i]))
             if obs is not None:
                 send(f"{base}/observer_error", indexes=idx, columns=rr.Scalars.columns(scalars=obs[:, i, :]))
+        if st["packed"]:  # every arm in one entity per signal: N values per time
+            send(f"{root}all_arms/tracking_error", indexes=idx, columns=rr.Scalars.columns(scalars=err))
+            for name in SCALAR_SIGNALS:
+                send(f"{root}all_arms/{name}", indexes=idx, columns=rr.Scalars.columns(scalars=c[name]))
         if "net" in c and st.get("links"):
             self._send_links(root, st, c, idx)
-        kin = st["kin"]
-        if kin is not None:
+        arms = st["arms"]
+        if arms is not None:
             q = c["y"]
             cols = _error_colours(err, 0.05)
-            for i in range(N):
+            for i in range(detail):
                 path = f"{root}world/arm{_pad(i, N)}/base/link"
-                quats = _axis_angle_xyzw(kin["axes"][i], q[:, i], kin["link_quat"][i])
-                trans = np.repeat(kin["link_pos"][i][None, :], q.shape[0], axis=0)
+                quats = _axis_angle_xyzw(arms["axes"][i], q[:, i], arms["link_quat"][i])
+                trans = np.repeat(arms["link_pos"][i][None, :], q.shape[0], axis=0)
                 send(path, indexes=idx, columns=rr.Transform3D.columns(translation=trans, quaternion=quats))
                 send(f"{path}/link_visual", indexes=idx, columns=rr.Capsules3D.columns(colors=cols[:, i]))
+            if N > detail:  # the other arms: one arrow each, hinge to tip, in the colour of its error
+                origins, vectors = _link_arrows(arms, q[:, detail:], detail)
+                rows, m = q.shape[0], N - detail
+                send(
+                    f"{root}world/other_arms/links",
+                    indexes=idx,
+                    columns=rr.Arrows3D.columns(
+                        origins=origins.reshape(-1, 3),
+                        vectors=vectors.reshape(-1, 3),
+                        colors=cols[:, detail:].reshape(-1, 4),
+                    ).partition([m] * rows),
+                )
         # Without a flush the stream keeps every sent chunk in memory until the file is closed.
         self.rec.flush()
 
@@ -447,6 +423,27 @@ def _rotmat(wxyz: np.ndarray) -> np.ndarray:
     r = np.zeros(9)
     mujoco.mju_quat2Mat(r, np.asarray(wxyz, float))
     return r.reshape(3, 3)
+
+
+def _link_arrows(arms: dict, q: np.ndarray, first: int) -> tuple[np.ndarray, np.ndarray]:
+    """(rows, m, 3) hinge positions and hinge-to-tip vectors in the world of arms first.. for angles q (rows, m)."""
+    rows, m = q.shape
+    sel = slice(first, first + m)
+    if "arrow_frames" not in arms:  # the same every chunk: made once
+        base_rot = np.stack([_rotmat(w) for w in arms["base_quat"][sel]])  # (m, 3, 3)
+        hinge = arms["base_pos"][sel] + np.einsum("mij,mj->mi", base_rot, arms["link_pos"][sel])
+        link_rot = np.stack([_rotmat(w) for w in arms["link_quat"][sel]])
+        down = np.array([0.0, 0.0, -arms["link_length"]])  # the link hangs along −z of its body at q = 0
+        v0 = np.einsum("mij,j->mi", link_rot, down)  # in the base frame, before the hinge turns
+        arms["arrow_frames"] = (base_rot, hinge, v0)
+    base_rot, hinge, v0 = arms["arrow_frames"]
+    axes = arms["axes"][sel]  # (m, 3), unit
+    # Rodrigues: rotate v0 about each arm's axis by q
+    c, s = np.cos(q)[..., None], np.sin(q)[..., None]
+    k = axes[None, :, :]
+    v = v0[None] * c + np.cross(k, v0[None]) * s + k * np.sum(k * v0[None], axis=-1, keepdims=True) * (1.0 - c)
+    vec = np.einsum("mij,rmj->rmi", base_rot, v)
+    return np.broadcast_to(hinge[None], (rows, m, 3)), vec
 
 
 def _axis_angle_xyzw(axis: np.ndarray, q: np.ndarray, body_wxyz: np.ndarray) -> np.ndarray:

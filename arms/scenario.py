@@ -136,6 +136,14 @@ class Recording(Section, frozen=True):
     """``[recording]``: the Rerun recording."""
 
     every: Annotated[int, doc("log every k-th sample to the Rerun recording", "samples"), msgspec.Meta(ge=1)] = 10
+    detail_agents: Annotated[
+        int,
+        doc(
+            "networks of up to this many agents get entities and views per arm; a larger one gets them for"
+            " its first detail_agents arms and one entity per signal holding every arm (all of them in view)"
+        ),
+        msgspec.Meta(ge=1),
+    ] = 24
 
 
 class Reality(Section, frozen=True):

@@ -47,7 +47,7 @@ from .loop import (
 from .metrics import MetricsAccumulator, compute_metrics
 from .scenario import Scenario
 
-__all__ = ["RunResult", "Failure", "simulate", "prepare", "make_plant", "save_npz"]
+__all__ = ["RunResult", "Failure", "RunInterrupted", "simulate", "prepare", "make_plant", "save_npz"]
 
 INVERSE_MODES = {"exact": INV_EXACT, "euler": INV_EULER, "none": INV_NONE}
 
@@ -449,6 +449,8 @@ def simulate(
 
     k = 0
     hold = getattr(prep.plant, "hold", None)
+    kept = 0  # samples every sink has taken
+    interrupted: BaseException | None = None
     t_start = time.perf_counter()
     try:
         with (
@@ -484,10 +486,15 @@ def simulate(
                         t_rec = time.perf_counter()
                         recorder.log_chunk(root, view)
                         rec_time += time.perf_counter() - t_rec
+                kept = k
                 bar.update(k)
                 which = 1 - which
         if failure is None:
             failure = _final_check(prep, scn.simulation.duration)
+    except KeyboardInterrupt as exc:  # Ctrl-C or SIGTERM: the run so far becomes the result, then it is raised
+        interrupted = exc
+        k = kept
+        failure = Failure(k * dt, "interrupted", None, float("nan"), f"interrupted ({type(exc).__name__})")
     finally:
         bar.close()
         if recorder is not None:
@@ -506,7 +513,17 @@ def simulate(
     res = RunResult(scn, prep.kind, sig, metrics, failure)
     if recorder is not None:
         recorder.end_run(root, metrics)
+    if interrupted is not None:
+        raise RunInterrupted(res) from interrupted
     return res
+
+
+class RunInterrupted(KeyboardInterrupt):
+    """A run stopped by Ctrl-C or SIGTERM; ``result`` holds it up to the last whole chunk of samples."""
+
+    def __init__(self, result: RunResult):
+        super().__init__(result.message)
+        self.result = result
 
 
 def _code_failure(prep: Prepared, chunks: Chunks, code: int, row: int) -> Failure:

@@ -4,7 +4,7 @@ import re
 
 import pytest
 
-_WATCH = re.compile(r"rerun_cli/rerun|arms\.cli|bin/arms |dask[- ](scheduler|worker)|distributed\.cli")
+_WATCH = re.compile(r"rerun_cli/rerun|arms\.cli|arms\.outputs|bin/arms |dask[- ](scheduler|worker)|distributed\.cli")
 _BEFORE: set[int] = set()
 
 

@@ -267,3 +267,40 @@ def test_scene_renders_offscreen_like_the_viewer_shows_it(tmp_path):
         # twelve separate links: runs of orange columns
         assert 1 + int(np.sum(np.diff(cols) > 15)) == 12  # links are ~50 px apart
     assert np.abs(imgs[0] - imgs[1]).mean() > 0.5  # the links moved with the joints
+
+
+def test_mujoco_timers_are_off_during_a_run_and_restored_after():
+    # MuJoCo's profiling timers read the clock ~10 times a step; the run sets a zero clock for its
+    # duration (mujoco.timers = false) and puts back whatever callback was there; the physics
+    # is the same either way
+    import mujoco
+
+    from arms import simulate as sim
+    from arms.scenario import load_scenario
+
+    held = {}
+    orig = sim.prepare
+
+    def keep(*a, **k):
+        held["prep"] = p = orig(*a, **k)
+        return p
+
+    sim.prepare = keep
+    try:
+        off = sim.simulate(load_scenario("example2", ["simulation.duration=0.2"]), "mujoco", progress=False)
+        d_off = held["prep"].plant.data
+        on = sim.simulate(
+            load_scenario("example2", ["simulation.duration=0.2", "mujoco.timers=true"]), "mujoco", progress=False
+        )
+        d_on = held["prep"].plant.data
+    finally:
+        sim.prepare = orig
+    step = mujoco.mjtTimer.mjTIMER_STEP
+    assert d_off.timer[step].number == d_on.timer[step].number == 200
+    from controllers._jit import JIT_DISABLED
+
+    # (without numba there is no C clock to install: a Python one would cost more than the timers)
+    assert (d_off.timer[step].duration == 0.0) != JIT_DISABLED and d_on.timer[step].duration > 0.0
+    assert mujoco.get_mjcb_time() is None
+    assert off.metrics["rms_tracking_error_total"] == on.metrics["rms_tracking_error_total"]
+    np.testing.assert_array_equal(off["y"], on["y"])

@@ -162,3 +162,93 @@ def test_headless_viewer_screenshot_is_not_blank(ex2_rrd, tmp_path):
     for region in (view3d, plots):
         assert region.std() > 0.02
         assert len(np.unique((region * 255).astype(int).reshape(-1, 3), axis=0)) > 50
+
+
+def _view_names(path) -> set[str]:
+    from rerun.chunk import RrdReader
+
+    reader = RrdReader(str(path))
+    names: set[str] = set()
+    for ch in reader.stream(store=reader.blueprints()[0]):
+        rb = ch.to_record_batch()
+        if "ViewBlueprint:display_name" in rb.schema.names:
+            for v in rb.column("ViewBlueprint:display_name").to_pylist():
+                names.update(v if isinstance(v, list) else [v])
+    return names
+
+
+def test_beyond_the_detail_arms_every_signal_is_one_entity_of_all_arms(tmp_path):
+    # detail_agents = 4 of 12: arms 1-4 keep their entities, views and geometry; every arm's
+    # tracking error (and y, u_d, v, u, θ) is in one entity per signal, which the error views show
+    out = tmp_path / "p"
+    assert (
+        main(
+            [
+                "run",
+                "example2",
+                "--duration",
+                "1",
+                "--set",
+                "recording.detail_agents=4",
+                "--out",
+                str(out),
+                "--no-progress",
+            ]
+        )
+        == 0
+    )
+    ents = read_recording(out / "run.rrd")
+    rows = 100
+    for nn in ("01", "04"):
+        assert ents[f"/arms/{nn}/y"]["rows"] == rows and ents[f"/tracking_error/{nn}"]["rows"] == rows
+        assert ents[f"/world/arm{nn}/base/link"]["rows"] == rows
+    assert "/arms/05/y" not in ents and "/tracking_error/05" not in ents and "/world/arm05/base" not in ents
+    for name in ("tracking_error", "y", "u_d", "v", "u", "theta"):
+        assert ents[f"/all_arms/{name}"]["rows"] == rows, name
+    assert ents["/world/other_arms/links"]["rows"] == rows
+    assert "Arrows3D:vectors" in ents["/world/other_arms/links"]["components"]
+    assert ents["/world/other_arms/bases"]["static"]
+    # twelve values per row: one per arm
+    from rerun.chunk import RrdReader
+
+    counts = set()
+    for ch in RrdReader(str(out / "run.rrd")).stream():
+        if str(ch.entity_path) == "/all_arms/tracking_error" and not ch.is_static:
+            col = ch.to_record_batch().column("Scalars:scalars").to_pylist()
+            counts.update(len(v) for v in col)
+    assert counts == {12}
+    names = _view_names(out / "run.rrd")
+    assert "tracking error y_i − y0, all 12 arms, whole run" in names
+    assert {"arm 1", "arm 4"} <= names and "arm 5" not in names
+
+
+def test_packed_arrows_point_from_the_hinge_to_the_tip():
+    # the arrows of the packed arms are the links: hinge to tip, length L, turned by q about y
+    import numpy as np
+
+    from arms.outputs import _describe_arms
+    from arms.recording import _link_arrows
+    from arms.scenario import load_scenario
+
+    scn = load_scenario("example2")
+    arms_ = _describe_arms(scn, 12, 0.0, 2)
+    q = np.array([[0.0, np.pi / 2, -np.pi / 2, np.pi] + [0.3] * 8])
+    origins, vec = _link_arrows(arms_, q[:, 2:], 2)
+    L = scn.arm.link_length
+    np.testing.assert_allclose(np.linalg.norm(vec, axis=-1), L, rtol=1e-12)
+    # q = 0 hangs straight down; the arrows start at the hinges (base position + link offset)
+    origins0, vec0 = _link_arrows(arms_, np.zeros((1, 10)), 2)
+    np.testing.assert_allclose(vec0[0], np.tile([0.0, 0.0, -L], (10, 1)), atol=1e-12)
+    np.testing.assert_allclose(origins0[0], arms_["base_pos"][2:] + arms_["link_pos"][2:], atol=1e-12)
+    # against MuJoCo's own kinematics of the link body for arm 3 at q = -π/2
+    import mujoco
+
+    from arms.plants.mujoco_arms import arm_name, build_scene
+
+    m = build_scene(12)
+    d = mujoco.MjData(m)
+    d.qpos[m.joint(arm_name("hinge", 3, 12)).qposadr[0]] = -np.pi / 2
+    mujoco.mj_kinematics(m, d)
+    body = m.body(arm_name("link", 3, 12)).id
+    tip = d.xpos[body] + d.xmat[body].reshape(3, 3) @ np.array([0.0, 0.0, -L])
+    np.testing.assert_allclose(origins[0, 0] + vec[0, 0], tip, atol=1e-12)
