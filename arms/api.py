@@ -247,7 +247,7 @@ def compare(
         )
     results = {}
     reference = _FullRate(scn)
-    difference = _Difference(reference)
+    difference = _Difference(reference, scn)
     try:
         for kind, sink in (("analytic", reference), ("mujoco", difference)):
             if outputs is not None and out is not None and figures:
@@ -281,12 +281,13 @@ def compare(
             "mujoco": b.metrics,
         }
         write_json(Path(out) / "comparison.json", comp)
+        gap = difference.envelope.compact() if difference.samples else None
         if figures and outputs is not None:
-            outputs.comparison(Path(out), a, b)
+            outputs.comparison(Path(out), a, b, gap)
         elif figures:
             from .figures import comparison_figures
 
-            comparison_figures(a, b, Path(out))
+            comparison_figures(a, b, Path(out), difference=gap)
     return out_d
 
 
@@ -308,18 +309,28 @@ class _FullRate:
 
 
 class _Difference:
-    """A sink that takes max |y − y_ref| and max |u_d − u_d,ref| sample by sample against a :class:`_FullRate`."""
+    """A sink that takes max |y − y_ref| and max |u_d − u_d,ref| sample by sample against a
+    :class:`_FullRate`, and the envelope of max_i |y_i − y_i,ref| over time (for the figure)."""
 
-    def __init__(self, ref: _FullRate):
+    def __init__(self, ref: _FullRate, scn: Scenario):
+        from .metrics import Envelopes
+
+        class _Gap(Envelopes):
+            def _parts(self, c):
+                return {"dy": c["dy"][:, None]}
+
         self.ref, self.y, self.u_d, self.samples = ref, 0.0, 0.0, 0
+        self.envelope = _Gap(ref.y.shape[0], scn.simulation.dt, None, scn.order)
 
     def update(self, k0: int, view: dict) -> None:
         n = min(view["y"].shape[0], self.ref.samples - k0)
         if n <= 0:
             return
-        self.y = max(self.y, float(np.max(np.abs(view["y"][:n] - self.ref.y[k0 : k0 + n]))))
+        dy = np.max(np.abs(view["y"][:n] - self.ref.y[k0 : k0 + n]), axis=1)
+        self.y = max(self.y, float(np.max(dy)))
         self.u_d = max(self.u_d, float(np.max(np.abs(view["u_d"][:n] - self.ref.u_d[k0 : k0 + n]))))
         self.samples = k0 + n
+        self.envelope.update(k0, {"time": view["time"][:n], "dy": dy})
 
 
 @dataclass

@@ -24,6 +24,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 from matplotlib.ticker import FuncFormatter, MaxNLocator  # noqa: E402
 
+from .metrics import Envelopes  # noqa: E402
 from .outputs import RunInfo  # noqa: E402
 
 __all__ = ["RunFigures", "run_figures", "hysteresis_figures", "comparison_figures", "envelope"]
@@ -62,13 +63,6 @@ def _units(info: RunInfo) -> tuple[str, str, str]:
     if not u:
         return "", "", ""
     return f" [{u}]", f" [{u}/s]", " [N·m]"
-
-
-def _worst_agent(t, err, window) -> int:
-    """The agent with the largest RMS of ``err`` over the settled window (over all time if empty)."""
-    win = (t >= window[0]) & (t <= window[1])
-    e = err[win] if win.any() else err
-    return int(np.argmax(np.sqrt(np.mean(np.asarray(e, float) ** 2, axis=0))))
 
 
 def _symlog(ax, linthresh: float = 10.0) -> None:
@@ -122,21 +116,21 @@ class _Panel:
             self.median = ax.plot([], [], color="tab:blue", lw=lw, label="median over agents")[0]
             self.worst = ax.plot([], [], color="tab:red", lw=lw, label=f"{prefix}? (worst agent)")[0]
 
-    def fill(self, t, data, worst: int) -> None:
-        data = np.asarray(data)
+    def fill(self, env, name: str, worst: int) -> None:
+        """Draw signal ``name`` of the :class:`arms.metrics.Envelopes` (each bucket's min and max)."""
         if self.detail:
-            tt, dd = envelope(t, data)
+            tt, dd = env.line(name)
             for i, line in enumerate(self.lines):
                 line.set_data(tt, dd[:, i])
             return
-        tt, lo = envelope(t, data.min(axis=1))
-        _, hi = envelope(t, data.max(axis=1))
-        _, med = envelope(t, np.median(data, axis=1))
-        _, w = envelope(t, data[:, worst])
+        lo, hi = env.get(name)
+        t = env.time
         self.band.remove()
-        self.band = self.ax.fill_between(tt, lo, hi, color="tab:blue", alpha=0.25, lw=0, label=self.band_label)
-        self.median.set_data(tt, med)
-        self.worst.set_data(tt, w)
+        self.band = self.ax.fill_between(
+            t, lo.min(axis=1), hi.max(axis=1), color="tab:blue", alpha=0.25, lw=0, label=self.band_label
+        )
+        self.median.set_data(t, np.median(0.5 * (lo + hi), axis=1))
+        self.worst.set_data(*env.line(name, agent=worst))
         self.worst.set_label(f"{self.prefix}{worst + 1} (worst agent)")
 
 
@@ -204,26 +198,24 @@ class RunFigures:
         for _, fig, _ in self.figs:
             fig.canvas.draw()
 
-    def fill(self, signals: dict, metrics: dict) -> bool:
-        """Put the run's stored signals in; False if there is nothing to draw."""
-        s = signals
-        t = s["time"]
-        if t.size == 0:
+    def fill(self, env, metrics: dict) -> bool:
+        """Put the run in: its :class:`arms.metrics.Envelopes` and metrics; False if there is nothing to draw."""
+        if env is None or env.reached == 0:
             return False
-        err = s["y"] - s["y0"][:, None]
+        t = env.time
+        worst = int(metrics.get("worst_agent") or 1) - 1
         window = metrics["settle_window"]
-        worst = _worst_agent(t, err, window)
-        self.y.fill(t, s["y"], worst)
-        tt, y0 = envelope(t, s["y0"])
-        self.y0.set_data(tt, y0)
-        self.e.fill(t, err, worst)
+        self.y.fill(env, "y", worst)
+        self.y0.set_data(*env.line("y0", agent=0))
+        self.e.fill(env, "e", worst)
         for k, panel in enumerate(self.obs):
-            panel.fill(t, s["x"][:, :, k] - s[self.estimate][:, :, k], worst)
-        self.u.fill(t, s["u"], worst)
-        self.v.fill(t, s["v"], worst)
+            panel.fill(env, f"obs{k + 1}", worst)
+        self.u.fill(env, "u", worst)
+        self.v.fill(env, "v", worst)
+        t_end = float(env.K * env.dt) if env.reached == env.edges.size - 1 else float(t[-1])
         for _, fig, _ in self.figs:
             for ax in fig.axes:
-                ax.set_xlim(float(t[0]), float(t[-1]) if t[-1] > t[0] else float(t[0]) + 1.0)
+                ax.set_xlim(0.0, max(t_end, float(t[0]) + env.dt))
                 ax.relim()
                 ax.autoscale_view(scalex=False)
         for ax, n in self.legends:
@@ -233,8 +225,8 @@ class RunFigures:
         if np.isfinite(lim):
             ax = self.err_ax
             ax.set_ylim(-lim, lim)
-            ax.axvspan(t0, t[-1], color="0.9", zorder=0)
-            ax.text(t0, lim * 0.85, " settled window (scale: 4 × its max |error|)", fontsize=8)
+            ax.axvspan(t0, t_end, color="0.9", zorder=0)
+            ax.text(t0, -lim * 0.9, " settled window (scale: 4 × its max |error|)", fontsize=8, va="bottom")
         return True
 
     def save(self, out: Path, *, parallel: bool = False) -> list[Path]:
@@ -280,10 +272,19 @@ class RunFigures:
         self.figs = []
 
 
+def _envelopes(result):
+    """The run's envelopes (taken in the loop, at every sample), or those of its stored signals."""
+    env = getattr(result, "envelopes", None)
+    if env is None:
+        info = _info(result)
+        env = Envelopes.from_signals(result.signals, info.estimate, info.order)
+    return env
+
+
 def run_figures(result, out: Path) -> list[Path]:
-    """The figures of a run (:class:`RunFigures`) from its stored signals, into ``out``."""
+    """The figures of a run (:class:`RunFigures`) into ``out``."""
     figs = RunFigures(_info(result))
-    if not figs.fill(result.signals, result.metrics):
+    if not figs.fill(_envelopes(result), result.metrics):
         figs.close()
         return []
     return figs.save(out)
@@ -354,22 +355,25 @@ def hysteresis_figures(out: Path, p=None, samples: int = 4000) -> list[Path]:
     return paths
 
 
-def comparison_figures(res_a, res_b, out: Path) -> list[Path]:
-    """Overlay tracking error and control of two runs (the analytic plant and MuJoCo)."""
+def comparison_figures(res_a, res_b, out: Path, difference=None) -> list[Path]:
+    """Overlay tracking error and control of two runs (the analytic plant and MuJoCo), and their
+    difference: ``difference`` is the envelope of max_i |y_i(a) − y_i(b)| taken at every sample
+    (:func:`arms.compare`); without it, the stored rows give it."""
     out = Path(out)
-    n = min(res_a.time.size, res_b.time.size)
-    t = res_a.time[:n]
     info = _info(res_a)
     uy, _, uu = _units(info)
     fig, axes = plt.subplots(3, 1, figsize=(9, 8.5), sharex=True)
     for res, style, lw in ((res_a, "-", 1.4), (res_b, "--", 0.9)):
-        e = res.signals["y"][:n] - res.signals["y0"][:n, None]
-        tt, rms = envelope(t, np.sqrt(np.mean(e**2, axis=1)))
-        axes[0].plot(tt, rms, style, lw=lw, label=f"{res.plant} plant")
-        tt, u1 = envelope(t, res.signals["u"][:n, 0])
-        axes[1].plot(tt, u1, style, lw=lw, label=f"{res.plant} plant, agent 1")
-    diff = np.abs(res_a.signals["y"][:n] - res_b.signals["y"][:n]).max(axis=1)
-    tt, dd = envelope(t, diff)
+        env = _envelopes(res)
+        if env.reached == 0:
+            continue
+        axes[0].plot(*env.line("rms_e", agent=0), style, lw=lw, label=f"{res.plant} plant")
+        axes[1].plot(*env.line("u", agent=0), style, lw=lw, label=f"{res.plant} plant, agent 1")
+    if difference is not None and difference.reached:
+        tt, dd = difference.line("dy", agent=0)
+    else:
+        n = min(res_a.time.size, res_b.time.size)
+        tt, dd = envelope(res_a.time[:n], np.abs(res_a.signals["y"][:n] - res_b.signals["y"][:n]).max(axis=1))
     axes[2].semilogy(
         tt, np.maximum(dd, 1e-16), lw=0.9, label=f"max over agents of |y_i({res_a.plant}) − y_i({res_b.plant})|"
     )

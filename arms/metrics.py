@@ -6,7 +6,9 @@ import sys
 
 import numpy as np
 
-__all__ = ["MetricsAccumulator", "compute_metrics"]
+__all__ = ["MetricsAccumulator", "Envelopes", "compute_metrics"]
+
+ENVELOPE_BUCKETS = 750  # per run: the figures draw the min and the max of each, 1500 points per curve
 
 
 class MetricsAccumulator:
@@ -68,6 +70,98 @@ class MetricsAccumulator:
         self.last_ud = ud[-1].copy()
 
 
+class Envelopes:
+    """The min and max of each drawn signal over ``buckets`` equal spans of a run, at every sample.
+
+    The figures draw these (``lo``/``hi`` per bucket, per agent), not the stored rows: every
+    extreme of the loop is in them whatever is stored, and they cost buckets × N per signal.
+    Signals: ``y``, ``e`` (y_i − y0), ``u``, ``v``, ``obs1``.. (x_{i,k} − x̂_{i,k}, with an
+    observer), ``y0`` and ``rms_e`` (the RMS of e over agents).
+    """
+
+    def __init__(self, n_samples: int, dt: float, estimate: str | None, order: int, buckets: int = ENVELOPE_BUCKETS):
+        self.K, self.dt, self.estimate, self.order = int(n_samples), float(dt), estimate, int(order)
+        B = max(1, min(int(buckets), self.K))
+        self.edges = np.linspace(0, self.K, B + 1).astype(np.int64)
+        self.lo: dict[str, np.ndarray] = {}
+        self.hi: dict[str, np.ndarray] = {}
+        self.reached = 0  # buckets touched so far
+
+    @classmethod
+    def from_signals(cls, signals: dict, estimate: str | None, order: int, buckets: int = ENVELOPE_BUCKETS):
+        """The envelopes of stored signals (of the stored rows only)."""
+        t = signals["time"]
+        dt = float(t[1] - t[0]) if t.size > 1 else 1.0
+        env = cls(t.size, dt, estimate, order, buckets)
+        env.update(0, signals)
+        return env
+
+    def _parts(self, c: dict) -> dict[str, np.ndarray]:
+        y, y0 = c["y"], c["y0"]
+        e = y - y0[:, None]
+        out = {
+            "y": y,
+            "e": e,
+            "u": c["u"],
+            "v": c["v"],
+            "y0": y0[:, None],
+            "rms_e": np.sqrt(np.mean(e**2, axis=1))[:, None],
+        }
+        if self.estimate is not None and self.estimate in c:
+            obs = c["x"] - c[self.estimate]
+            for k in range(obs.shape[2]):
+                out[f"obs{k + 1}"] = obs[:, :, k]
+        return out
+
+    def update(self, k0: int, c: dict) -> None:
+        rows = c["time"].size
+        if rows == 0:
+            return
+        edges = self.edges
+        b0 = int(np.searchsorted(edges, k0, side="right")) - 1
+        b1 = int(np.searchsorted(edges, k0 + rows - 1, side="right")) - 1
+        starts = np.maximum(edges[b0 : b1 + 1], k0) - k0
+        B = edges.size - 1
+        for name, arr in self._parts(c).items():
+            lo = np.minimum.reduceat(arr, starts, axis=0)
+            hi = np.maximum.reduceat(arr, starts, axis=0)
+            if name not in self.lo:
+                self.lo[name] = np.full((B, arr.shape[1]), np.inf)
+                self.hi[name] = np.full((B, arr.shape[1]), -np.inf)
+            np.minimum(self.lo[name][b0 : b1 + 1], lo, out=self.lo[name][b0 : b1 + 1])
+            np.maximum(self.hi[name][b0 : b1 + 1], hi, out=self.hi[name][b0 : b1 + 1])
+        self.reached = max(self.reached, b1 + 1)
+
+    @property
+    def time(self) -> np.ndarray:
+        """(B,) the middle of each bucket reached [s]."""
+        e = self.edges[: self.reached + 1]
+        return 0.5 * (e[:-1] + np.minimum(e[1:], self.K) - 1) * self.dt
+
+    def get(self, name: str) -> tuple[np.ndarray, np.ndarray]:
+        """(lo, hi), each (B, N) (or (B, 1)), over the buckets reached."""
+        return self.lo[name][: self.reached], self.hi[name][: self.reached]
+
+    def line(self, name: str, agent: int | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """(t, values) to draw: each bucket's min then its max, (2B,) or (2B, N)."""
+        lo, hi = self.get(name)
+        if agent is not None:
+            lo, hi = lo[:, agent], hi[:, agent]
+        yy = np.empty((2 * lo.shape[0], *lo.shape[1:]))
+        yy[0::2], yy[1::2] = lo, hi
+        return np.repeat(self.time, 2), yy
+
+    def compact(self) -> Envelopes:
+        """A copy holding the buckets reached only, in float32 (what is sent to the output process)."""
+        out = Envelopes.__new__(Envelopes)
+        out.K, out.dt, out.estimate, out.order = self.K, self.dt, self.estimate, self.order
+        out.edges = self.edges[: self.reached + 1].copy()
+        out.reached = self.reached
+        out.lo = {k: v[: self.reached].astype(np.float32) for k, v in self.lo.items()}
+        out.hi = {k: v[: self.reached].astype(np.float32) for k, v in self.hi.items()}
+        return out
+
+
 def compute_metrics(scn, prep, acc: MetricsAccumulator, steps: int, wall: float, failure) -> dict:
     """The metrics of ``metrics.json`` (see docs/cli.md)."""
     import platform
@@ -95,6 +189,7 @@ def compute_metrics(scn, prep, acc: MetricsAccumulator, steps: int, wall: float,
         "order": scn.order,
         "settle_window": [acc.t0, acc.t1],
         "rms_tracking_error_settled": float(np.max(np.sqrt(acc.sq_win / acc.n_win))) if win else nan,
+        "worst_agent": int(np.argmax(acc.sq_win if win else acc.sq_tot)) + 1 if have else None,
         "max_abs_tracking_error_settled": acc.max_win if win else nan,
         "rms_tracking_error_total": float(np.max(np.sqrt(acc.sq_tot / acc.n_tot))) if have else nan,
         "max_observer_error_settled": acc.obs_win if (win and acc.estimate) else nan,

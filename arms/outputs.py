@@ -333,8 +333,8 @@ class OutputProcess:
         """Draw the figures of ``result`` into ``folder`` (from its stored signals)."""
         self.send("figures", str(folder), _light(result))
 
-    def comparison(self, folder, a, b) -> None:
-        self.send("comparison", str(folder), _light(a), _light(b))
+    def comparison(self, folder, a, b, difference=None) -> None:
+        self.send("comparison", str(folder), _light(a), _light(b), difference)
 
     def close(self, timeout: float = 600.0) -> dict:
         """Wait for the output process to finish; returns ``{"paths": {name: Path}}``."""
@@ -387,13 +387,18 @@ class OutputProcess:
 class _Light:
     """What the figures need of a run result: its :class:`RunInfo`, metrics and stored signals."""
 
-    NAMES = ("time", "y", "y0", "x", "u", "v")  # and the controller's estimate of x
-
     def __init__(self, res):
+        from .metrics import Envelopes
+
         self.info, self.plant = RunInfo.of(res.scenario, res.plant), res.plant
-        names = (*self.NAMES, self.info.estimate) if self.info.estimate else self.NAMES
-        self.signals = {k: res.signals[k] for k in names if k in res.signals}
-        self.metrics = {k: res.metrics[k] for k in ("settle_window", "max_abs_tracking_error_settled")}
+        env = res.envelopes
+        if env is None:
+            env = Envelopes.from_signals(res.signals, self.info.estimate, self.info.order)
+        self.envelopes = env.compact()
+        self.signals = {"time": res.signals["time"][:0]}
+        self.metrics = {
+            k: res.metrics.get(k) for k in ("settle_window", "max_abs_tracking_error_settled", "worst_agent")
+        }
 
     @property
     def time(self):
@@ -447,11 +452,11 @@ def _serve(inp, out) -> None:
                 if figs is None:
                     written = run_figures(res, folder)
                 else:
-                    written = figs.save(folder, parallel=True) if figs.fill(res.signals, res.metrics) else []
+                    written = figs.save(folder, parallel=True) if figs.fill(res.envelopes, res.metrics) else []
                 for p in written:
                     paths[f"{folder.name}/{p.stem}"] = str(p)
             elif op == "comparison":
-                for p in comparison_figures(msg[2], msg[3], Path(msg[1])):
+                for p in comparison_figures(msg[2], msg[3], Path(msg[1]), difference=msg[4]):
                     paths[p.stem] = str(p)
             elif op == "close":
                 break

@@ -44,7 +44,7 @@ from .loop import (
     run_chunk,
     sample,
 )
-from .metrics import MetricsAccumulator, compute_metrics
+from .metrics import Envelopes, MetricsAccumulator, compute_metrics
 from .scenario import Scenario
 
 __all__ = ["RunResult", "Failure", "RunInterrupted", "simulate", "prepare", "make_plant", "save_npz"]
@@ -92,6 +92,7 @@ class RunResult:
     metrics: dict
     failure: Failure | None = None
     paths: dict[str, Any] = field(default_factory=dict)
+    envelopes: Any = None  # arms.metrics.Envelopes: what the figures draw, taken at every sample
 
     @property
     def success(self) -> bool:
@@ -427,6 +428,7 @@ def simulate(
     dt = scn.simulation.dt
     acc = MetricsAccumulator(scn.settle_window, N, estimate=prep.built.kind.estimate)
     store = Storage(K, scn.simulation.stride, scn.simulation.store_dtype)
+    env = Envelopes(K, dt, prep.built.kind.estimate, scn.order)
     rec_time = rec_setup = 0.0
     if recorder is not None:
         t_rec = time.perf_counter()
@@ -480,6 +482,7 @@ def simulate(
                     view = buffers[which].view(done)
                     acc.update(view)
                     store.update(k0, view)
+                    env.update(k0, view)
                     for sink in sinks:
                         sink.update(k0, view)
                     if recorder is not None:
@@ -510,7 +513,7 @@ def simulate(
     metrics["recording_wall_time_s"] = rec_time + rec_setup
     metrics["recording_setup_s"] = rec_setup
     metrics["store_every"] = store.stride
-    res = RunResult(scn, prep.kind, sig, metrics, failure)
+    res = RunResult(scn, prep.kind, sig, metrics, failure, envelopes=env)
     if recorder is not None:
         recorder.end_run(root, metrics)
     if interrupted is not None:

@@ -164,3 +164,23 @@ def test_hysteresis_figures(tmp_path):
     assert main(["figures", "hysteresis", "--out", str(tmp_path)]) == 0
     for name in ("fig1_hysteresis.png", "fig2_inverse.png", "fig3_inverse_identity.png"):
         assert (tmp_path / name).stat().st_size > 10_000
+
+
+def test_the_figures_envelopes_hold_every_extreme_of_the_loop():
+    # drawn from the envelopes taken in the loop: each bucket's min and max over every sample, so a
+    # control peak between two stored rows is drawn; equal to the buckets of the full-rate signals
+    import arms
+    from arms.metrics import Envelopes
+
+    full = arms.run("example2", "mujoco", duration=2.0, simulation__store_every=1, simulation__store_dtype="float64")
+    slim = arms.run("example2", "mujoco", duration=2.0)
+    ref = Envelopes.from_signals(full.signals, "xhat", 2)
+    for name in ("y", "e", "u", "v", "obs1", "obs2", "rms_e", "y0"):
+        for a, b in zip(slim.envelopes.get(name), ref.get(name), strict=True):
+            np.testing.assert_array_equal(a, b, err_msg=name)
+    np.testing.assert_allclose(slim.envelopes.time, ref.time, rtol=0, atol=1e-12)
+    lo, hi = slim.envelopes.get("u")
+    assert max(-lo.min(), hi.max()) == slim.metrics["max_abs_torque"] == np.abs(full["u"]).max()
+    # after the first sample the stored rows (every 10th) miss peaks the envelopes keep
+    late = slim.envelopes.time > 0.05
+    assert max(-lo[late].min(), hi[late].max()) > np.abs(slim["u"][slim.time > 0.05]).max()
