@@ -239,8 +239,16 @@ class RunRecorder:
             state["links"] = desc["links"]
             state["up"] = None
             rec.log(f"{root}network/delivered_per_sample", rr.SeriesLines(names=["arrived / sent"]), static=True)
+            state["counted"] = None  # packets sent and arrived per link up to the last logged sample
             for a, b in state["links"]:
                 rec.log(f"{root}network/links/{a}_to_{b}/age", rr.SeriesLines(names=[f"age {a}→{b} [s]"]), static=True)
+                rec.log(
+                    f"{root}network/links/{a}_to_{b}/packets",
+                    rr.SeriesLines(
+                        names=[f"sent {a}→{b}", f"arrived {a}→{b}"], colors=[[150, 150, 150], [60, 180, 90]]
+                    ),
+                    static=True,
+                )
 
     def _log_graph(self, root: str, g: dict, N: int) -> None:
         self.rec.log(
@@ -378,16 +386,24 @@ class RunRecorder:
         self.rec.flush()
 
     def _send_links(self, root: str, st: dict, c: dict, idx) -> None:
-        """Per-link message age over time, the delivered share, and the graph's edges whenever the set
-        of links that are up changes (the graph view shows those up at the time cursor)."""
+        """Per link: its message age over time and the packets sent and arrived on it since the previous
+        logged sample; the delivered share of all links; and the graph's edges whenever the set of links
+        that are up changes (the graph view shows those up at the time cursor)."""
         net = c["net"]
         L = len(st["links"])
         send = self.rec.send_columns
         sent = np.maximum(net[:, 0], 1.0)
         send(f"{root}network/delivered_per_sample", indexes=idx, columns=rr.Scalars.columns(scalars=net[:, 1] / sent))
+        counts = net[:, 4 + 2 * L : 4 + 4 * L]  # packets sent, then arrived, so far (per link)
+        before = st["counted"] if st["counted"] is not None else np.zeros(2 * L)
+        per_row = np.diff(np.vstack([before[None, :], counts]), axis=0)
+        st["counted"] = counts[-1].copy()
         for ln, (a, b) in enumerate(st["links"]):
-            send(f"{root}network/links/{a}_to_{b}/age", indexes=idx, columns=rr.Scalars.columns(scalars=net[:, 4 + ln]))
-        up = net[:, 4 + L : 4 + 2 * L] > 0.5
+            base = f"{root}network/links/{a}_to_{b}"
+            send(f"{base}/age", indexes=idx, columns=rr.Scalars.columns(scalars=net[:, 4 + ln]))
+            packets = np.stack([per_row[:, ln], per_row[:, L + ln]], axis=1)
+            send(f"{base}/packets", indexes=idx, columns=rr.Scalars.columns(scalars=packets))
+        up = net[:, 4 + L : 4 + 2 * L] > 0.0
         for r in range(up.shape[0]):
             if st["up"] is None or not np.array_equal(up[r], st["up"]):
                 st["up"] = up[r].copy()

@@ -6,7 +6,8 @@ reconstruction, in the format `network.trace` replays (docs/network-effects.md).
 Each link's channel is a two-state Gilbert–Elliott process sampled every 50 ms for 10 s: in the
 good state packets arrive after a delay drawn from a log-normal law (median 3 ms, a tail to
 ~20 ms), in the bad state they are lost; mean loss 5 %, mean burst 3 rows.  Made by the project
-(seed 2024), not measured: it shows the format and drives the tests.
+(seed 2024), not measured: it shows the format, and
+tests/test_network.py::test_the_shipped_trace_replays_its_delays_and_losses replays it.
 """
 
 import argparse

@@ -180,9 +180,130 @@ def test_an_agent_that_hears_nobody_holds_its_virtual_control(tmp_path):
     t = res.time
     window = (t >= 0.1 - 1e-9) & (t < 0.2 - 1e-9)
     assert np.all(z[window] == 0.0) and np.all(z[~window][1:] != 0.0)
+    # α_{5,1} = ᾱ_{5,1}: the filter does not move, so ᾱ = x̂_{5,2} − z_{5,2} stays where it was
+    abar = res.signals["xhat"][:, 4, 1] - res.signals["z"][:, 4, 1]
+    assert np.ptp(abar[window]) < 1e-12 < np.ptp(abar[~window])
+    # and Δ̂_{5,1} only leaks: Δ̂(k + 1) / Δ̂(k) is the leak factor, the same at every sample of the gap
+    d1 = res.signals["Delta1"][:, 4, 0] if res.signals["Delta1"].ndim == 3 else res.signals["Delta1"][:, 4]
+    ratio = d1[1:][window[:-1] & window[1:]] / d1[:-1][window[:-1] & window[1:]]
+    assert np.ptp(ratio) < 1e-12 and ratio[0] < 1.0
     assert np.all(np.isfinite(res.signals["u_d"]))
     s = res.metrics["network"]["schedule"]
     assert [x["leader_reaches_all"] for x in s["graphs"]] == [True, False, True] and s["union_leader_reaches_all"]
+    assert [(w["t0"], w["leader_reaches_all"]) for w in s["windows"]] == [(0.0, True), (0.1, True), (0.2, True)]
+    assert s["jointly_connected"]
+
+
+def test_the_schedule_report_gives_each_dwell_window_its_union(tmp_path):
+    from arms.network.standard import read_schedule
+
+    g = Graph.from_toml(FIG4)
+    a = g.adjacency.copy()
+    a[4, :] = 0.0
+    gap = tmp_path / "gap.toml"
+    Graph(a, g.pinning, name="gap").to_toml(gap)
+    ends_cut = read_schedule(_schedule(tmp_path, [(0.0, FIG4), (0.5, gap)])).report(2.0)
+    assert [(w["t0"], w["t1"], w["unreachable"]) for w in ends_cut["windows"]] == [(0.0, 2.0, []), (0.5, 2.0, [5])]
+    assert not ends_cut["jointly_connected"] and ends_cut["union_leader_reaches_all"]  # runs, reported as cut off
+    periodic = read_schedule(_schedule(tmp_path, [(0.0, gap), (0.5, FIG4)], repeat=1.0)).report(20.0)
+    assert [(w["t0"], w["t1"], w["graphs"]) for w in periodic["windows"]] == [
+        (0.0, 1.0, ["gap", "fig4_reconstruction"])
+    ]
+    assert periodic["jointly_connected"]
+
+
+def _links(res):
+    scn = res.scenario
+    links = scn.build_network(scn.graph(), 2).info["links"]
+    return links, len(links)
+
+
+def test_a_link_that_is_down_carries_nothing_and_holds_its_last_packet(tmp_path):
+    """Link 2 -> 5 absent from the graph over [0.1, 0.2) s: it sends nothing, its weight is 0 and agent 5
+    holds the packet of t = 0.099 s (its age grows sample by sample); at 0.2 s it is back, fresh."""
+    g = Graph.from_toml(FIG4)
+    a = g.adjacency.copy()
+    a[4, 1] = 0.0
+    a[4, 2] = 1.0  # agent 5 hears agent 3 meanwhile (so it hears somebody)
+    other = tmp_path / "other.toml"
+    Graph(a, g.pinning, name="other").to_toml(other)
+    res = _run(f'network.schedule="{_schedule(tmp_path, [(0.0, FIG4), (0.1, other), (0.2, FIG4)])}"')
+    links, L = _links(res)
+    net = res.signals["net"]
+    ln = links.index((2, 5))
+    age, weight = net[:, 4 + ln], net[:, 4 + L + ln]
+    sent, arrived = net[:, 4 + 2 * L + ln], net[:, 4 + 3 * L + ln]
+    k = np.arange(age.size)
+    gap = (k >= 100) & (k < 200)
+    np.testing.assert_allclose(age[gap], (k[gap] - 99) * 1e-3, atol=1e-12)
+    assert np.all(age[~gap] == 0.0) and np.all(weight[gap] == 0.0) and np.all(weight[~gap] == 2.0)
+    assert np.all(np.diff(sent)[gap[1:]] == 0.0) and np.all(np.diff(sent)[~gap[1:]] == 1.0)
+    np.testing.assert_array_equal(sent, arrived)  # no delay, no loss: each packet sent arrives at once
+    # the totals: every link with a weight sends at each sample; link 3 -> 5 only in the gap
+    ln35 = links.index((3, 5))
+    n_up = (net[:, 4 + L : 4 + 2 * L] > 0).sum(axis=1)
+    np.testing.assert_array_equal(net[1:, 0], n_up[1:])
+    assert np.all(net[:, 4 + L + ln35][gap] == 1.0) and np.all(net[:, 4 + L + ln35][~gap] == 0.0)
+
+
+def test_jitter_reorders_and_the_receiver_keeps_the_newest_by_send_time():
+    """Jitter of 10 ms, no delay: packets overtake each other. On every link the held packet's send
+    time never goes back, jumps over overtaken packets, and is at most 10 samples old."""
+    res = _run("network.jitter=0.01")
+    links, L = _links(res)
+    ages = res.signals["net"][:, 4 : 4 + L]
+    k = np.arange(ages.shape[0])[:, None]
+    held = k - np.rint(ages / 1e-3)  # the send sample of the packet held
+    assert np.all(np.diff(held, axis=0) >= 0)  # never an older packet over a newer one
+    assert np.any(np.diff(held, axis=0) > 1)  # packets were overtaken (skipped)
+    assert np.all(ages[1:] >= 1e-3 - 1e-12) and np.all(ages <= 0.010 + 1e-12)
+    arrived, sent = res.signals["net"][:, 1], res.signals["net"][:, 0]
+    assert np.any(arrived > sent)  # arrivals bunch
+    assert abs(arrived.sum() - sent.sum()) <= 10 * L  # nothing lost: all but the last ones in flight arrive
+
+
+def test_the_leader_off_the_network_reaches_the_pinned_agents_exactly():
+    res = _run("network.delay=0.005", "network.leader=false")
+    links, L = _links(res)
+    ages = res.signals["net"][:, 4 : 4 + L]
+    lead = [n for n, (a, _) in enumerate(links) if a == 0]
+    others = [n for n, (a, _) in enumerate(links) if a != 0]
+    assert lead and np.all(ages[:, lead] == 0.0)
+    np.testing.assert_allclose(ages[5:, others], 0.005, atol=1e-12)
+    # the pinned agents' z_{i,1} use y0 of this very sample
+    g = res.scenario.graph()
+    i = lead and links[lead[0]][1] - 1
+    on = _run("network.delay=0.005")
+    assert not np.array_equal(on.signals["z"][:, i, 0], res.signals["z"][:, i, 0])
+    assert g.pinning[i] > 0
+
+
+def test_the_shipped_trace_replays_its_delays_and_losses():
+    """wifi_fig4_example: on link 1 -> 2 the row of t = 0.05 s says 1.7 ms: the packet sent at 0.05 s
+    arrives 2 samples later; every row in force is applied to each send until the next row."""
+    res = _run('network.trace="wifi_fig4_example"', "simulation.duration=0.3")
+    links, L = _links(res)
+    ages = res.signals["net"][:, 4 + links.index((1, 2))]
+    from arms.network.standard import read_trace
+
+    rows = read_trace(Path(res.scenario.network.trace), 12)[(1, 2)]
+    d = {int(round(t / 1e-3)): d for t, d in rows}
+    assert d[50] == pytest.approx(0.0017) and d[0] == pytest.approx(0.008)
+    # sends 0..49 take 8 ms: the first arrives at sample 8; before, the packet of t = 0 is held (age k)
+    np.testing.assert_allclose(ages[1:8], np.arange(1, 8) * 1e-3, atol=1e-12)
+    np.testing.assert_allclose(ages[8:50], 8e-3, atol=1e-12)
+    # from sample 50 on, 2-sample delays overtake the 8-sample ones in flight
+    np.testing.assert_allclose(ages[52:100], 2e-3, atol=1e-12)
+    assert res.metrics["network"]["delivered_fraction"] < 1.0
+
+
+def test_the_compiled_and_stepwise_backends_carry_the_network_alike():
+    sets = ["network.delay=0.003", "network.loss=0.2", "network.loss_burst=3.0", "network.jitter=0.002"]
+    a = _run(*sets, "simulation.backend=compiled", plant="mujoco")
+    b = _run(*sets, "simulation.backend=stepwise", plant="mujoco")
+    assert a.metrics["backend"] == "compiled" and b.metrics["backend"] == "stepwise"
+    np.testing.assert_array_equal(a.signals["net"], b.signals["net"])
+    np.testing.assert_allclose(a.signals["y"], b.signals["y"], rtol=0, atol=1e-12)
 
 
 def test_same_seed_same_drops_across_processes(tmp_path):
@@ -216,6 +337,7 @@ BAD = [
     (["network.loss=-0.1"], "network.loss"),
     (["network.loss=0.5", "network.loss_burst=0.5"], "network.loss_burst"),
     (["network.loss=0.8", "network.loss_burst=2.0"], "max(1, loss/(1 - loss)) = 4"),
+    (["network.loss=1.0", "network.loss_burst=5.0"], "leave loss_burst unset"),
     (["network.period=0.0015"], "network.period"),
     (["network.link_mtbf=1.0"], "network.link_mtbf"),
     (["network.quantization=-0.1"], "network.quantization"),

@@ -29,9 +29,13 @@ class NetworkSection(Section, frozen=True):
     """``[network]``: how messages travel (every effect off by default: the paper's ideal network)."""
 
     model: Annotated[str, doc("network model: standard (the effects below), ideal, or a registered one")] = "standard"
-    delay: Annotated[float, doc("constant transport delay on every link", "s"), msgspec.Meta(ge=0)] = 0.0
+    delay: Annotated[
+        float, doc("constant transport delay on every link (rounded up to whole samples)", "s"), msgspec.Meta(ge=0)
+    ] = 0.0
     jitter: Annotated[
-        float, doc("extra delay per message, uniform on [0, jitter]; may reorder", "s"), msgspec.Meta(ge=0)
+        float,
+        doc("extra delay per message, uniform on [0, jitter], rounded up to whole samples; may reorder", "s"),
+        msgspec.Meta(ge=0),
     ] = 0.0
     loss: Annotated[float, doc("long-run fraction of messages lost"), msgspec.Meta(ge=0, le=1)] = 0.0
     loss_burst: Annotated[
@@ -64,7 +68,13 @@ class NetworkSection(Section, frozen=True):
 
     def check(self) -> None:
         if self.loss_burst is not None:
-            low = max(1.0, self.loss / (1.0 - self.loss)) if self.loss < 1.0 else 1.0
+            if self.loss >= 1.0:
+                raise FieldError(
+                    ("loss_burst", "loss"),
+                    "loss = 1 loses every message, which no Gilbert–Elliott channel with a finite mean burst "
+                    "does: leave loss_burst unset",
+                )
+            low = max(1.0, self.loss / (1.0 - self.loss))
             if self.loss_burst < low:
                 raise FieldError(
                     ("loss_burst", "loss"),

@@ -40,7 +40,8 @@ __all__ = ["standard", "read_schedule", "read_trace", "Schedule", "LOSS_NONE", "
 LOSS_NONE, LOSS_BERNOULLI, LOSS_GILBERT = 0, 1, 2
 SCHEDULE_HELP = "a TOML file: switches = [[t_start, graph file], ...] (optional repeat = period [s])"
 HEADER = 16  # INP[0:16]: N, K, m, L, period, cap, loss mode, segments, leader, delay, jitter?, trace?, failures?
-LINK = 5  # per-link state: held send sample, Gilbert–Elliott state (1 bad), trace pointer, failure pointer, up
+LINK = 7  # per-link state: held send sample, Gilbert–Elliott state (1 bad), trace pointer, failure pointer, up,
+# packets sent and packets arrived so far
 
 
 @law
@@ -147,8 +148,9 @@ def deliver_standard(NP, INP, NS, k, t, sent, lead_sent, recv, age, w, b, lead, 
             for r in range(cap):
                 ring[ln, r, 0] = -1.0
         else:
-            if broadcast and up > 0.0:  # a link that is down carries nothing
+            if broadcast and weight > 0.0:  # a link that is down (failed, or absent from the graph now) carries nothing
                 n_sent += 1.0
+                s_link[ln, 5] += 1.0
                 lost = False
                 dly = delay0
                 from_trace = False
@@ -188,6 +190,7 @@ def deliver_standard(NP, INP, NS, k, t, sent, lead_sent, recv, age, w, b, lead, 
             for r in range(cap):  # packets that have arrived: the newest by send time is kept
                 if ring[ln, r, 0] >= 0.0 and ring[ln, r, 0] <= k:
                     n_arrived += 1.0
+                    s_link[ln, 6] += 1.0
                     if ring[ln, r, 1] > s_link[ln, 0]:
                         s_link[ln, 0] = ring[ln, r, 1]
                         for c in range(nv):
@@ -202,9 +205,11 @@ def deliver_standard(NP, INP, NS, k, t, sent, lead_sent, recv, age, w, b, lead, 
             for c in range(nv):
                 recv[i, slot[ln], c] = held[ln, c]
             age[i, slot[ln]] = a_s
-        if stats.size > 4:  # per link: the age of its newest packet, and its weight now (0 while it is down)
-            stats[4 + ln] = a_s
+        if stats.size > 4:  # per link: the age of its newest packet, its weight now (0 while it is down),
+            stats[4 + ln] = a_s  # and the packets sent and arrived on it so far
             stats[4 + L + ln] = weight
+            stats[4 + 2 * L + ln] = s_link[ln, 5]
+            stats[4 + 3 * L + ln] = s_link[ln, 6]
     mean_a = 0.0
     max_a = 0.0
     for ln in range(L):
@@ -232,13 +237,19 @@ class Schedule:
         return Graph(a, b, name="union")
 
     def windows(self, duration: float) -> list[tuple[float, float, list[int]]]:
-        """(t0, t1, graph indices) of each dwell window of one period (or the whole run)."""
-        end = self.repeat if self.repeat > 0 else duration
-        edges = [*self.starts, end]
-        return [(edges[i], edges[i + 1], [i]) for i in range(len(self.starts))]
+        """(t0, t1, graph indices) of the dwell windows whose unions must let the leader reach every agent.
+
+        A repeating schedule: one period [0, repeat) (every period is the same).  Otherwise the run from
+        each switch on, [t_k, duration): a window in which the leader never reaches some agent means
+        those agents are cut off for good from t_k.
+        """
+        if self.repeat > 0:
+            return [(0.0, self.repeat, list(range(len(self.graphs))))]
+        return [(t0, max(duration, t0), list(range(k, len(self.graphs)))) for k, t0 in enumerate(self.starts)]
 
     def report(self, duration: float) -> dict:
-        """Assumption 3 per graph and for the union over the schedule (its "jointly" connected form)."""
+        """Assumption 3 per graph, for the union over each dwell window (:meth:`windows`, the schedule's
+        "jointly" connected form), and for the union of every graph."""
         per = []
         for t0, g in zip(self.starts, self.graphs, strict=True):
             per.append(
@@ -249,7 +260,29 @@ class Schedule:
                     "unreachable": g.unreachable(),
                 }
             )
-        return {"graphs": per, "union_leader_reaches_all": not self.union().unreachable(), "repeat": self.repeat}
+        wins = []
+        for t0, t1, members in self.windows(duration):
+            u = Graph(
+                np.max([self.graphs[m].adjacency for m in members], axis=0),
+                np.max([self.graphs[m].pinning for m in members], axis=0),
+                name="window",
+            )
+            wins.append(
+                {
+                    "t0": t0,
+                    "t1": t1,
+                    "graphs": [self.graphs[m].name for m in members],
+                    "leader_reaches_all": not u.unreachable(),
+                    "unreachable": u.unreachable(),
+                }
+            )
+        return {
+            "graphs": per,
+            "windows": wins,
+            "jointly_connected": all(w["leader_reaches_all"] for w in wins),
+            "union_leader_reaches_all": not self.union().unreachable(),
+            "repeat": self.repeat,
+        }
 
 
 def read_schedule(path: Path, base: Path | None = None) -> Schedule:
@@ -422,7 +455,7 @@ def standard(graph: Graph, message_size: int, section=None, scn=None, chunk_rows
         B = sec.loss_burst
         mode = LOSS_GILBERT
         p_bg = 1.0 / B
-        p_gb = 1.0 if sec.loss == 1.0 else sec.loss / (B * (1.0 - sec.loss))
+        p_gb = sec.loss / (B * (1.0 - sec.loss))  # loss < 1 here (NetworkSection.check)
     header = [
         N,
         Kslots,
@@ -475,7 +508,7 @@ def standard(graph: Graph, message_size: int, section=None, scn=None, chunk_rows
         w0,
         b0,
         refill=refill,
-        stats_size=4 + (2 * L if per_link else 0),
+        stats_size=4 + (4 * L if per_link else 0),
         info={
             "links": [(int(s_) + 1 if s_ < N else 0, int(d) + 1) for s_, d in zip(src, dst, strict=True)],
             "schedule": schedule.report(scn.simulation.duration) if schedule else None,
