@@ -352,12 +352,11 @@ def cmd_sweep(args) -> int:
     print(f"{summary['cases']} cases{resumed}, {summary['succeeded']} succeeded, {summary['failed']} failed")
     if summary["succeeded"]:
         lo, hi = q["median_ci95"]
-        print(
-            f"RMS settled tracking error: median {q['median']:.4g} (95% CI {lo:.4g}-{hi:.4g}), p90 {q['p90']:.4g}, "
-            f"max {q['max']:.4g}"
-        )
+        ci = f"95% CI {lo:.4g}-{hi:.4g}" if lo == lo else "no CI: fewer than 3 cases"
+        print(f"RMS settled tracking error: median {q['median']:.4g} ({ci}), p90 {q['p90']:.4g}, max {q['max']:.4g}")
     for f in summary["failures"][:10]:
-        print(f"  seed {f['seed']}: {f['message']}")
+        where = ", ".join([f"seed {f['seed']}", f["topology"], *(f"{k}={v}" for k, v in f.get("grid", {}).items())])
+        print(f"  {where}: {f['message']}")
     print(f"outputs written to {args.out} (sweep.csv, sweep.parquet, summary.json, summary.png)")
     return EXIT_FAILED if summary["failed"] else EXIT_OK
 

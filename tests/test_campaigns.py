@@ -98,31 +98,153 @@ def test_local_dask_cluster_gives_the_serial_table(serial_table, tmp_path):
     assert len(workers) == 2  # both workers took cases
 
 
-def test_running_dask_cluster_by_scheduler_address(serial_table, tmp_path):
-    """A real `dask scheduler` and `dask worker` on 127.0.0.1, joined with --scheduler."""
+DASK_LOCAL = ["--host", "127.0.0.1", "--dashboard-address", "127.0.0.1:0"]  # every port on this machine only
+
+
+def _dask_cluster(nthreads: int = 1, nworkers: int = 2):
+    """A `dask scheduler` (its default configuration) and a `dask worker` on 127.0.0.1: (address, scheduler, worker)."""
     dask_cli = shutil.which("dask", path=str(Path(sys.executable).parent))
     port = free_port()
     addr = f"tcp://127.0.0.1:{port}"
-    env = {**os.environ, "DASK_DISTRIBUTED__SCHEDULER__ALLOWED_FAILURES": "0"}
-    local = ["--host", "127.0.0.1", "--dashboard-address", "127.0.0.1:0"]  # every port on this machine only
-    sched = Child([dask_cli, "scheduler", *local, "--port", str(port)], env=env)
-    worker = None
+    env = {k: v for k, v in os.environ.items() if not k.startswith("DASK_")}
+    sched = Child([dask_cli, "scheduler", *DASK_LOCAL, "--port", str(port)], env=env)
+    deadline = time.time() + 60
+    while not port_open("127.0.0.1", port) and time.time() < deadline:
+        time.sleep(0.2)
+    worker = Child(
+        [dask_cli, "worker", addr, *DASK_LOCAL, "--nthreads", str(nthreads), "--nworkers", str(nworkers)], env=env
+    )
+    return addr, sched, worker
+
+
+def _listening(pids: set[int]) -> list[str]:
+    lines = subprocess.run(["ss", "-ltnp"], capture_output=True, text=True).stdout.splitlines()
+    return [ln for ln in lines if any(f"pid={p}," in ln for p in pids)]
+
+
+def test_running_dask_cluster_by_scheduler_address(serial_table, tmp_path):
+    """A real `dask scheduler` and `dask worker` on 127.0.0.1, joined with --scheduler."""
+    addr, sched, worker = _dask_cluster()
     try:
-        deadline = time.time() + 60
-        while not port_open("127.0.0.1", port) and time.time() < deadline:
-            time.sleep(0.2)
-        worker = Child([dask_cli, "worker", addr, *local, "--nthreads", "1", "--nworkers", "2"], env=env)
         out = tmp_path / "remote"
         _sweep(out, "--scheduler", addr)
         assert _table(out) == serial_table
-        listening = subprocess.run(["ss", "-ltnp"], capture_output=True, text=True).stdout.splitlines()
-        pids = {sched.pid, worker.pid, *descendants(sched.pid), *descendants(worker.pid)}
-        ours = [ln for ln in listening if any(f"pid={p}," in ln for p in pids)]
+        remote = descendants(worker.pid)
+        assert {int(r["worker"].rsplit(":", 1)[1]) for r in _rows(out)} <= remote  # the cases ran on its workers
+        ours = _listening({sched.pid, worker.pid, *descendants(sched.pid), *remote})
         assert ours and all("127.0.0.1:" in ln for ln in ours), ours
     finally:
-        if worker is not None:
-            worker.stop()
+        worker.stop()
         sched.stop()
+
+
+def test_a_remote_worker_killed_under_a_case_fails_it_and_the_scheduler_keeps_its_setting(tmp_path):
+    """On a scheduler of default configuration (allowed-failures 3), the sweep still does not retry a
+    case whose worker died; the scheduler's own value is back afterwards."""
+    from distributed import Client
+
+    addr, sched, worker = _dask_cluster()
+    try:
+        out = tmp_path / "rk"
+        p = _start_long_sweep(out, cases=6, duration=30.0, engine=("--scheduler", addr))
+        _wait_rows(out, 1, p)
+        time.sleep(0.5)
+        victims = sorted(q for q in descendants(worker.pid) if "multiprocessing.spawn" in processes()[q][1])
+        os.kill(victims[0], signal.SIGKILL)
+        _, err = p.communicate(timeout=300)
+        assert p.returncode == 1, err
+        rows = _rows(out)
+        assert sorted(int(r["seed"]) for r in rows) == list(range(6))
+        failed = [r for r in rows if r["success"] != "True"]
+        assert len(failed) == 1 and "not retried" in failed[0]["message"], [(r["seed"], r["message"]) for r in failed]
+        with Client(addr, timeout=20) as c:
+            settings = c.run_on_scheduler(
+                lambda dask_scheduler: (dask_scheduler.allowed_failures, dask_scheduler.WORKER_SATURATION)
+            )
+            assert settings == (3, 1.1)  # distributed's defaults
+    finally:
+        worker.stop()
+        sched.stop()
+
+
+def test_a_cluster_of_threaded_workers_is_refused(tmp_path, capsys):
+    addr, sched, worker = _dask_cluster(nthreads=2, nworkers=1)
+    try:
+        from distributed import Client
+
+        with Client(addr, timeout=20) as c:
+            c.wait_for_workers(1, timeout=60)
+        assert main(["sweep", "example2", "--seeds", "0:1", "--scheduler", addr, "--out", str(tmp_path / "t")]) == 2
+        err = capsys.readouterr().err
+        assert "runs 2 threads" in err and "--nthreads 1" in err
+    finally:
+        worker.stop()
+        sched.stop()
+
+
+def test_the_local_cluster_listens_on_127_0_0_1_only():
+    from arms.campaigns.engine import DaskEngine
+
+    engine = DaskEngine(jobs=2)
+    try:
+        pids = {os.getpid(), *descendants(os.getpid())}
+        ours = _listening(pids)
+        assert len(ours) >= 4 and all("127.0.0.1:" in ln for ln in ours), ours  # scheduler, dashboard, workers
+        assert len(engine.worker_pids()) == 2
+    finally:
+        engine.close()
+
+
+def test_a_grid_over_list_valued_and_scalar_keys_is_their_product(tmp_path):
+    out = tmp_path / "grid"
+    argv = ["sweep", "example2", "--seeds", "0:2", "--set", "simulation.duration=0.5", "--serial"]
+    argv += ["--grid", "controller.rho=[[12, 18], [20, 30]]", "--grid", "controller.eps=[0.001, 0.05]"]
+    assert main([*argv, "--out", str(out), "--no-progress"]) == 0
+    rows = _rows(out)
+    points = {(r["grid:controller.rho"], r["grid:controller.eps"]) for r in rows}
+    assert len(rows) == 8 and points == {
+        (json.dumps(a), json.dumps(b)) for a in ([12, 18], [20, 30]) for b in (0.001, 0.05)
+    }
+    s = json.loads((out / "summary.json").read_text())
+    assert len(s["groups"]) == 4 and all(g["cases"] == 2 for g in s["groups"])
+    assert {tuple(g["grid"]["controller.rho"]) for g in s["groups"]} == {(12, 18), (20, 30)}
+    # two seeds per point: a median, but no confidence interval from so few
+    g = s["groups"][0]["rms_tracking_error_settled"]
+    assert g["median"] > 0 and all(v != v for v in g["median_ci95"])  # NaN
+
+
+def test_cases_carry_the_files_their_scenario_names_by_value(tmp_path):
+    """A switching schedule and its graphs travel inside the case: the run needs none of them on disk,
+    and the key follows their contents, not their paths."""
+    from arms.campaigns.cases import build_cases
+    from controllers.graph import Graph
+
+    fig4 = Path(__file__).resolve().parents[1] / "assets" / "graphs" / "fig4_reconstruction.toml"
+    g = Graph.from_toml(fig4)
+    folder = tmp_path / "here"
+    folder.mkdir()
+    a = g.adjacency.copy()
+    a[4, 1], a[4, 2] = 0.0, 1.0
+    Graph(g.adjacency, g.pinning, name="g").to_toml(folder / "a.toml")
+    Graph(a, g.pinning, name="other").to_toml(folder / "b.toml")
+    sched = folder / "s.toml"
+    sched.write_text('switches = [[0.0, "a.toml"], [0.2, "b.toml"]]\n')
+    sets = [f'network.schedule="{sched}"', "simulation.duration=0.4"]
+    _, cases = build_cases("example2", range(1), sets, [None], [], "analytic")
+    (case,) = cases
+    assert set(case.files["network.schedule"]) == {"s.toml", "graph0.toml", "graph1.toml"}
+    moved = tmp_path / "moved"
+    folder.rename(moved)  # nothing of the schedule is where the scenario said any more
+    from arms.campaigns.engine import run_case
+
+    row = run_case(case)
+    assert row["success"] and row["steps"] == 400, (row["message"], row["steps"])
+    assert not str(case.scenario().network.schedule).startswith(str(folder))
+    # the same contents elsewhere: the same key; other contents: another key
+    sets2 = [f'network.schedule="{moved / "s.toml"}"', "simulation.duration=0.4"]
+    assert build_cases("example2", range(1), sets2, [None], [], "analytic")[1][0].key == case.key
+    Graph(a, g.pinning, name="other").to_toml(moved / "a.toml")
+    assert build_cases("example2", range(1), sets2, [None], [], "analytic")[1][0].key != case.key
 
 
 def _workers_of(pid: int) -> set[int]:
@@ -130,7 +252,7 @@ def _workers_of(pid: int) -> set[int]:
     return {p for p in descendants(pid) if "multiprocessing.spawn" in procs.get(p, (0, ""))[1]}
 
 
-def _start_long_sweep(out: Path, cases: int = 24, duration: float = 6.0):
+def _start_long_sweep(out: Path, cases: int = 24, duration: float = 6.0, engine=("--jobs", "2")):
     argv = [
         sys.executable,
         "-m",
@@ -141,8 +263,7 @@ def _start_long_sweep(out: Path, cases: int = 24, duration: float = 6.0):
         f"0:{cases}",
         "--set",
         f"simulation.duration={duration}",
-        "--jobs",
-        "2",
+        *engine,
         "--out",
         str(out),
         "--no-progress",

@@ -1,9 +1,11 @@
 """The cases of a campaign: seeds × topologies × grid points, each a fully resolved scenario.
 
-A case travels by value: its resolved scenario (the nested tables of a TOML file) and its graph
-(adjacency and pinning), so a worker on another machine needs no file of this one.  Its key is a
-hash of everything that defines it (the resolved scenario, the graph, the plant), so a resumed
-campaign skips exactly the cases already done, whatever changed around them.
+A case travels by value: its resolved scenario (the nested tables of a TOML file), its graph
+(adjacency and pinning) and the contents of the files its scenario names (``network.schedule``
+with the graphs it lists, ``network.trace``), so a worker on another machine needs no file of this
+one: it writes them into a folder of its own, named by their hash, before the run.  Its key is a
+hash of everything that defines it (the resolved scenario, the graph, those files' contents, the
+plant), so a resumed campaign skips exactly the cases already done, whatever changed around them.
 
 Random topologies (``random:N``) are the class :func:`controllers.graph.random_digraph` draws from
 ``numpy.random.default_rng([seed, N])``: a random tree grown from follower 1 (pinned with
@@ -16,8 +18,12 @@ from __future__ import annotations
 import hashlib
 import itertools
 import json
+import os
+import shutil
+import tempfile
 import tomllib
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 import msgspec
@@ -41,9 +47,10 @@ class Case:
     raw: dict  # the resolved scenario, as nested tables
     graph: dict  # {"name", "adjacency", "pinning"}
     grid: dict = field(default_factory=dict)  # {dotted key: value} of its grid point
+    files: dict = field(default_factory=dict)  # {dotted key: {file name: text}}, the first name the key's file
 
     def scenario(self) -> Scenario:
-        """The case's scenario, built from its values alone (no file is read)."""
+        """The case's scenario, built from its values alone (its files written where this process runs)."""
         from ..scenario import build_scenario
 
         g = Graph(
@@ -51,7 +58,60 @@ class Case:
             np.asarray(self.graph["pinning"], float),
             name=self.graph["name"],
         )
-        return build_scenario(self.raw, source=f"campaign case {self.key}", graph=g)
+        raw = self.raw
+        if self.files:
+            raw = json.loads(json.dumps(raw))
+            for key, texts in self.files.items():
+                sec, _, leaf = key.partition(".")
+                raw[sec][leaf] = str(_materialise(texts))
+        return build_scenario(raw, source=f"campaign case {self.key}", graph=g)
+
+
+def _materialise(texts: dict[str, str]) -> Path:
+    """Write a case's files into ``$TMPDIR/arms-case-files/<hash>/`` (once per content); the first's path."""
+    digest = hashlib.sha1(json.dumps(texts, sort_keys=True).encode()).hexdigest()[:16]
+    folder = Path(tempfile.gettempdir()) / "arms-case-files" / digest
+    if not folder.is_dir():
+        tmp = folder.with_name(f"{digest}.{os.getpid()}.tmp")
+        tmp.mkdir(parents=True, exist_ok=True)
+        for name, text in texts.items():
+            (tmp / name).write_text(text)
+        try:
+            tmp.rename(folder)
+        except OSError:  # another process of this machine wrote the same files first
+            shutil.rmtree(tmp, ignore_errors=True)
+    return folder / next(iter(texts))
+
+
+def case_files(raw: dict) -> dict[str, dict[str, str]]:
+    """The contents of the files ``raw`` names (``FILE_KEYS``), by value: a schedule with the graphs it
+    lists renamed ``graph0.toml``, ``graph1.toml``, ... beside it; a trace as it is."""
+    import tomli_w
+
+    from ..scenario import FILE_KEYS
+
+    out = {}
+    for key in FILE_KEYS:
+        sec, _, leaf = key.partition(".")
+        value = raw.get(sec, {}).get(leaf)
+        if not isinstance(value, str) or not value:
+            continue
+        path = Path(value)
+        try:
+            text = path.read_text()
+            if key != "network.schedule":
+                out[key] = {path.name: text}
+                continue
+            data = tomllib.loads(text)
+            texts = {}
+            for n, row in enumerate(data["switches"]):
+                gp = Path(str(row[1]))
+                texts[f"graph{n}.toml"] = (gp if gp.is_absolute() else path.parent / gp).read_text()
+                row[1] = f"graph{n}.toml"
+        except (OSError, KeyError, TypeError, IndexError, tomllib.TOMLDecodeError) as exc:
+            raise ScenarioError(f"{key} = {value!r}: cannot read it for the campaign's cases ({exc})") from None
+        out[key] = {path.name: tomli_w.dumps(data), **texts}
+    return out
 
 
 def parse_seeds(text: str) -> range:
@@ -114,9 +174,17 @@ def _toml_literal(v: Any) -> str:
     return tomli_w.dumps({"v": v}).split("=", 1)[1].strip()
 
 
-def _key(raw: dict, graph: dict, plant: str) -> str:
+def _key(raw: dict, graph: dict, plant: str, files: dict | None = None) -> str:
     body = {k: v for k, v in raw.items() if k not in ("name", "description", "version")}
-    blob = json.dumps({"scenario": body, "graph": graph, "plant": plant}, sort_keys=True, default=str)
+    if files:  # a file counts by its contents, not by where it lies
+        body = json.loads(json.dumps(body, default=str))
+        for key in files:
+            sec, _, leaf = key.partition(".")
+            body[sec][leaf] = "<by value>"
+    parts = {"scenario": body, "graph": graph, "plant": plant}
+    if files:  # (only then: the keys of campaigns without files stay what they were)
+        parts["files"] = files
+    blob = json.dumps(parts, sort_keys=True, default=str)
     return hashlib.sha1(blob.encode()).hexdigest()[:16]
 
 
@@ -153,7 +221,9 @@ def build_cases(
                 raw = scn.as_dict()
                 raw["graph"] = {"file": g.name or "inline"}
                 payload = graph_payload(g)
-                cases.append(Case(_key(raw, payload, kind), seed, label, kind, raw, payload, dict(point)))
+                files = case_files(raw)
+                key = _key(raw, payload, kind, files)
+                cases.append(Case(key, seed, label, kind, raw, payload, dict(point), files))
     keys = [c.key for c in cases]
     if len(set(keys)) != len(keys):
         raise ScenarioError("two cases of this campaign are the same (a grid value repeated?)")

@@ -10,10 +10,12 @@
   ``dask worker``, or dask-jobqueue on a batch system, docs/campaigns.md).
 
 Workers import the project once and reuse it for every case; a case travels with its resolved
-scenario and graph by value.  A case that raises, or whose worker dies under it, is a failed
-row with its message; it is never retried silently (``allowed-failures = 0`` on the local
-scheduler).  Submissions are bounded (a window of in-flight cases), so a campaign of 10⁵ cases
-does not hold 10⁵ payloads at once.
+scenario, its graph and the files its scenario names, by value (:mod:`arms.campaigns.cases`).  A
+case that raises, or whose worker dies under it, is a failed row with its message; it is never
+retried silently (``allowed-failures = 0`` on the local scheduler; on a running one the command
+sets it to 0, and the worker saturation to 1, for its campaign and puts the scheduler's values
+back at the end).  A running cluster's workers must run one thread each.  Submissions are bounded
+(a window of in-flight cases), so a campaign of 10⁵ cases does not hold 10⁵ payloads at once.
 """
 
 from __future__ import annotations
@@ -115,6 +117,20 @@ def _warm() -> int:
     return os.getpid()
 
 
+def _scheduler_settings(values: dict, dask_scheduler=None) -> dict:
+    """On the scheduler: set ``allowed_failures`` (how often a task may be on a worker that dies before
+    it is failed) and ``WORKER_SATURATION`` (tasks per thread sent to a worker); the old values.  A
+    scheduler that does not queue (saturation inf) is left so."""
+    old = {}
+    for name, value in values.items():
+        now = getattr(dask_scheduler, name)
+        if name == "WORKER_SATURATION" and now == float("inf"):
+            continue
+        old[name] = now
+        setattr(dask_scheduler, name, value)
+    return old
+
+
 class DaskEngine(Engine):
     """A Dask cluster: local (started and ended here) or at ``scheduler`` (already running)."""
 
@@ -153,6 +169,25 @@ class DaskEngine(Engine):
         else:
             self.name = "scheduler"
             self.client = Client(scheduler, timeout=20)
+            threaded = {
+                addr: w.get("nthreads")
+                for addr, w in self.client.scheduler_info(n_workers=-1).get("workers", {}).items()
+                if w.get("nthreads") != 1
+            }
+            if threaded:
+                from ..scenario import ScenarioError
+
+                self.client.close()
+                addr, n = next(iter(threaded.items()))
+                raise ScenarioError(
+                    f"--scheduler {scheduler}: worker {addr} runs {n} threads; the cases need one thread per "
+                    "worker process (dask worker --nthreads 1 --nworkers K)"
+                )
+            # no retry of a case whose worker died, and no case queued on a worker behind the running one
+            # (it would fail with it): the local cluster's settings, for this campaign
+            self._restore = self.client.run_on_scheduler(
+                _scheduler_settings, {"allowed_failures": 0, "WORKER_SATURATION": 1.0}
+            )
         self.workers = max(1, len(self.client.scheduler_info(n_workers=-1).get("workers", {})) or jobs)
         self.client.run(_warm)
         self.start_s = time.perf_counter() - t0
@@ -186,8 +221,8 @@ class DaskEngine(Engine):
                     name = type(exc).__name__
                     if name == "KilledWorker":
                         msg = "worker failed: its process died while running this case (not retried)"
-                    else:
-                        msg = f"worker failed: {name}: {exc}".splitlines()[0]
+                    else:  # run_case makes a row of every failure of the case itself: this is the case's code
+                        msg = f"case raised: {name}: {exc}".splitlines()[0]
                     row = failed_row(case, msg)
                 fut.release()
                 on_row(row)
@@ -199,6 +234,12 @@ class DaskEngine(Engine):
                 fut.cancel()
 
     def close(self) -> None:
+        if self.cluster is None and getattr(self, "_restore", None):
+            try:  # the running scheduler's own settings back
+                self.client.run_on_scheduler(_scheduler_settings, self._restore)
+            except Exception:  # noqa: BLE001 - the cluster may be gone
+                pass
+            self._restore = None
         try:
             self.client.close(timeout=10)
         except Exception:  # noqa: BLE001 - closing on an interrupt: the cluster close below still runs

@@ -121,11 +121,14 @@ def _group_key(r: dict, grid_cols: list[str]) -> tuple:
 
 
 def _median_ci(x: np.ndarray, seed: int = 0) -> tuple[float, float, float]:
-    """Median and its bootstrap 95 % confidence interval (scipy.stats.bootstrap, percentile)."""
+    """Median and its bootstrap 95 % confidence interval (scipy.stats.bootstrap, percentile); with fewer
+    than 3 values there is no interval to speak of: NaN."""
     if x.size == 0:
         return (float("nan"),) * 3
     med = float(np.median(x))
-    if x.size < 3 or np.ptp(x) == 0:
+    if x.size < 3:
+        return med, float("nan"), float("nan")
+    if np.ptp(x) == 0:
         return med, med, med
     from scipy.stats import bootstrap
 
@@ -163,7 +166,16 @@ def summarise(rows: list[dict], grid_cols: list[str]) -> dict:
                 "min": float(e.min()) if e.size else float("nan"),
             },
             "max_abs_torque_settled_max": max((_f(r["max_abs_torque_settled"]) for r in ok), default=float("nan")),
-            "failures": [{"seed": int(r["seed"]), "message": r["message"]} for r in rs if not _ok(r)][:20],
+            "failures": [
+                {
+                    "seed": int(r["seed"]),
+                    "topology": r["topology"],
+                    "grid": {c[len("grid:") :]: json.loads(r[c]) for c in grid_cols if r.get(c, "") != ""},
+                    "message": r["message"],
+                }
+                for r in rs
+                if not _ok(r)
+            ][:20],
         }
 
     out = stats(rows)
