@@ -353,7 +353,11 @@ def cmd_sweep(args) -> int:
     if summary["succeeded"]:
         lo, hi = q["median_ci95"]
         ci = f"95% CI {lo:.4g}-{hi:.4g}" if lo == lo else "no CI: fewer than 3 cases"
-        print(f"RMS settled tracking error: median {q['median']:.4g} ({ci}), p90 {q['p90']:.4g}, max {q['max']:.4g}")
+        u = f" {summary['output_unit']}" if summary.get("output_unit") else ""
+        print(
+            f"RMS tracking error over the settled window, worst agent of each case: median {q['median']:.4g}{u} "
+            f"({ci}), p90 {q['p90']:.4g}{u}, max {q['max']:.4g}{u}"
+        )
     for f in summary["failures"][:10]:
         where = ", ".join([f"seed {f['seed']}", f["topology"], *(f"{k}={v}" for k, v in f.get("grid", {}).items())])
         print(f"  {where}: {f['message']}")
@@ -382,10 +386,11 @@ def cmd_league(args) -> int:
         fresh=args.fresh,
         progress=not args.no_progress,
     )
+    u = f" {s['output_unit']}" if s.get("output_unit") else ""
     for g in s["groups"]:
         med = g["settled RMS (median)"]
         print(f"{g['plant']:>8} {g['controller']:>18}: {g['failed']}/{g['cases']} failed, settled RMS median "
-              f"{'-' if med is None else f'{med:.4g}'}")  # fmt: skip
+              f"{'-' if med is None else f'{med:.4g}{u}'}")  # fmt: skip
     print(f"outputs written to {args.out} (league.csv, league.md, league.png, league.json)")
     return EXIT_OK
 
@@ -446,10 +451,12 @@ def cmd_tune(args) -> int:
         print("no feasible trial: see OUT/pareto.png")
     else:
         t = b["train"]
-        print(f"best: trial {b['trial']}, {spec.score} settled RMS {t['tracking']:.4g} over the training graphs")
+        u = f" {s['output_unit']}" if s.get("output_unit") else ""
+        print(f"best: trial {b['trial']}, {spec.score} settled RMS {t['tracking']:.4g}{u} over the training graphs")
         if b.get("test"):
             print(
-                f"  on the test graphs: {b['test']['diverged']} diverged, {spec.score} RMS {b['test']['tracking']:.4g}"
+                f"  on the test graphs: {b['test']['diverged']} diverged, {spec.score} RMS "
+                f"{b['test']['tracking']:.4g}{u}"
             )
     print(f"outputs written to {args.out} (study.db, best.toml, pareto.png, report.md, summary.json)")
     return EXIT_OK

@@ -76,9 +76,12 @@ def _legend(ax, n: int) -> None:
     ax.legend(ncol=min(n, 7), fontsize=7, loc="upper right", framealpha=0.7)
 
 
-def _layout(fig, top: float = 0.94) -> None:
-    """A fixed layout (no ``tight_layout``, which draws the figure twice), few ticks, titles at a fixed height."""
-    fig.subplots_adjust(left=0.1, right=0.98, bottom=0.08, top=top, hspace=0.12)
+def _layout(fig, top: float = 0.94, left: float = 0.9, bottom: float = 0.55) -> None:
+    """A fixed layout (no ``tight_layout``, which draws the figure twice), few ticks, titles at a fixed
+    height; the left and bottom margins in inches (room for the tick labels and the axis label
+    whatever the figure's size), the top one a fraction."""
+    w, h = fig.get_size_inches()
+    fig.subplots_adjust(left=left / w, right=1.0 - 0.2 / w, bottom=bottom / h, top=top, hspace=0.12)
     for ax in fig.axes:
         if ax.get_title():  # placed at a fixed height: matplotlib would measure every tick label for it
             ax.set_title(ax.get_title(), y=1.0, pad=4, fontsize=9)
@@ -89,8 +92,8 @@ def _layout(fig, top: float = 0.94) -> None:
         ax.minorticks_off()
 
 
-def _save(fig, path: Path, top: float = 0.94) -> Path:
-    _layout(fig, top)
+def _save(fig, path: Path, top: float = 0.94, left: float = 0.9, bottom: float = 0.55) -> Path:
+    _layout(fig, top, left, bottom)
     fig.savefig(path, dpi=DPI, pil_kwargs=PNG)
     plt.close(fig)
     return path
@@ -183,7 +186,7 @@ class RunFigures:
         _symlog(axes[0])
         axes[0].set_title(f"{name} on {plant}: control signals (symlog scale, linear within ±10)")
         self.v = _Panel(axes[1], "v", N)
-        axes[1].set_ylabel("actuator input v_i = H^I(u_d,i)")
+        axes[1].set_ylabel(f"actuator input v_i = H^I(u_d,i){uu}")
         _symlog(axes[1])
         axes[1].set_xlabel("t [s]")
         self.legends += [(axes[0], N if detail else 3)] + ([] if detail else [(axes[1], 3)])
@@ -311,9 +314,9 @@ def hysteresis_figures(out: Path, p=None, samples: int = 4000) -> list[Path]:
     ax.plot(v, p.rho1 * v, "k:", lw=0.8, label="ρ1·v (linear part)")
     ax.set_xlabel("actuator input v")
     ax.set_ylabel("actuator output u = H(v)")
-    ax.set_title(f"Fig. 1  Bouc–Wen hysteresis ({prm})", fontsize=8)
+    ax.set_title(f"Fig. 1  Bouc–Wen hysteresis\n{prm}", fontsize=8)
     ax.legend(fontsize=8)
-    paths.append(_save(fig, out / "fig1_hysteresis.png"))
+    paths.append(_save(fig, out / "fig1_hysteresis.png", top=0.9))
 
     ud = 3.0 * np.sin(t) + 1.5 * np.sin(3.3 * t)
     inv, act = initial_state(1), initial_state(1)
@@ -327,9 +330,9 @@ def hysteresis_figures(out: Path, p=None, samples: int = 4000) -> list[Path]:
     ax.plot(ud, ud / p.rho1, "k:", lw=0.8, label="u_d/ρ1 (no hysteresis)")
     ax.set_xlabel("designed control u_d")
     ax.set_ylabel("actuator input v = H^I(u_d)")
-    ax.set_title(f"Fig. 2  Right inverse of the Bouc–Wen hysteresis ({prm})", fontsize=8)
+    ax.set_title(f"Fig. 2  Right inverse of the Bouc–Wen hysteresis\n{prm}", fontsize=8)
     ax.legend(fontsize=8)
-    paths.append(_save(fig, out / "fig2_inverse.png"))
+    paths.append(_save(fig, out / "fig2_inverse.png", top=0.9))
 
     fig, axes = plt.subplots(2, 1, figsize=(7.5, 5.5), sharex=True)
     axes[0].plot(t, ud, lw=2.5, alpha=0.5, label="u_d")
@@ -337,7 +340,7 @@ def hysteresis_figures(out: Path, p=None, samples: int = 4000) -> list[Path]:
     axes[0].plot(t, vv, lw=0.8, label="v = H^I(u_d)")
     axes[0].legend(fontsize=8)
     axes[0].set_ylabel("signal")
-    axes[0].set_title(f"Fig. 3  Control signal through the inverse and the hysteresis ({prm})", fontsize=8)
+    axes[0].set_title(f"Fig. 3  Control signal through the inverse and the hysteresis\n{prm}", fontsize=8)
     err = np.abs(uu - ud)
     nz = err > 0
     axes[1].semilogy(t[nz], err[nz], ".", ms=2, label="|H(H^I(u_d)) − u_d| (non-zero samples)")
@@ -351,7 +354,7 @@ def hysteresis_figures(out: Path, p=None, samples: int = 4000) -> list[Path]:
         transform=axes[1].transAxes,
         fontsize=8,
     )
-    paths.append(_save(fig, out / "fig3_inverse_identity.png"))
+    paths.append(_save(fig, out / "fig3_inverse_identity.png", top=0.92))
     return paths
 
 
@@ -374,9 +377,16 @@ def comparison_figures(res_a, res_b, out: Path, difference=None) -> list[Path]:
     else:
         n = min(res_a.time.size, res_b.time.size)
         tt, dd = envelope(res_a.time[:n], np.abs(res_a.signals["y"][:n] - res_b.signals["y"][:n]).max(axis=1))
-    axes[2].semilogy(
-        tt, np.maximum(dd, 1e-16), lw=0.9, label=f"max over agents of |y_i({res_a.plant}) − y_i({res_b.plant})|"
-    )
+    nz = dd > 0  # a log axis: exact zeros are not drawn (no floor), their count is written instead
+    axes[2].semilogy(tt[nz], dd[nz], lw=0.9, label=f"max over agents of |y_i({res_a.plant}) − y_i({res_b.plant})|")
+    if not nz.all():
+        axes[2].text(
+            0.01,
+            0.05,
+            f"exactly zero at {int((~nz).sum())} of {nz.size} points (not drawn)",
+            transform=axes[2].transAxes,
+            fontsize=8,
+        )
     axes[0].set_ylabel(f"RMS over agents of y_i − y0{uy}")
     axes[0].set_yscale("log")
     axes[0].legend(fontsize=8)

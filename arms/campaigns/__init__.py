@@ -120,6 +120,7 @@ def sweep(
     summary = summarise(rows, grid_cols)
     summary.update({k: v for k, v in spec.items() if k != "cases"})
     summary["resumed_from"] = done_before
+    summary["output_unit"] = base.plant_model.output_unit
     if rows:
         summary_figure(summary, rows, grid_cols, out / "summary.png", f"{base.label}: settled error per group")
     summary["timings_s"] = {

@@ -139,6 +139,7 @@ def league(
     summary.update(
         {
             "scenario": scn.label,
+            "output_unit": scn.plant_model.output_unit,
             "controllers": controllers,
             "plants": plants,
             "seeds": [seeds.start, seeds.stop],
@@ -250,7 +251,8 @@ def figure(summary: dict, path: Path) -> Path:
         ax.set_xticks(x, names, rotation=30, ha="right", fontsize=8)
         extra = ", ".join(f"{k}={v}" for k, v in json.loads(grid).items())
         ax.set_title(f"{plant}{' — ' + extra if extra else ''}", fontsize=10)
-        ax.set_ylabel("settled RMS tracking error")
+        unit = summary.get("output_unit") or ""
+        ax.set_ylabel("settled RMS tracking error" + (f" [{unit}]" if unit else ""))
         ax.grid(axis="y", alpha=0.3, which="both")
         ax.legend(fontsize=8)
     fig.suptitle(f"League: {summary['scenario']}", fontsize=11)

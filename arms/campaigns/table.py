@@ -230,7 +230,8 @@ def summary_figure(summary: dict, rows: list[dict], grid_cols: list[str], path: 
                 fontsize=8,
             )
     ax.set_xticks(pos, labels, fontsize=7)
-    ax.set_ylabel("RMS tracking error, settled window, worst agent")
+    unit = summary.get("output_unit") or ""
+    ax.set_ylabel("RMS tracking error, settled window, worst agent" + (f" [{unit}]" if unit else ""))
     ax.set_title(title, fontsize=9)
     fig.tight_layout()
     fig.savefig(path, dpi=100)

@@ -304,13 +304,14 @@ def finish(study, spec: TuneSpec, base, kind, out: Path, command: str, engine) -
     best = best_trial(study)
     summary = {
         "spec": spec.describe(),
+        "output_unit": base.plant_model.output_unit,
         "trials_complete": len(complete),
         "trials_failed": len(study.get_trials(deepcopy=False, states=(TrialState.FAIL,))),
         "feasible": len(_feasible(study)),
         "baseline_train": study.user_attrs.get("baseline"),
         "best": None,
     }
-    pareto_figure(study, out / "pareto.png", spec)
+    pareto_figure(study, out / "pareto.png", spec, unit=base.plant_model.output_unit)
     if best is None:
         (out / "report.md").write_text(f"# arms tune\n\n`{command}`\n\nNo feasible trial in {len(complete)}.\n")
         return summary
@@ -357,8 +358,9 @@ def importances(study) -> dict[str, float] | None:
     return {k: float(v) for k, v in imp.items()}
 
 
-def pareto_figure(study, path: Path, spec: TuneSpec) -> Path | None:
-    """Tracking against chattering for every finished trial, coloured by the settled peak torque."""
+def pareto_figure(study, path: Path, spec: TuneSpec, unit: str = "") -> Path | None:
+    """Tracking against chattering for every finished trial, coloured by the settled peak torque
+    (``unit``: the plant's output unit, e.g. "rad"; the robot arm's torque is in N·m)."""
     from optuna.trial import TrialState
 
     trials = study.get_trials(deepcopy=False, states=(TrialState.COMPLETE,))
@@ -398,10 +400,11 @@ def pareto_figure(study, path: Path, spec: TuneSpec) -> Path | None:
         )
     ax.set_xscale("log")
     ax.set_yscale("log")
-    ax.set_xlabel(f"{spec.score} settled RMS tracking error over the training graphs")
-    ax.set_ylabel("worst control total variation [per s]")
+    uy, uu = (f" [{unit}]", "N·m") if unit else ("", "")
+    ax.set_xlabel(f"{spec.score} settled RMS tracking error over the training graphs{uy}")
+    ax.set_ylabel(f"worst control total variation [{uu + '/s' if uu else 'per s'}]")
     if feas.any():
-        fig.colorbar(sc, ax=ax, label="settled peak applied torque")
+        fig.colorbar(sc, ax=ax, label="settled peak applied torque" + (f" [{uu}]" if uu else ""))
     ax.legend(fontsize=8, loc="best")
     ax.set_title(f"arms tune: {len(trials)} trials", fontsize=10)
     fig.savefig(path, dpi=110)
