@@ -106,7 +106,7 @@ def test_the_comparison_figure_draws_no_floor_for_identical_samples(drawn, tmp_p
 
 
 def test_the_campaign_figures(drawn, tmp_path):
-    from arms.campaigns.table import summary_figure, summarise
+    from arms.campaigns.table import summarise, summary_figure
 
     rows = [
         {
