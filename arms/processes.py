@@ -55,9 +55,23 @@ def install_signal_handlers() -> None:
 
 
 def free_port(host: str = LOCALHOST) -> int:
-    with socket.socket() as s:
-        s.bind((host, 0))
-        return s.getsockname()[1]
+    """A port free on ``host`` now (a bad address is a :class:`ViewerError` naming ``--bind``)."""
+    try:
+        with socket.socket() as s:
+            s.bind((host, 0))
+            return s.getsockname()[1]
+    except OSError as exc:
+        raise ViewerError(f"--bind {host!r}: cannot listen there ({exc.strerror or exc})") from None
+
+
+def check_port_free(host: str, port: int, option: str) -> int:
+    """``port`` if nothing listens on it at ``host`` and it can be bound; else a :class:`ViewerError`."""
+    try:
+        with socket.socket() as s:
+            s.bind((host, port))
+    except OSError as exc:
+        raise ViewerError(f"{option} {port}: cannot listen on {host}:{port} ({exc.strerror or exc})") from None
+    return port
 
 
 def port_open(host: str, port: int, timeout: float = 0.5) -> bool:

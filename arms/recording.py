@@ -603,8 +603,10 @@ def serve_web(
     from .processes import Child, free_port
 
     path = check_recording(path)
-    web_port = web_port or free_port(bind)
-    grpc_port = grpc_port or free_port(bind)
+    from .processes import check_port_free
+
+    web_port = check_port_free(bind, web_port, "--web-port") if web_port else free_port(bind)
+    grpc_port = check_port_free(bind, grpc_port, "--port") if grpc_port else free_port(bind)
     cmd = [
         rerun_binary(),
         "--serve-web",
@@ -643,6 +645,7 @@ def screenshot(
     ``apt-get install mesa-vulkan-drivers libvulkan1``) and ends with this call, whatever
     happens; the time cursor is put at ``time_s`` (default: the end of the recording).
     """
+    import os
     import time
 
     from rerun.experimental import ViewerClient
@@ -650,6 +653,8 @@ def screenshot(
     path = check_recording(path)
     out = Path(out).resolve()
     out.parent.mkdir(parents=True, exist_ok=True)
+    if not os.access(out.parent, os.W_OK) or out.is_dir():
+        raise ViewerError(f"--out {out}: cannot write a file there")
     child, url = spawn_viewer(
         detach=False, headless=True, extra=["--window-size", f"{width}x{height}"], timeout=timeout
     )
@@ -680,7 +685,10 @@ def screenshot(
                     raise ViewerError(f"the Rerun viewer did not load the recording: {exc}") from None
                 time.sleep(0.3)
         time.sleep(settle)  # let the views settle (plots fetch their data lazily)
-        client.save_screenshot(str(out))
+        try:
+            client.save_screenshot(str(out))
+        except Exception as exc:  # noqa: BLE001 - the viewer's error, in one line
+            raise ViewerError(f"the screenshot failed: {str(exc).strip().splitlines()[0]}") from None
     return out
 
 

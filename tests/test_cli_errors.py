@@ -135,3 +135,79 @@ def test_validate_works_for_every_bundled_scenario_on_its_default_plant(tmp_path
         if "example1" in name:  # the analytic plant: no engine row, no unit on a dimensionless output
             assert "warnings" not in text and "[rad]" not in text
         assert Path(out / "scenario.toml").is_file()
+
+
+@pytest.fixture(scope="module")
+def recording(tmp_path_factory):
+    out = tmp_path_factory.mktemp("rec")
+    assert main(["run", "example2", "--duration", "0.2", "--no-progress", "--out", str(out / "r")]) == 0
+    return out / "r" / "run.rrd"
+
+
+def _one_line(capsys, *words):
+    err = capsys.readouterr().err
+    lines = [ln for ln in err.splitlines() if ln.strip()]
+    assert len(lines) == 1 and "Traceback" not in err, err
+    for w in words:
+        assert w in err, (w, err)
+
+
+def test_view_without_a_display_fails_in_one_line(recording, monkeypatch, capsys):
+    for var in ("DISPLAY", "WAYLAND_DISPLAY"):
+        monkeypatch.delenv(var, raising=False)
+    assert main(["view", str(recording)]) == 2
+    _one_line(capsys, "Rerun viewer failed", "arms view --web")
+
+
+def test_a_bad_bind_address_and_a_busy_port_are_named(recording, capsys):
+    import socket
+
+    assert main(["run", *EX2, "--spawn", "--bind", "999.1.1.1"]) == 2
+    _one_line(capsys, "--bind '999.1.1.1'")
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        s.listen()
+        busy = s.getsockname()[1]
+        assert main(["view", str(recording), "--web", "--web-port", str(busy)]) == 2
+        _one_line(capsys, f"--web-port {busy}", "cannot listen")
+
+
+def test_a_screenshot_into_a_folder_that_is_a_file_fails_before_any_viewer(recording, tmp_path, capsys):
+    (tmp_path / "FILE").write_text("x")
+    assert main(["screenshot", str(recording), "--out", str(tmp_path / "FILE" / "s.png")]) == 2
+    _one_line(capsys, "arms: error:", "FILE")
+    (tmp_path / "d.png").mkdir()
+    assert main(["screenshot", str(recording), "--out", str(tmp_path / "d.png")]) == 2
+    _one_line(capsys, "--out", "cannot write a file there")
+
+
+def test_files_a_scenario_names_are_relative_to_it_and_defaults_follow_the_plant(tmp_path, monkeypatch, capsys):
+    """A short robot-arm scenario beside its graph, run from elsewhere: the graph is found next to the
+    scenario, the gains are Example 2's (no Example 1 keys needed); the same path given with --set is
+    relative to the current folder."""
+    from arms.scenario import load_scenario
+    from controllers.graph import Graph
+
+    fig4 = Path(__file__).resolve().parents[1] / "assets" / "graphs" / "fig4_reconstruction.toml"
+    g = Graph.from_toml(fig4)
+    folder = tmp_path / "scn"
+    (folder / "g").mkdir(parents=True)
+    Graph(g.adjacency[:3, :3], g.pinning[:3], name="three").to_toml(folder / "g" / "small.toml")
+    (folder / "short.toml").write_text(
+        'name = "short"\n[plant]\nmodel = "robot_arm"\n[graph]\nfile = "g/small.toml"\n[simulation]\nduration = 0.3\n'
+    )
+    elsewhere = tmp_path / "elsewhere"
+    elsewhere.mkdir()
+    monkeypatch.chdir(elsewhere)
+    scn = load_scenario(str(folder / "short.toml"))
+    assert Path(scn.graph_path) == folder / "g" / "small.toml" and scn.graph().n_agents == 3
+    ex2 = load_scenario("example2")
+    assert list(scn.controller.rho) == list(ex2.controller.rho) and scn.order == 2
+    assert main(["run", str(folder / "short.toml"), "--no-progress", "--no-rrd", "--out", str(tmp_path / "o")]) == 0
+    capsys.readouterr()
+    # on the command line, the same relative path is relative to the current folder: not found here
+    argv = ["run", str(folder / "short.toml"), "--set", "graph.file=g/small.toml", "--no-progress", "--no-rrd"]
+    assert main([*argv, "--out", str(tmp_path / "o2")]) == 2
+    _one_line(capsys, "graph.file", str(elsewhere / "g" / "small.toml"))
+    monkeypatch.chdir(folder)  # from the scenario's folder it is found again
+    assert main([*argv, "--out", str(tmp_path / "o3")]) == 0

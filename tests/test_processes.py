@@ -97,3 +97,16 @@ def test_viewer_listens_on_localhost_only():
     finally:
         child.stop()
     assert not alive(child.pid)
+
+
+def test_the_suite_sees_every_process_it_started():
+    """The end-of-suite check (tests/conftest.py) finds a process by the mark it inherits, whatever it runs."""
+    import conftest
+
+    p = subprocess.Popen(["sleep", "30"])
+    try:
+        assert p.pid in conftest._marked()
+    finally:
+        p.kill()
+        p.wait()
+    assert p.pid not in conftest._marked()

@@ -162,6 +162,15 @@ def test_headless_viewer_screenshot_is_not_blank(ex2_rrd, tmp_path):
     for region in (view3d, plots):
         assert region.std() > 0.02
         assert len(np.unique((region * 255).astype(int).reshape(-1, 3), axis=0)) > 50
+    # the arms fill the 3D view: their green links (|y_i - y0| small) spread over most of its width
+    green = (view3d[..., 1] > 0.5) & (view3d[..., 0] < 0.5 * view3d[..., 1]) & (view3d[..., 2] < 0.5 * view3d[..., 1])
+    cols = np.flatnonzero(green.any(axis=0))
+    assert cols.size and (cols.max() - cols.min()) > 0.5 * view3d.shape[1], (cols.min(), cols.max())
+    from scipy import ndimage
+
+    labels, n = ndimage.label(ndimage.binary_dilation(green, iterations=1))
+    sizes = np.bincount(labels.ravel())[1:]
+    assert (sizes >= 20).sum() >= 10, sorted(sizes)  # (nearly) every one of the 12 links is seen apart
 
 
 def _view_names(path) -> set[str]:
@@ -276,3 +285,22 @@ def test_arm_frames_beyond_the_detail_arms_match_the_full_scene(n):
         np.testing.assert_allclose(short["link_pos"][i], m.body_pos[link], atol=1e-12)
         np.testing.assert_allclose(short["axes"][i], m.joint(arm_name("hinge", i + 1, n)).axis, atol=1e-12)
     assert len(short["geoms"]) == 4
+
+
+def test_the_graph_view_is_legible(ex2_rrd):
+    """The leader is labelled and leftmost, and no two nodes overlap (radius 14)."""
+    from rerun.chunk import RrdReader
+
+    reader = RrdReader(str(ex2_rrd))
+    nodes = None
+    for ch in reader.stream():
+        rb = ch.to_record_batch()
+        if "GraphNodes:labels" in rb.schema.names:
+            nodes = rb
+    labels = nodes.column("GraphNodes:labels").to_pylist()[0]
+    pos = np.array(nodes.column("GraphNodes:positions").to_pylist()[0])
+    radii = nodes.column("GraphNodes:radii").to_pylist()[0]
+    assert labels[0] == "leader" and labels[1:] == [f"agent {i}" for i in range(1, 13)]
+    assert pos[0, 0] < pos[1:, 0].min()
+    d = np.linalg.norm(pos[:, None] - pos[None], axis=2) + np.eye(len(pos)) * 1e9
+    assert d.min() > 2 * max(radii)
