@@ -26,6 +26,31 @@ class _Parser(argparse.ArgumentParser):
         self.exit(EXIT_USAGE, f"arms: error: {message}\n")
 
 
+def _set_arg(p, help: str) -> None:
+    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE", help=help)
+
+
+def _cases_args(p, seeds: dict) -> None:
+    """The cases of a campaign: scenario × seeds × topologies × grid, with fixed overrides."""
+    p.add_argument("scenario", help="bundled name or path to a TOML file")
+    p.add_argument("--seeds", **seeds)
+    _set_arg(p, "fixed override for every case (repeatable)")
+    p.add_argument(
+        "--grid",
+        action="append",
+        default=[],
+        metavar="KEY=[V1, V2, ...]",
+        help="values of a key to sweep, a TOML array (repeatable: cartesian product)",
+    )
+    p.add_argument(
+        "--topology",
+        action="append",
+        default=None,
+        metavar="random:N",
+        help="a random digraph of N followers per seed (repeatable); default the scenario's graph",
+    )
+
+
 def _scenario_args(p: argparse.ArgumentParser, plant: bool = True) -> None:
     p.add_argument("scenario", help="bundled name (example1, example2, NAME-vK) or path to a TOML file")
     if plant:
@@ -33,14 +58,7 @@ def _scenario_args(p: argparse.ArgumentParser, plant: bool = True) -> None:
     p.add_argument("--duration", type=float, default=None, help="simulated time [s]")
     p.add_argument("--dt", type=float, default=None, help="control sample time [s]")
     p.add_argument("--seed", type=int, default=None, help="seed of the initial conditions and every random draw")
-    p.add_argument(
-        "--set",
-        dest="overrides",
-        action="append",
-        default=[],
-        metavar="KEY=VALUE",
-        help="override a scenario key, e.g. --set controller.eps=0.05 (repeatable)",
-    )
+    _set_arg(p, "override a scenario key, e.g. --set controller.eps=0.05 (repeatable)")
     p.add_argument(
         "--full-rate",
         action="store_true",
@@ -64,6 +82,12 @@ def _scenario_args(p: argparse.ArgumentParser, plant: bool = True) -> None:
         help="start a Rerun viewer (it stays open after the run) and stream the recording to it",
     )
     p.add_argument("--bind", default=LOCALHOST, help=f"address a spawned viewer listens on (default {LOCALHOST})")
+
+
+def _engine_options(args) -> dict:
+    """The keyword arguments of the campaign engines (sweep, league, tune) from the parsed options."""
+    return dict(jobs=args.jobs, scheduler=args.scheduler, serial=args.serial, fresh=args.fresh,
+                progress=not args.no_progress)  # fmt: skip
 
 
 def _engine_args(p: argparse.ArgumentParser, fresh: str, outputs: str) -> None:
@@ -112,50 +136,21 @@ def build_parser() -> argparse.ArgumentParser:
     _scenario_args(v)
     v.add_argument("--out", type=Path, default=None, help="output folder (default runs/NAME-validate-TIME)")
     sw = sub.add_parser("sweep", help="a campaign: seeds × topologies × a parameter grid, resumable, on Dask")
-    sw.add_argument("scenario", help="bundled name or path to a TOML file")
-    sw.add_argument("--seeds", required=True, help="A:B runs seeds A..B-1; K runs seed K")
-    sw.add_argument(
-        "--set",
-        dest="overrides",
-        action="append",
-        default=[],
-        metavar="KEY=VALUE",
-        help="fixed override for every case (repeatable)",
-    )
-    sw.add_argument(
-        "--grid",
-        action="append",
-        default=[],
-        metavar="KEY=[V1, V2, ...]",
-        help="values of a key to sweep, a TOML array (repeatable: cartesian product)",
-    )
-    sw.add_argument(
-        "--topology",
-        action="append",
-        default=None,
-        metavar="random:N",
-        help="a random digraph of N followers per seed (repeatable); default the scenario's graph",
-    )
+    _cases_args(sw, dict(required=True, help="A:B runs seeds A..B-1; K runs seed K"))
     sw.add_argument("--plant", default=None, help="plant kind (default: the scenario's)")
     _engine_args(sw, "start over: discard the rows already in OUT", "sweep.csv, summary.json, ...")
     lg = sub.add_parser("league", help="every controller on the same cases: one table (league.md)")
-    lg.add_argument("scenario", help="bundled name or path to a TOML file")
+    _cases_args(lg, dict(default=None, help="A:B (default: the scenario's seed)"))
     lg.add_argument("--controllers", required=True, help="comma-separated controller kinds, e.g. paper,no-nn,oracle")
-    lg.add_argument("--seeds", default=None, help="A:B (default: the scenario's seed)")
-    lg.add_argument(
-        "--topology", action="append", default=None, metavar="random:N", help="random digraphs (repeatable)"
-    )
-    lg.add_argument("--grid", action="append", default=[], metavar="KEY=[V1, V2, ...]", help="a key to sweep")
-    lg.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE", help="fixed override")
     lg.add_argument("--plants", default=None, help="comma-separated plant kinds (default: every plant of the model)")
     _engine_args(lg, "start over: discard the rows already in OUT", "league.csv, league.md, league.png")
     an = sub.add_parser("analyze", help="the graph and gains of a scenario: spectrum, (45), observer, measured risk")
     an.add_argument("scenario", help="bundled name or path to a TOML file")
-    an.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE", help="override a key")
+    _set_arg(an, "override a scenario key (repeatable)")
     an.add_argument("--json", action="store_true", help="print the analysis as JSON")
     tu = sub.add_parser("tune", help="tune the controller's gains for a class of graphs (Optuna study, resumable)")
     tu.add_argument("scenario", help="bundled name or path to a TOML file")
-    tu.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE", help="fixed override")
+    _set_arg(tu, "fixed override for every trial (repeatable)")
     where = tu.add_mutually_exclusive_group()
     where.add_argument("--topology", default="random:30", metavar="random:N", help="the class of training graphs")
     where.add_argument("--graph", type=Path, default=None, metavar="FILE", help="tune for this one graph instead")
@@ -341,11 +336,7 @@ def cmd_sweep(args) -> int:
         grid,
         args.plant,
         out=args.out,
-        jobs=args.jobs,
-        scheduler=args.scheduler,
-        serial=args.serial,
-        fresh=args.fresh,
-        progress=not args.no_progress,
+        **_engine_options(args),
     )
     q = summary["rms_tracking_error_settled"]
     resumed = f" ({summary['resumed_from']} already done)" if summary["resumed_from"] else ""
@@ -380,11 +371,7 @@ def cmd_league(args) -> int:
         parse_grid(args.grid),
         [p.strip() for p in args.plants.split(",")] if args.plants else None,
         out=args.out,
-        jobs=args.jobs,
-        scheduler=args.scheduler,
-        serial=args.serial,
-        fresh=args.fresh,
-        progress=not args.no_progress,
+        **_engine_options(args),
     )
     u = f" {s['output_unit']}" if s.get("output_unit") else ""
     for g in s["groups"]:
@@ -435,11 +422,7 @@ def cmd_tune(args) -> int:
         args.trials,
         args.out,
         parallel=args.parallel,
-        jobs=args.jobs,
-        scheduler=args.scheduler,
-        serial=args.serial,
-        fresh=args.fresh,
-        progress=not args.no_progress,
+        **_engine_options(args),
         report=not args.no_report,
     )
     print(

@@ -72,6 +72,15 @@ def _symlog(ax, linthresh: float = 10.0) -> None:
     ax.yaxis.set_major_formatter(FuncFormatter(lambda v, _pos: f"{v:g}"))
 
 
+def _log_nonzero(ax, t, y, label: str, what: str, *style, **kw) -> None:
+    """``y`` over ``t`` on a log axis: its exact zeros are not drawn (no floor), their count is written."""
+    nz = y > 0
+    ax.semilogy(t[nz], y[nz], *style, label=label, **kw)
+    if not nz.all():
+        ax.text(0.01, 0.05, f"exactly zero at {int((~nz).sum())} of {nz.size} {what} (not drawn)",
+                transform=ax.transAxes, fontsize=8)  # fmt: skip
+
+
 def _legend(ax, n: int) -> None:
     ax.legend(ncol=min(n, 7), fontsize=7, loc="upper right", framealpha=0.7)
 
@@ -342,18 +351,10 @@ def hysteresis_figures(out: Path, p=None, samples: int = 4000) -> list[Path]:
     axes[0].set_ylabel("signal")
     axes[0].set_title(f"Fig. 3  Control signal through the inverse and the hysteresis\n{prm}", fontsize=8)
     err = np.abs(uu - ud)
-    nz = err > 0
-    axes[1].semilogy(t[nz], err[nz], ".", ms=2, label="|H(H^I(u_d)) − u_d| (non-zero samples)")
+    _log_nonzero(axes[1], t, err, "|H(H^I(u_d)) − u_d| (non-zero samples)", "samples", ".", ms=2)
     axes[1].set_ylabel("|H(H^I(u_d)) − u_d|")
     axes[1].set_xlabel("t (path parameter)")
     axes[1].legend(fontsize=8, loc="upper right")
-    axes[1].text(
-        0.01,
-        0.05,
-        f"exactly zero at {int((~nz).sum())} of {err.size} samples (not drawn)",
-        transform=axes[1].transAxes,
-        fontsize=8,
-    )
     paths.append(_save(fig, out / "fig3_inverse_identity.png", top=0.92))
     return paths
 
@@ -377,16 +378,8 @@ def comparison_figures(res_a, res_b, out: Path, difference=None) -> list[Path]:
     else:
         n = min(res_a.time.size, res_b.time.size)
         tt, dd = envelope(res_a.time[:n], np.abs(res_a.signals["y"][:n] - res_b.signals["y"][:n]).max(axis=1))
-    nz = dd > 0  # a log axis: exact zeros are not drawn (no floor), their count is written instead
-    axes[2].semilogy(tt[nz], dd[nz], lw=0.9, label=f"max over agents of |y_i({res_a.plant}) − y_i({res_b.plant})|")
-    if not nz.all():
-        axes[2].text(
-            0.01,
-            0.05,
-            f"exactly zero at {int((~nz).sum())} of {nz.size} points (not drawn)",
-            transform=axes[2].transAxes,
-            fontsize=8,
-        )
+    label = f"max over agents of |y_i({res_a.plant}) − y_i({res_b.plant})|"
+    _log_nonzero(axes[2], tt, dd, label, "points", lw=0.9)
     axes[0].set_ylabel(f"RMS over agents of y_i − y0{uy}")
     axes[0].set_yscale("log")
     axes[0].legend(fontsize=8)

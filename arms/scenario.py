@@ -335,8 +335,6 @@ class Scenario(msgspec.Struct, frozen=True, kw_only=True, dict=True):
         steps = net.period / sim.dt
         if net.period and abs(steps - round(steps)) > 1e-9 * max(1.0, steps):
             raise ScenarioError(f"network.period = {net.period}: must be a multiple of simulation.dt = {sim.dt}")
-        if ctrl.inverse not in ("exact", "euler", "none"):
-            raise ScenarioError(f"controller.inverse = {ctrl.inverse!r}: must be one of exact, euler, none")
 
     def as_dict(self) -> dict:
         """The scenario as the nested tables of a TOML file that loads back to the same scenario."""
@@ -515,7 +513,30 @@ def _get(d: dict, path: list[str]):
 _MSG = re.compile(r"^(?P<what>.*?)(?: - at `\$(?P<path>[^`]*)`)?$")
 
 
-def _translate(exc: msgspec.ValidationError, section: str, raw: dict) -> ScenarioError:
+def _bare(info):
+    """A type info without its Annotated metadata."""
+    while isinstance(info, msgspec.inspect.Metadata):
+        info = info.type
+    return info
+
+
+def _field_info(tp, parts: list[str]):
+    """The msgspec type info of the field at ``parts`` inside struct type ``tp`` (or None)."""
+    info = msgspec.inspect.type_info(tp) if tp is not None else None
+    for name in parts:
+        info = _bare(info)
+        while isinstance(info, msgspec.inspect.UnionType):  # e.g. Section | None: its struct
+            info = next((_bare(t) for t in info.types if isinstance(_bare(t), msgspec.inspect.StructType)), None)
+        if not isinstance(info, msgspec.inspect.StructType):
+            return None
+        info = next((f for f in info.fields if f.name == name), None)
+        if info is None:
+            return None
+        info = info if name == parts[-1] else info.type
+    return info
+
+
+def _translate(exc: msgspec.ValidationError, section: str, raw: dict, tp=None) -> ScenarioError:
     """One line naming key, value and rule from a msgspec error inside ``section``."""
     m = _MSG.match(str(exc))
     what, path = m.group("what"), (m.group("path") or "")
@@ -523,13 +544,24 @@ def _translate(exc: msgspec.ValidationError, section: str, raw: dict) -> Scenari
     cause = exc.__cause__
     if isinstance(cause, FieldError):
         base = [section, *parts]
-        shown = ", ".join(f"{'.'.join([*base, f])} = {_get(raw, [*parts, f])!r}" for f in cause.fields)
-        return ScenarioError(f"{shown}: {cause.rule}")
+        shown = []
+        for f in cause.fields:
+            value = _get(raw, [*parts, f])
+            if value is None:  # not given: the rule applies to its default
+                field = _field_info(tp, [*parts, f])
+                default = getattr(field, "default", msgspec.NODEFAULT)
+                shown.append(f"{'.'.join([*base, f])} = {default!r} (default)")
+            else:
+                shown.append(f"{'.'.join([*base, f])} = {value!r}")
+        return ScenarioError(f"{', '.join(shown)}: {cause.rule}")
     key = ".".join([section, *parts])
     value = _get(raw, parts)
     what = what.replace("Expected `", "expected ").replace("`", "")
     if what.startswith("Invalid enum value"):
-        return ScenarioError(f"{key} = {value!r}: {what.lower()}")
+        field = _field_info(tp, parts)
+        allowed = getattr(_bare(getattr(field, "type", None)), "values", None)
+        rule = f"must be one of {', '.join(map(str, allowed))}" if allowed else what.lower()
+        return ScenarioError(f"{key} = {value!r}: {rule}")
     return ScenarioError(f"{key} = {value!r}: {what}")
 
 
@@ -537,7 +569,7 @@ def _convert(section: str, raw: Any, tp):
     try:
         return msgspec.convert(raw, tp, strict=False) if not isinstance(raw, tp) else raw
     except msgspec.ValidationError as exc:
-        raise _translate(exc, section, raw if isinstance(raw, dict) else {}) from None
+        raise _translate(exc, section, raw if isinstance(raw, dict) else {}, tp) from None
 
 
 def load_scenario(name_or_path: str, overrides: list[str] | tuple = (), **direct: Any) -> Scenario:
@@ -786,7 +818,10 @@ def schema_markdown() -> str:
 def json_schema() -> dict:
     """A JSON Schema of scenario files (for editors: e.g. taplo / Even Better TOML)."""
     fields = {sec: tp for sec, tp in SECTIONS.items()}
-    fields["arm"] = PLANTS.get("robot_arm").params
+    for name in PLANTS.builtin_names():  # each plant model's own section ([arm] for the robot arm)
+        pm = PLANTS.get(name)
+        if pm.section and pm.params is not None:
+            fields[pm.section] = pm.params
     ctrl_types = tuple(CONTROLLERS.get(n).Params for n in CONTROLLERS.builtin_names())
     from typing import Union
 

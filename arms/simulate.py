@@ -6,8 +6,9 @@
 - A backend runs a chunk of samples: :class:`CompiledBackend` (:func:`arms.loop.run_chunk`, the
   plant inside compiled code) when the plant has a compiled form, else :class:`StepwiseBackend`
   (compiled samples, the plant's Python ``step`` between them; e.g. a plug-in plant written in
-  Python, or any plant under ``NUMBA_DISABLE_JIT=1``).  Each returns how many samples it did
-  and a :class:`Failure` or None.
+  Python, or any plant under ``NUMBA_DISABLE_JIT=1``).  Each returns ``(done, code, warn)``: how
+  many samples it did, the controller's or the actuator's failure code of the last one (0: none)
+  and the plant's warnings; the loop decodes them into one :class:`Failure` (or None).
 - Each chunk goes to the sinks: the running metrics (every sample), the stored signals
   (:class:`Storage`, every ``simulation.store_every``-th sample), the recorder, and any sink the
   caller adds (``compare`` diffs its two plants at full rate this way).

@@ -22,6 +22,7 @@ from scipy.integrate import solve_ivp
 
 from arms.plants.analytic import eval_rhs
 from arms.simulate import prepare
+from controllers.abi import call_broadcast, call_deliver
 from controllers.paper import rates
 
 
@@ -31,25 +32,31 @@ def solve_ivp_closed_loop(scn, rtol: float, atol: float | None = None) -> dict:
     plant, built, net = prep.plant, prep.built, prep.network
     N, n = prep.n_agents, scn.order
     T, dt = scn.simulation.duration, scn.simulation.dt
-    idx = np.ascontiguousarray(net.nbr_index, np.int64)
     w = np.ascontiguousarray(net.weights, float)
     b = np.array(net.pinning, float)
     table = built.extra["rates_table"]
     nS = built.S.size
     lead = np.zeros((N, 3))
     u_d = np.zeros(N)
+    ctrl, deliver = prep.ctrl, prep.net  # the controller's broadcast and the network's deliver, as in the loop
+    sent = np.zeros((N, built.message_size))
+    recv = np.zeros((N, net.nbr_index.shape[1], built.message_size))
+    age = np.zeros(recv.shape[:2])
+    stats = np.zeros(max(1, net.stats_size))
 
     def rhs(t, Z):
         x = Z[: N * n].reshape(N, n)
         S = Z[N * n :].copy()  # rates() writes its scratch tail: never into the solver's own state
         meas = np.ascontiguousarray(x)
-        sent = np.stack([meas[:, 0], S[: N * n].reshape(N, n)[:, 1]], axis=1)  # (y_j, x̂_{j,2})
-        recv = np.ascontiguousarray(sent[idx])
+        call_broadcast(ctrl.broadcast, built.P, built.IP, S, meas, sent)
         y0, y0d = scn.leader_signal(np.array([t]))
-        lead[:, 0], lead[:, 1] = y0[0], y0d[0]
+        lead_sent = np.array([y0[0], y0d[0]])
+        call_deliver(
+            deliver.deliver, deliver.NP, deliver.INP, deliver.NS, 0, t, sent, lead_sent, recv, age, w, b, lead, stats
+        )
         dS = np.zeros(nS)  # (the scratch tail of S has no rate)
         rates(built.P, built.IP, S, table, meas, recv, w, b, lead, u_d, dS)
-        dx = eval_rhs(plant.rhs, plant.PP, t, x, u_d)  # (49) with u = u_d (Lemma 1)
+        dx = eval_rhs(plant.rhs, plant.PP, t, x, u_d)  # the plant's equation, with u = u_d (Lemma 1)
         return np.concatenate([dx.ravel(), dS])
 
     Z0 = np.concatenate([plant.state().ravel(), built.S])

@@ -44,6 +44,7 @@ from arms.simulate import simulate  # noqa: E402
 from controllers.graph import Graph  # noqa: E402
 
 NETWORK_ON = ["network.delay=0.002", "network.jitter=0.001", "network.loss=0.05"]
+COMMAND_TARGETS = {12: (4, "12–13×"), 100: (2, "3.5×")}  # N: (the limit, the figure before issue 15)
 
 
 def shallow_digraph(n: int, rng: np.random.Generator) -> Graph:
@@ -355,22 +356,16 @@ def main() -> None:
         beyond = wall - loop
         plant = "analytic" if n == 1000 else "MuJoCo"
         target = ""
-        if n == 12:
-            target = f"≤ 4×: {'met' if beyond / bare_run <= 4 else 'NOT met'} (was ≈ 12–13×)"
+        if n in COMMAND_TARGETS:  # the command beyond its loop, against bare mj_step over the same steps
+            limit, before = COMMAND_TARGETS[n]
+            ratio = beyond / bare_run
+            verdict = "met" if ratio <= limit else "NOT met"
+            target = f"≤ {limit}×: {verdict} (was ≈ {before})"
             verdicts.append(
                 (
-                    "the command beyond its loop ≤ 4 × bare `mj_step`, N = 12, 20 s",
-                    f"{beyond / bare_run:.1f} × ({wall:.2f} s command, {loop:.2f} s loop, {bare_run:.2f} s bare)",
-                    "met" if beyond / bare_run <= 4 else "NOT met",
-                )
-            )
-        elif n == 100:
-            target = f"≤ 2×: {'met' if beyond / bare_run <= 2 else 'NOT met'} (was ≈ 3.5×)"
-            verdicts.append(
-                (
-                    "the command beyond its loop ≤ 2 × bare `mj_step`, N = 100, 20 s",
-                    f"{beyond / bare_run:.2f} × ({wall:.1f} s command, {loop:.1f} s loop, {bare_run:.1f} s bare)",
-                    "met" if beyond / bare_run <= 2 else "NOT met",
+                    f"the command beyond its loop ≤ {limit} × bare `mj_step`, N = {n}, 20 s",
+                    f"{ratio:.2f} × ({wall:.2f} s command, {loop:.2f} s loop, {bare_run:.2f} s bare)",
+                    verdict,
                 )
             )
         else:

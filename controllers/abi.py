@@ -159,6 +159,12 @@ def call_step(step, P, IP, S, t, meas, recv, age, w, b, lead, u_d, rec, init):
 
 
 @law
+def call_deliver(deliver, NP, INP, NS, k, t, sent, lead_sent, recv, age, w, b, lead, stats):
+    """Call a network model's ``deliver`` once from Python."""
+    deliver(NP, INP, NS, k, t, sent, lead_sent, recv, age, w, b, lead, stats)
+
+
+@law
 def call_broadcast(broadcast, P, IP, S, meas, sent):
     """Call a controller's ``broadcast`` once from Python."""
     broadcast(P, IP, S, meas, sent)

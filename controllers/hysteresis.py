@@ -135,8 +135,8 @@ def initial_state(n_agents: int) -> HysteresisState:
 
 # -- the laws, one scalar at a time ----------------------------------------------------------------
 @law
-def bouc_wen_f(theta, s, beta, chi, m):
-    """f(θ, v̇) of (5) with s = sign(v̇)."""  # (5)
+def bouc_wen_f(theta, s, beta, chi, m):  # (5)
+    """f(θ, v̇) of (5) with s = sign(v̇)."""
     a = abs(theta)
     if m == 2.0:
         return 1.0 - s * beta * a * theta - chi * a * a
@@ -215,8 +215,8 @@ def _flow_up_general(theta0: float, dv: float, beta: float, chi: float, m: float
 
 
 @law
-def theta_flow(theta0, dv, beta, chi, m):
-    """θ after the input travels monotonically by ``dv`` from state ``theta0``.  # (4)
+def theta_flow(theta0, dv, beta, chi, m):  # (4)
+    """θ after the input travels monotonically by ``dv`` from state ``theta0``.
 
     Uses the odd symmetry f(−θ, −s) = f(θ, s): a decreasing input is the increasing flow of
     the mirrored state.
@@ -234,14 +234,14 @@ def theta_flow(theta0, dv, beta, chi, m):
 
 
 @law
-def bouc_wen_output(v, theta, rho1, rho2):
-    """u = ρ1·v + ρ2·θ (3)."""  # (3)
+def bouc_wen_output(v, theta, rho1, rho2):  # (3)
+    """u = ρ1·v + ρ2·θ (3)."""
     return rho1 * v + rho2 * theta
 
 
 @law
-def inverse_newton(theta1, v_prev, u_d, rho1, rho2, beta, chi, m):
-    """Exact discrete right inverse v = H^I(u_d) of one agent (6)–(7).  # (6), (7)
+def inverse_newton(theta1, v_prev, u_d, rho1, rho2, beta, chi, m):  # (6), (7)
+    """Exact discrete right inverse v = H^I(u_d) of one agent (6)–(7).
 
     Solves ρ1·(v_prev + Δv) + ρ2·θ_flow(θ1, Δv) = u_d for Δv.  The left side is monotone in Δv
     (du/dv = ρ1 + ρ2·f > 0) and, along the branch sign(Δv), concave towards the root, so Newton's
@@ -286,8 +286,8 @@ def inverse_newton(theta1, v_prev, u_d, rho1, rho2, beta, chi, m):
 
 
 @law
-def inverse_rhs(theta1, ud_dot, rho1, rho2, beta, chi, m):
-    """Continuous inverse (7): returns (θ1', v') for given u̇_d.  # (7)"""
+def inverse_rhs(theta1, ud_dot, rho1, rho2, beta, chi, m):  # (7)
+    """Continuous inverse (7): returns (θ1', v') for given u̇_d."""
     x = ud_dot / rho1
     s = 1.0 if x > 0 else (-1.0 if x < 0 else 0.0)
     f = bouc_wen_f(theta1, s, beta, chi, m)

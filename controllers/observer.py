@@ -84,8 +84,8 @@ def zoh_matrices(l_gain: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]
 
 
 @law(inline="always")
-def observer_drive(nn, l_gain, y, u_d, w):
-    """The drive w = Ŵᵀ·Ψ(y) + l·y + e_n·u_d of x̂' = A_i·x̂ + w, one agent, into ``w`` (n,).  # (12)"""
+def observer_drive(nn, l_gain, y, u_d, w):  # (12)
+    """The drive w = Ŵᵀ·Ψ(y) + l·y + e_n·u_d of x̂' = A_i·x̂ + w, one agent, into ``w`` (n,)."""
     n = nn.size
     for k in range(n):
         w[k] = nn[k] + l_gain[k] * y

@@ -229,11 +229,31 @@ def leaky_step(x, a, c, g, basis):
 
 
 @law
-def update_M1(m1, phi, dz, a, c):  # (23)
+def leaky_rate(x, gain, leak, g, basis):
+    """The continuous-time form of :func:`leaky_step`: x' = γ·(g·basis − σ·x) (for an ODE solver)."""
+    return gain * (g * basis - leak * x)
+
+
+@law(inline="always")
+def _leaky_update(x, a, c, g, basis, bound):
+    """One sample of a leaky law over a vector, in place (:func:`leaky_step` per entry); returns
+    (‖x‖ before the update, whether an entry after it is beyond ``bound`` or NaN)."""
+    acc = 0.0
+    bad = False
+    for j in range(x.size):
+        old = x[j]
+        acc += old * old
+        new = leaky_step(old, a, c, g, basis[j])
+        x[j] = new
+        bad |= not abs(new) <= bound
+    return math.sqrt(acc), bad
+
+
+@law(inline="always")
+def update_M1(m1, phi, dz, a, c, bound):  # (23)
     """M̂_{i,1}' = Γ_{i,1}[(d_i + b_i) z_{i,1} Φ_{i,1} − σ_{i,1} M̂_{i,1}], one sample, in place
-    (dz = (d_i + b_i) z_{i,1})."""
-    for j in range(m1.size):
-        m1[j] = leaky_step(m1[j], a, c, dz, phi[j])
+    (dz = (d_i + b_i) z_{i,1}); returns (‖M̂_{i,1}‖ before, whether an entry is beyond ``bound``)."""
+    return _leaky_update(m1, a, c, dz, phi, bound)
 
 
 @law
@@ -242,11 +262,11 @@ def update_Delta1(delta1, dz, th1, a, c):  # (24)
     return leaky_step(delta1, a, c, dz, th1)
 
 
-@law
-def update_W(w_k, psi, z_k, a, c):  # (29), (35), (41)
-    """Ŵ_{i,k}' = Γ_{i,k}[z_{i,k} Ψ_{i,k} − σ_{i,k} Ŵ_{i,k}], one sample, in place."""
-    for j in range(w_k.size):
-        w_k[j] = leaky_step(w_k[j], a, c, z_k, psi[j])
+@law(inline="always")
+def update_W(w_k, psi, z_k, a, c, bound):  # (29), (35), (41)
+    """Ŵ_{i,k}' = Γ_{i,k}[z_{i,k} Ψ_{i,k} − σ_{i,k} Ŵ_{i,k}], one sample, in place; returns
+    (‖Ŵ_{i,k}‖ before, whether an entry is beyond ``bound``)."""
+    return _leaky_update(w_k, a, c, z_k, psi, bound)
 
 
 def leaky_factors(gain: float, leak: float, dt: float, method: str) -> tuple[float, float]:
@@ -454,21 +474,6 @@ def _scratch(S, IP):
     return (psi, phi, nn, z, alpha, abar_dot, y_nbr), wv, obs
 
 
-@law(inline="always")
-def _leaky_update(x, a, c, g, basis, bound):
-    """One sample of a leaky law over a vector, in place (:func:`leaky_step` per entry); returns
-    (‖x‖ before the update, whether an entry after it is beyond ``bound`` or NaN)."""
-    acc = 0.0
-    bad = False
-    for j in range(x.size):
-        old = x[j]
-        acc += old * old
-        new = leaky_step(old, a, c, g, basis[j])
-        x[j] = new
-        bad |= not abs(new) <= bound
-    return math.sqrt(acc), bad
-
-
 @entry(STEP)
 def step(P, IP, S, t, meas, recv, age, w, b, lead, u_d, rec, init):
     """One sample of every agent's controller: (16)–(41), the adaptive laws and the observer (12)."""
@@ -500,12 +505,12 @@ def step(P, IP, S, t, meas, recv, age, w, b, lead, u_d, rec, init):
             rec[i, n + k] = xh[k]
         # adaptive laws, one sample each
         dz = db * z1
-        norm_m1, bad_m1 = _leaky_update(M1[i], fac[0, 0], fac[0, 1], dz, phi, max_weight)  # (23)
+        norm_m1, bad_m1 = update_M1(M1[i], phi, dz, fac[0, 0], fac[0, 1], max_weight)
         rec[i, 3 * n] = D1[i]
-        D1[i] = update_Delta1(D1[i], dz, th1, fac[1, 0], fac[1, 1])  # (24)
+        D1[i] = update_Delta1(D1[i], dz, th1, fac[1, 0], fac[1, 1])
         rec[i, 3 * n + 1] = norm_m1
         bad_w = False
-        for k in range(n):  # (29), (35), (41); Ŵ_{i,1}: the project's law (gradient on y_i − x̂_{i,1}), else held
+        for k in range(n):  # Ŵ_{i,k}, k >= 2: update_W; Ŵ_{i,1}: the project's law (gradient on y_i − x̂_{i,1}), or held
             if k == 0 and not w1_update:
                 acc = 0.0
                 for j in range(p):
@@ -513,8 +518,10 @@ def step(P, IP, S, t, meas, recv, age, w, b, lead, u_d, rec, init):
                     bad_w |= not abs(Wi[0, j]) <= max_weight
                 rec[i, 2 * n] = math.sqrt(acc)
             else:
-                drive = yi - xh[0] if k == 0 else z[k]
-                norm_k, bad_k = _leaky_update(Wi[k], fac[2 + k, 0], fac[2 + k, 1], drive, psi, max_weight)
+                if k == 0:
+                    norm_k, bad_k = _leaky_update(Wi[0], fac[2, 0], fac[2, 1], yi - xh[0], psi, max_weight)
+                else:
+                    norm_k, bad_k = update_W(Wi[k], psi, z[k], fac[2 + k, 0], fac[2 + k, 1], max_weight)
                 rec[i, 2 * n + k] = norm_k
                 bad_w |= bad_k
         for k in range(n - 1):  # filters: ᾱ' = (α − ᾱ)/τ
@@ -567,14 +574,14 @@ def rates(P, IP, S, rates_table, meas, recv, w, b, lead, u_d, dS):
         )
         u_d[i] = ud
         g, sg = rates_table[0, 0], rates_table[0, 1]
-        for j in range(p1):
-            dM1[i, j] = g * (db * z1 * phi[j] - sg * M1[i, j])
-        dD1[i] = rates_table[1, 0] * (db * z1 * th1 - rates_table[1, 1] * D1[i])
+        for j in range(p1):  # the laws of update_M1, update_Delta1, update_W in continuous time
+            dM1[i, j] = leaky_rate(M1[i, j], g, sg, db * z1, phi[j])
+        dD1[i] = leaky_rate(D1[i], rates_table[1, 0], rates_table[1, 1], db * z1, th1)
         for k in range(n):
             drive = (yi - xhat[i, 0]) if k == 0 else z[k]
             g, sg = rates_table[2 + k, 0], rates_table[2 + k, 1]
             for j in range(p):
-                dW[i, k, j] = (g * (drive * psi[j] - sg * W[i, k, j])) if (k > 0 or w1_update) else 0.0
+                dW[i, k, j] = leaky_rate(W[i, k, j], g, sg, drive, psi[j]) if (k > 0 or w1_update) else 0.0
         for k in range(n - 1):
             dabar[i, k] = abar_dot[k]
         observer_drive(nn, lg, yi, observer_input(ud, pv[16]), wv)

@@ -412,3 +412,29 @@ def test_the_random_topology_class_is_pinned():
         g = random_topology(n, seed)
         blob = np.concatenate([g.adjacency.ravel(), g.pinning]).tobytes()
         assert hashlib.sha256(blob).hexdigest()[:16] == digest, (n, seed)
+
+
+def test_a_programming_error_in_a_case_raises_and_is_not_a_failed_case(monkeypatch):
+    """Only the scenario's rules make a refused case; a bug (here a TypeError inside the run) raises
+    from run_case (serially), and on Dask becomes a row saying so, never 'diverged'."""
+    import arms.simulate
+    from arms.campaigns.cases import build_cases
+    from arms.campaigns.engine import run_case
+
+    _, (case,) = build_cases("example2", range(1), ["simulation.duration=0.1"], [None], [], "analytic")
+
+    def broken(*a, **k):
+        raise TypeError("a bug")
+
+    monkeypatch.setattr(arms.simulate, "simulate", broken)
+    with pytest.raises(TypeError, match="a bug"):
+        run_case(case)
+    _, (bad,) = build_cases(
+        "example2", range(1), ["simulation.duration=0.1", "controller.eps=0.05"], [None], [], "analytic"
+    )
+    raw = json.loads(json.dumps(bad.raw))
+    raw["controller"]["eps"] = -1.0  # refused by the scenario's rules when the worker builds it
+    import dataclasses
+
+    row = run_case(dataclasses.replace(bad, raw=raw))
+    assert row["success"] is False and "controller.eps" in row["message"], row["message"]

@@ -23,6 +23,8 @@ CASES = [
     (["run", *EX2, "--duration", "0"], 2, ["simulation.duration = 0", "> 0"]),
     (["run", *EX2, "--set", "graph.file=nope.toml"], 2, ["graph.file = 'nope.toml'", "no such graph file"]),
     (["run", *EX2, "--set", "controller.kind=nope"], 2, ["controller.kind = 'nope'", "unknown controller"]),
+    (["run", *EX2, "--set", "controller.inverse=foo"], 2, ["controller.inverse = 'foo'", "one of euler, exact, none"]),
+    (["run", *EX2, "--set", "reality.plant_hysteresis.chi=5"], 2, ["beta = 1.0 (default)", "chi = 5", "beta > |chi|"]),
     (["run", *EX2, "--set", "plant.model=pkg.missing:MODEL"], 2, ["plant.model", "cannot import it"]),
     (["run", *EX2, "--set", "network.model=carrier_pigeon"], 2, ["network.model", "unknown network model"]),
     (["run", *EX2, "--set", "hysteresis.rho1=[1.0, 2.0]"], 2, ["hysteresis.rho1", "one per agent (12)"]),

@@ -104,3 +104,43 @@ def test_published_metrics(scenario, plant):
     for key, value in METRICS[(scenario, plant)].items():
         # relative 1e-9: floating-point noise across machines, far below any change of the scheme
         assert res.metrics[key] == pytest.approx(value, rel=1e-9), key
+
+
+def test_every_bundled_file_says_its_own_name_and_version():
+    import tomllib
+
+    for p in sorted((asset_dir() / "scenarios").glob("*.toml")):
+        data = tomllib.loads(p.read_text())
+        assert p.stem == f"{data['name']}-v{data['version']}", p.name
+
+
+def test_a_new_version_becomes_the_alias_and_the_old_one_still_loads(tmp_path, monkeypatch):
+    """Gymnasium's convention: NAME is the newest NAME-vK; every published version still loads as it was."""
+    import shutil
+
+    import arms.scenario
+
+    assets = tmp_path / "assets"
+    (assets / "scenarios").mkdir(parents=True)
+    shutil.copytree(asset_dir() / "graphs", assets / "graphs")
+    v1 = (asset_dir() / "scenarios" / "example2-v1.toml").read_text()
+    (assets / "scenarios" / "example2-v1.toml").write_text(v1)
+    v2 = v1.replace("version = 1 ", "version = 2 ").replace("\neps = 0.001 ", "\neps = 0.05 ", 1)
+    assert v2 != v1
+    (assets / "scenarios" / "example2-v2.toml").write_text(v2)
+    monkeypatch.setattr(arms.scenario, "asset_dir", lambda: assets)
+    assert resolve("example2").name == "example2-v2.toml"
+    assert {"example2", "example2-v1", "example2-v2"} <= set(bundled_scenarios())
+    new, old = load_scenario("example2"), load_scenario("example2-v1")
+    assert new.label == "example2-v2" and old.label == "example2-v1"
+    assert new.controller.eps == 0.05 and old.controller.eps == load_scenario("example2-v1").controller.eps != 0.05
+
+
+def test_the_published_plant_difference_of_compare_example2():
+    """README: `arms compare example2` — MuJoCo and the analytic twin agree to 1.7e-8 rad."""
+    from arms.api import compare
+
+    res = compare("example2", figures=False)
+    # the figure is the difference of two integrators at their rounding level: pinned to 1 %, a change of
+    # either plant's equation or of the equivalent disturbance torque moves it by orders of magnitude
+    assert res["max_abs_output_difference"] == pytest.approx(1.687e-8, rel=1e-2)

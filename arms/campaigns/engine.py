@@ -41,6 +41,8 @@ def run_case(case: Case) -> dict:
         "worker": f"{socket.gethostname()}:{os.getpid()}",
     }
     from controllers.abi import RegistryError
+    from controllers.graph import GraphError
+    from controllers.section import FieldError
 
     from ..scenario import ScenarioError
     from ..simulate import simulate
@@ -55,7 +57,8 @@ def run_case(case: Case) -> dict:
             row[k] = res.metrics.get(k, float("nan"))
         row["success"] = res.success
         row["message"] = res.message
-    except (ScenarioError, RegistryError, ValueError) as exc:  # a case the scenario rules refuse
+    except (ScenarioError, RegistryError, GraphError, FieldError) as exc:  # a case the scenario's rules refuse
+        # (a numerical failure is the run's own result, not an exception; anything else is a bug: it raises)
         row["message"] = f"{type(exc).__name__}: {exc}".splitlines()[0]
     row["case_wall_s"] = time.perf_counter() - t0
     return row

@@ -24,7 +24,7 @@ import numpy as np
 
 from ..scenario import ScenarioError, load_scenario
 from .cases import Case, _key, build_cases
-from .table import Table
+from .table import Table, _f
 
 __all__ = ["league", "controller_table", "COLUMNS"]
 
@@ -155,13 +155,6 @@ def league(
     return summary
 
 
-def _num(v) -> float:
-    try:
-        return float(v)
-    except (TypeError, ValueError):
-        return float("nan")
-
-
 def summarise(rows: list[dict], controllers: list[str], plants: list[str], grid) -> dict:
     """Per (plant, grid point, controller): the aggregates of :data:`COLUMNS` and the failures."""
     points = sorted({tuple(r.get(f"grid:{k}", "") for k, _ in grid) for r in rows}) or [()]
@@ -186,7 +179,7 @@ def summarise(rows: list[dict], controllers: list[str], plants: list[str], grid)
                     "failures": [r["message"] for r in rs if r["success"] != "True"][:5],
                 }
                 for metric, heading, how in COLUMNS:
-                    v = np.array([_num(r.get(metric)) for r in ok])
+                    v = np.array([_f(r.get(metric)) for r in ok])
                     v = v[np.isfinite(v)]
                     g[heading] = (float(np.median(v)) if how == "median" else float(v.max())) if v.size else None
                 groups.append(g)
