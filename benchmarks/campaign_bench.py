@@ -5,8 +5,10 @@
 Runs CASES short cases (Example 2 on MuJoCo, DURATION s simulated each, one seed each) on a local
 Dask cluster of JOBS workers and prints: the cluster's start (apart), the campaign's elapsed time,
 cases per second, the ideal (the sum of the cases' own wall times, measured inside the workers,
-divided by the workers), the overhead against it and the core utilisation.  Target: overhead
-<= 10 % of the ideal for 200 cases of 2 s on 2 workers.
+divided by the workers), the overhead against it, and the core utilisation: the CPU time the
+worker processes spent during the campaign (``time.process_time`` read in each worker before and
+after) over the campaign's time × workers.  Target: overhead <= 10 % of the ideal for 200 cases
+of 2 s on 2 workers.
 """
 
 from __future__ import annotations
@@ -30,6 +32,7 @@ def main() -> None:
     engine = DaskEngine(jobs=args.jobs)
     start = time.perf_counter() - t0
     try:
+        cpu0 = engine.client.run(time.process_time)
         with tempfile.TemporaryDirectory() as tmp:
             t1 = time.perf_counter()
             rows, summary = sweep(
@@ -41,9 +44,11 @@ def main() -> None:
                 progress=False,
             )
             elapsed = time.perf_counter() - t1
+        cpu1 = engine.client.run(time.process_time)
     finally:
         engine.close()
     walls = sum(float(r["case_wall_s"]) for r in rows)
+    cpu = sum(cpu1[w] - cpu0[w] for w in cpu1 if w in cpu0)
     ideal = walls / engine.workers
     tm = summary["timings_s"]
     run = tm["run"]
@@ -56,13 +61,13 @@ def main() -> None:
     print()
     print(
         "| cases | simulated each | running the cases [s] | cases/s | ideal [s] (Σ case walls / workers) | "
-        "overhead | core utilisation | target |"
+        "overhead | core utilisation (worker CPU) | target |"
     )
     print("|---|---|---|---|---|---|---|---|")
     over = run / ideal - 1.0
     print(
         f"| {len(rows)} | {args.duration:g} s | {run:.2f} | {len(rows) / run:.1f} | {ideal:.2f} | "
-        f"{100 * over:.1f} % | {100 * walls / (run * engine.workers):.0f} % | "
+        f"{100 * over:.1f} % | {100 * cpu / (run * engine.workers):.0f} % | "
         f"≤ 10 %: {'met' if over <= 0.10 else 'NOT met'} |"
     )
     print(
