@@ -200,10 +200,15 @@ class RunFigures:
         axes[1].set_xlabel("t [s]")
         self.legends += [(axes[0], N if detail else 3)] + ([] if detail else [(axes[1], 3)])
         self.figs.append(("controls.png", fig, 0.94))
+        self.detail = detail
         for _, f, top in self.figs:
+            f.set_dpi(DPI)  # drawn at the dpi it is saved at: what warm() lays out is what save() reuses
             _layout(f, top)
             for ax in f.axes:
                 ax.set_xlim(0.0, self.duration)
+        if detail:  # one line per agent: the legends are known now (laid out by warm(), not at the end)
+            for ax, n in self.legends:
+                _legend(ax, n)
 
     def warm(self) -> None:
         """Draw every figure once on placeholder data (while there is time: before the run ends)."""
@@ -230,8 +235,9 @@ class RunFigures:
                 ax.set_xlim(0.0, max(t_end, float(t[0]) + env.dt))
                 ax.relim()
                 ax.autoscale_view(scalex=False)
-        for ax, n in self.legends:
-            _legend(ax, n)
+        if not self.detail:  # the worst agent's label is known only now
+            for ax, n in self.legends:
+                _legend(ax, n)
         t0, _ = window
         lim = 4 * max(metrics["max_abs_tracking_error_settled"], 1e-3)
         if np.isfinite(lim):

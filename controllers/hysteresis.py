@@ -170,12 +170,14 @@ def _flow_up_m2(theta0, dv, beta, chi):
     branches use addition formulas, stable near saturation.
     """
     a = math.sqrt(beta + chi)
-    b = math.sqrt(beta - chi)
-    q = b * max(-theta0, 0.0)  # b|θ0| on the tan branch, 0 otherwise
-    dv_star = math.atan(q) / b
-    if dv < dv_star:
-        tb = math.tan(b * dv)
-        return min((tb - q) / (1.0 + q * tb) / b, 0.0)
+    dv_star = 0.0  # θ0 >= 0: on the tanh branch from the start (no tan branch to travel)
+    if theta0 < 0.0:
+        b = math.sqrt(beta - chi)
+        q = -b * theta0  # b|θ0|
+        dv_star = math.atan(q) / b
+        if dv < dv_star:
+            tb = math.tan(b * dv)
+            return min((tb - q) / (1.0 + q * tb) / b, 0.0)
     w = min(max(a * max(theta0, 0.0), 0.0), 1.0)  # aθ0 on the tanh branch
     t = _tanh_pos(a * max(dv - dv_star, 0.0))
     return (t + w) / (1.0 + w * t) / a
