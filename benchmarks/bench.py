@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 import platform
 import statistics
@@ -75,6 +76,19 @@ def bare_mj_step(n: int, steps: int, timers: bool) -> float:
         return (time.perf_counter() - t) / steps
     finally:
         mujoco.set_mjcb_time(previous)
+
+
+def import_cost(module: str, reps: int = 3) -> tuple[float, float]:
+    """(wall, CPU) seconds of ``import module`` in a fresh interpreter, best of ``reps`` (beyond a bare start)."""
+    code = (
+        f"import time; t = time.perf_counter(); c = time.process_time(); import {module}; "
+        "print(time.perf_counter() - t, time.process_time() - c)"
+    )
+    best = (math.inf, math.inf)
+    for _ in range(reps):
+        out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.split()
+        best = min(best, (float(out[0]), float(out[1])))
+    return best
 
 
 def machine() -> str:
@@ -392,6 +406,14 @@ def main() -> None:
         "`command_wall_time_s` and `command_real_time_factor` beside `wall_time_s`."
     )
     if trace.exists():
+        stack = "numpy, msgspec, scipy.linalg, scipy.sparse.csgraph, numba, mujoco"
+        wall, cpu = import_cost(stack.replace(" ", ""))
+        say()
+        say(
+            f"Importing the command's numerical stack alone ({stack}) in a fresh process takes {wall:.2f} s "
+            f"(best of 3), before any of the project's code; numba then initialises its compiler when the first "
+            "function is loaded from its cache."
+        )
         say()
         say("Where the time of one N = 12 command went (from its event trace, `ARMS_OUTPUTS_TRACE`):")
         say()
@@ -438,6 +460,15 @@ def main() -> None:
     say(
         "(The cost is the larger of the two differences, command and loop, over the loop without recording; a "
         "negative difference is noise and counts as 0.)"
+    )
+    wall, cpu = import_cost("rerun")
+    loop12 = statistics.median(r["loop"] for r in cmd_runs[(cmd_ns[0], False)])
+    say()
+    say(
+        f"Importing Rerun's Python SDK alone, in a fresh process, takes {wall:.2f} s and {cpu:.2f} s of CPU (best "
+        f"of 3): {100 * cpu / loop12:.0f} % of the N = {cmd_ns[0]} loop without recording ({loop12:.2f} s). On two "
+        "cores that import competes with the command's own start, so at N = 12 the recording cannot cost under "
+        "10 % of the loop whatever it logs; at larger N it is a fixed cost the loop outgrows."
     )
 
     # 4. the alternatives ----------------------------------------------------------------------------
@@ -578,8 +609,9 @@ What made it cost what it costs now:
   and every child ended).
 
 What remains is fixed: starting Python and importing numpy, numba, SciPy, MuJoCo and msgspec
-(about 0.5 s here), numba's own initialisation when the first compiled function is loaded from
-the cache (about 0.25 s), and drawing the figures at the end.
+(measured above), numba's own initialisation when the first compiled function is loaded from
+the cache (in "controller, plant and network built" above), Rerun's import in the output
+process (measured above), and drawing the figures at the end.
 """
 
 
