@@ -181,3 +181,19 @@ def test_inverse_converges_at_the_rounding_floor_of_a_strong_hysteresis():
     assert it <= NEWTON_MAX_ITER
     assert abs(bouc_wen_output(v, theta_flow(theta1, v - v_prev, 1.0, 0.8, 2.0), 0.3, 3.0) - u_d) < 1e-13
     assert abs(bouc_wen_output(v, th, 0.3, 3.0) - u_d) < 1e-13
+
+
+def test_a_general_exponent_falls_back_only_in_the_actuator_stage():
+    """m = 1.5 has no closed-form flow: the loop stays compiled (its flow goes through solve_ivp from
+    inside it) and Lemma 1 still holds to the general path's tolerance."""
+    from arms.scenario import load_scenario
+    from arms.simulate import simulate
+
+    res = simulate(
+        load_scenario("example2", ["simulation.duration=0.05", "hysteresis.m=1.5"]), "mujoco", progress=False
+    )
+    assert res.success and res.metrics["backend"] == "compiled"
+    assert res.metrics["hysteresis_inverse_max_error"] < 1e-8
+    ref = simulate(load_scenario("example2", ["simulation.duration=0.05"]), "mujoco", progress=False)
+    # u = H(H^I(u_d)) = u_d whatever m (Lemma 1): the exponent shows in the actuator input v the inverse computes
+    assert not np.array_equal(res.signals["v"], ref.signals["v"])
