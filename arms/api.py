@@ -195,9 +195,9 @@ def run(
     kind = scn.check_plant(plant)
     path = Path(rrd) if rrd is not None else (Path(out or ".") / "run.rrd" if record else None)
     want = path is not None or connect is not None
+    if outputs is not None and out is not None and figures:  # first: the output process lays them out
+        outputs.prepare_figures(scn, kind)  # while the command builds its run, then imports Rerun
     rec = _recorder(scn, path, [""], connect=connect, outputs=outputs) if want else None
-    if outputs is not None and out is not None and figures:
-        outputs.prepare_figures(scn, kind)
     from .simulate import RunInterrupted
 
     try:

@@ -157,7 +157,7 @@ def describe_arms(N: int, J, K, w, g: float, link_length: float, offset: float, 
     import mujoco
     import numpy as np
 
-    from .plants.scene import arm_name, build_scene
+    from .scene import arm_name, build_scene  # (not through arms.plants: that would load numba here)
 
     full = N
     M = N if N <= max(detail, 2) else max(detail, 2)
@@ -466,7 +466,6 @@ def _serve(inp, out) -> None:
     import matplotlib  # noqa: F401  (imported while the command starts its loop)
 
     from .figures import RunFigures, comparison_figures, run_figures
-    from .recording import RunRecorder
 
     _trace("child", "ready")
     rec = None
@@ -481,7 +480,9 @@ def _serve(inp, out) -> None:
                 break
             op = msg[0]
             _trace("child", op)
-            if op == "open":
+            if op == "open":  # Rerun is imported now, after the figures are laid out: while the command's loop runs
+                from .recording import RunRecorder
+
                 _, path, roots, n_agents, kw = msg
                 rec = RunRecorder(path, roots, n_agents, **kw)
                 if path is not None:

@@ -159,7 +159,7 @@ class RunRecorder:
         application_id: str = "arms",
         recording_id: str | None = None,
         offsets: dict[str, float] | None = None,
-        flush_rows: int = 500,
+        flush_rows: int = 2000,
         settle: tuple[float, float] | None = None,
         connect: str | None = None,
         detail: int = 24,

@@ -19,7 +19,10 @@ that fails) end a run as "diverged"; a programming error raises.
 
 from __future__ import annotations
 
+import signal
+import threading
 import time
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -485,18 +488,19 @@ def simulate(
                         failure = _warning_failure(prep, w, k * dt)
                 # the next chunk runs while this one goes to the metrics, the sinks and the recorder
                 fut = launch(pool, k, 1 - which) if (failure is None and k < K) else None
-                if done:
-                    view = buffers[which].view(done)
-                    acc.update(view)
-                    store.update(k0, view)
-                    env.update(k0, view)
-                    for sink in sinks:
-                        sink.update(k0, view)
-                    if recorder is not None:
-                        t_rec = time.perf_counter()
-                        recorder.log_chunk(root, view)
-                        rec_time += time.perf_counter() - t_rec
-                kept = k
+                with deferred_interrupts():  # every sink takes the whole chunk, or none does
+                    if done:
+                        view = buffers[which].view(done)
+                        acc.update(view)
+                        store.update(k0, view)
+                        env.update(k0, view)
+                        for sink in sinks:
+                            sink.update(k0, view)
+                        if recorder is not None:
+                            t_rec = time.perf_counter()
+                            recorder.log_chunk(root, view)
+                            rec_time += time.perf_counter() - t_rec
+                    kept = k
                 bar.update(k)
                 which = 1 - which
         if failure is None:
@@ -526,6 +530,34 @@ def simulate(
     if interrupted is not None:
         raise RunInterrupted(res) from interrupted
     return res
+
+
+@contextmanager
+def deferred_interrupts():
+    """Hold SIGINT and SIGTERM until the block is done, then act on them as their handlers would.
+
+    The loop hands each chunk to the metrics, the stored signals and the recording in this block,
+    so an interrupted run's outputs all end at the same sample.  Outside the main thread (a Dask
+    worker's) signals are not Python's to catch: the block runs as it is.
+    """
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    caught: list[int] = []
+    before = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
+    for s in before:
+        signal.signal(s, lambda signum, frame: caught.append(signum))
+    try:
+        yield
+    finally:
+        for s, h in before.items():
+            signal.signal(s, h)
+        for signum in caught[:1]:
+            handler = before[signum]
+            if callable(handler):
+                handler(signum, None)  # e.g. KeyboardInterrupt, now that the chunk is whole
+            elif handler == signal.SIG_DFL:
+                signal.raise_signal(signum)
 
 
 class RunInterrupted(KeyboardInterrupt):

@@ -59,8 +59,10 @@ def test_an_interrupted_run_keeps_what_it_did_and_ends_its_output_process(tmp_pa
     child = _wait_for_child(p)
     deadline = time.time() + 60
     rrd = tmp_path / "o" / "run.rrd"
-    while time.time() < deadline and not (rrd.exists() and rrd.stat().st_size > 200_000):
-        time.sleep(0.1)  # well into the loop: the recording is growing
+    # well into the loop: the recording holds logged samples (its static part, the scene and the
+    # blueprint, is under 1 MB; the first 20 s of samples add several MB)
+    while time.time() < deadline and not (rrd.exists() and rrd.stat().st_size > 1_500_000):
+        time.sleep(0.1)
     p.send_signal(sig)
     _, err = p.communicate(timeout=90)
     assert p.returncode == 130, err

@@ -110,3 +110,26 @@ def test_the_suite_sees_every_process_it_started():
         p.kill()
         p.wait()
     assert p.pid not in conftest._marked()
+
+
+def test_an_interrupt_waits_for_the_chunk_being_handed_on():
+    """SIGINT or SIGTERM inside deferred_interrupts() acts after the block, as its handler would."""
+    from arms.simulate import deferred_interrupts
+
+    done = []
+    with pytest.raises(KeyboardInterrupt):
+        with deferred_interrupts():
+            os.kill(os.getpid(), signal.SIGINT)
+            time.sleep(0.05)  # the handler would have run here
+            done.append("whole")
+    assert done == ["whole"]
+    seen = []
+    previous = signal.signal(signal.SIGTERM, lambda s, f: seen.append(s))
+    try:
+        with deferred_interrupts():
+            os.kill(os.getpid(), signal.SIGTERM)
+            time.sleep(0.05)
+            assert seen == []
+        assert seen == [signal.SIGTERM]
+    finally:
+        signal.signal(signal.SIGTERM, previous)

@@ -271,7 +271,7 @@ def test_arm_frames_beyond_the_detail_arms_match_the_full_scene(n):
     import numpy as np
 
     from arms.outputs import describe_arms
-    from arms.plants.scene import arm_name, build_scene
+    from arms.scene import arm_name, build_scene
 
     short = describe_arms(n, 1.0, 0.3, 0.2, 9.8, 0.4, 0.0, 4)
     m = build_scene(n, J=1.0, K=0.3, g=9.8, w=0.2, link_length=0.4)

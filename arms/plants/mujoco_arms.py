@@ -41,8 +41,8 @@ from controllers._jit import JIT_DISABLED, entry, f8_array, i4_array, voidptr
 from controllers.abi import ADVANCE, MEASURE
 from controllers.section import Section, doc
 
+from ..scene import arm_name, arm_prefix, build_arm_spec, build_scene  # noqa: F401  (re-exported)
 from .base import ENGINE, CompiledPlant
-from .scene import arm_name, arm_prefix, build_arm_spec, build_scene  # noqa: F401  (re-exported)
 
 __all__ = ["MujocoArmPlant", "MujocoOptions", "build_arm_spec", "build_scene", "arm_name", "arm_prefix"]
 

@@ -10,7 +10,7 @@ from __future__ import annotations
 import mujoco
 import numpy as np
 
-from ..paths import asset_dir
+from .paths import asset_dir
 
 __all__ = ["build_arm_spec", "build_scene", "arm_name", "arm_prefix"]
 
