@@ -213,3 +213,23 @@ def test_files_a_scenario_names_are_relative_to_it_and_defaults_follow_the_plant
     _one_line(capsys, "graph.file", str(elsewhere / "g" / "small.toml"))
     monkeypatch.chdir(folder)  # from the scenario's folder it is found again
     assert main([*argv, "--out", str(tmp_path / "o3")]) == 0
+
+
+def test_every_argument_of_every_command_is_described():
+    """From the parser itself: each positional argument and option of each command has a help text."""
+    import argparse
+
+    from arms.cli import build_parser
+
+    parser = build_parser()
+    (sub,) = [a for a in parser._actions if isinstance(a, argparse._SubParsersAction)]
+    assert {"run", "compare", "validate", "sweep", "league", "analyze", "tune", "view", "screenshot"} <= set(
+        sub.choices
+    )
+    missing = [
+        (name, a.dest)
+        for name, p in sub.choices.items()
+        for a in p._actions
+        if not isinstance(a, argparse._HelpAction) and not (a.help and a.help.strip())
+    ]
+    assert missing == []

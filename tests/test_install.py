@@ -7,6 +7,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
 ROOT = Path(__file__).resolve().parents[1]
 
 
@@ -69,3 +71,21 @@ def test_wheel_install_runs_a_bundled_scenario_and_reproduces_it(tmp_path):
     m2 = json.loads((work / "b" / "metrics.json").read_text())
     for key in ("rms_tracking_error_settled", "max_abs_control", "steps"):
         assert m2[key] == m[key], key
+
+
+def test_a_checkout_run_records_its_commit_and_whether_it_was_edited(tmp_path):
+    """In a git checkout, provenance names HEAD and says whether tracked files differ from it."""
+    from arms.api import provenance
+
+    root = Path(__file__).resolve().parents[1]
+    if not (root / ".git").exists():
+        pytest.skip("not a git checkout")
+    head = subprocess.run(["git", "-C", str(root), "rev-parse", "HEAD"], capture_output=True, text=True)
+    status = subprocess.run(
+        ["git", "-C", str(root), "status", "--porcelain", "--untracked-files=no"], capture_output=True, text=True
+    )
+    if head.returncode != 0 or status.returncode != 0:
+        pytest.skip("git is not usable here")
+    p = provenance()
+    assert p["commit"] == head.stdout.strip() and len(p["commit"]) == 40
+    assert p["dirty"] is bool(status.stdout.strip())

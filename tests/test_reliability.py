@@ -4,6 +4,7 @@ lost, bitwise determinism, sweeps that survive failing cases."""
 import csv
 import hashlib
 import json
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -117,10 +118,26 @@ def _message(case, tmp_path) -> str:
     return str(exc.value)
 
 
+def _rule(message: str) -> str:
+    """A refusal without the values it quotes: "KEY = VALUE: rule" -> "KEY: rule"."""
+    return re.sub(r"([\w.\[\]]+) = ('[^']*'|\[[^\]]*\]|[^,:]+)", r"\1", message)
+
+
+# the cases that test one rule at both of its edges (a bound reached, and crossed)
+SAME_RULE_AT_BOTH_EDGES = {
+    "simulation.dt: expected float > 0.0",
+    "controller.eps: expected float > 0.0",
+    "hysteresis.beta, hysteresis.chi: must satisfy beta > |chi|",
+}
+
+
 def test_each_bad_scenario_is_refused_for_its_own_reason(tmp_path):
-    """Every case of BAD is caught by a rule of its own: no two give the same message."""
-    messages = [_message(case, tmp_path) for case, _ in BAD]
-    assert len(set(messages)) == len(BAD), [m for m in messages if messages.count(m) > 1]
+    """Every case of BAD is caught by a rule of its own (its message without the values quoted), but
+    for the rules deliberately tested at both edges."""
+    rules = [_rule(_message(case, tmp_path)) for case, _ in BAD]
+    repeated = {r for r in rules if rules.count(r) > 1}
+    assert repeated == SAME_RULE_AT_BOTH_EDGES
+    assert all(rules.count(r) == 2 for r in repeated)
 
 
 def test_unknown_key_suggests_the_closest():
