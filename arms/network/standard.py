@@ -231,9 +231,11 @@ class Schedule:
     def __init__(self, starts: list[float], graphs: list[Graph], repeat: float = 0.0, source: str = ""):
         self.starts, self.graphs, self.repeat, self.source = starts, graphs, repeat, source
 
-    def union(self) -> Graph:
-        a = np.max([g.adjacency for g in self.graphs], axis=0)
-        b = np.max([g.pinning for g in self.graphs], axis=0)
+    def union(self, members: list[int] | None = None) -> Graph:
+        """The graph of every link of the graphs ``members`` (indices; default all of them)."""
+        gs = self.graphs if members is None else [self.graphs[m] for m in members]
+        a = np.max([g.adjacency for g in gs], axis=0)
+        b = np.max([g.pinning for g in gs], axis=0)
         return Graph(a, b, name="union")
 
     def windows(self, duration: float) -> list[tuple[float, float, list[int]]]:
@@ -262,11 +264,7 @@ class Schedule:
             )
         wins = []
         for t0, t1, members in self.windows(duration):
-            u = Graph(
-                np.max([self.graphs[m].adjacency for m in members], axis=0),
-                np.max([self.graphs[m].pinning for m in members], axis=0),
-                name="window",
-            )
+            u = self.union(members)
             wins.append(
                 {
                     "t0": t0,
