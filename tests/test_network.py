@@ -94,17 +94,14 @@ def test_a_link_that_loses_everything_holds_its_first_message(tmp_path):
     """Loss = 1 on link 1 -> 2 only (a trace): agent 2 keeps agent 1's message of t = 0 for ever."""
     trace = _trace(tmp_path, [(0.0, 1, 2, "lost")])
     res = _run(f'network.trace="{trace}"')
-    scn = res.scenario
-    net = scn.build_network(scn.graph(), 2)
-    links = net.info["links"]
-    L = len(links)
+    links, L = _links(res)
     ln = links.index((1, 2))
     ages = res.signals["net"][:, 4 : 4 + L]
     np.testing.assert_allclose(ages[:, ln], res.time, atol=1e-12)  # the age is the time: never refreshed
     others = np.delete(ages, ln, axis=1)
     assert np.all(others == 0.0)
     # and agent 2's consensus error is that of y_1(0): z_{2,1} = Σ a_2j (y_2 − y_j) with y_1 held at t = 0
-    g = scn.graph()
+    g = res.scenario.graph()
     y, z = res.signals["y"], res.signals["z"][:, :, 0]
     held = y.copy()
     held[:, 0] = y[0, 0]
@@ -141,24 +138,37 @@ def _schedule(tmp_path, switches, repeat=None) -> Path:
 FIG4 = Path(__file__).resolve().parents[1] / "assets" / "graphs" / "fig4_reconstruction.toml"
 
 
+def _fig4_variant(tmp_path, name: str, edges: dict | None = None, silent: tuple = ()) -> Path:
+    """The Fig. 4 graph with a_ij set as ``edges`` {(i, j): a_ij} says (0-based) and the agents of
+    ``silent`` hearing nobody, written to ``tmp_path/name.toml``."""
+    g = Graph.from_toml(FIG4)
+    a = g.adjacency.copy()
+    for (i, j), w in (edges or {}).items():
+        a[i, j] = w
+    for i in silent:
+        a[i, :] = 0.0
+    path = tmp_path / f"{name}.toml"
+    Graph(a, g.pinning, name=name).to_toml(path)
+    return path
+
+
+def _links(res):
+    scn = res.scenario
+    links = scn.build_network(scn.graph(), 2).info["links"]
+    return links, len(links)
+
+
 def test_a_schedule_of_identical_graphs_is_the_fixed_graph(tmp_path):
     sched = _schedule(tmp_path, [(0.0, FIG4), (0.1, FIG4), (0.25, FIG4)])
     _same(_run(f'network.schedule="{sched}"'), _run())
 
 
 def test_a_switch_changes_the_neighbours_exactly_at_its_start(tmp_path):
-    g = Graph.from_toml(FIG4)
-    a = g.adjacency.copy()
-    a[4, 1] = 0.0  # agent 5 stops hearing agent 2 (it still hears nobody else: it is its only link)
-    a[4, 2] = 1.5  # and hears agent 3 instead
-    other = tmp_path / "other.toml"
-    Graph(a, g.pinning, name="other").to_toml(other)
+    # agent 5 stops hearing agent 2 (its only link) and hears agent 3 instead
+    other = _fig4_variant(tmp_path, "other", edges={(4, 1): 0.0, (4, 2): 1.5})
     sched = _schedule(tmp_path, [(0.0, FIG4), (0.123, other)])
     res = _run(f'network.schedule="{sched}"')
-    scn = res.scenario
-    net = scn.build_network(scn.graph(), 2)
-    links = net.info["links"]
-    L = len(links)
+    links, L = _links(res)
     weights = res.signals["net"][:, 4 + L : 4 + 2 * L]
     k = 123
     for link, before, after in (((2, 5), 2.0, 0.0), ((3, 5), 0.0, 1.5), ((1, 2), 1.0, 1.0)):
@@ -168,11 +178,7 @@ def test_a_switch_changes_the_neighbours_exactly_at_its_start(tmp_path):
 
 def test_an_agent_that_hears_nobody_holds_its_virtual_control(tmp_path):
     """Every link of agent 5 down for 0.1 s: (23) is undefined; z_{5,1} = 0 and the run stays finite."""
-    g = Graph.from_toml(FIG4)
-    a = g.adjacency.copy()
-    a[4, :] = 0.0
-    gap = tmp_path / "gap.toml"
-    Graph(a, g.pinning, name="gap").to_toml(gap)
+    gap = _fig4_variant(tmp_path, "gap", silent=(4,))
     sched = _schedule(tmp_path, [(0.0, FIG4), (0.1, gap), (0.2, FIG4)])
     res = _run(f'network.schedule="{sched}"')
     assert res.success
@@ -197,11 +203,7 @@ def test_an_agent_that_hears_nobody_holds_its_virtual_control(tmp_path):
 def test_the_schedule_report_gives_each_dwell_window_its_union(tmp_path):
     from arms.network.standard import read_schedule
 
-    g = Graph.from_toml(FIG4)
-    a = g.adjacency.copy()
-    a[4, :] = 0.0
-    gap = tmp_path / "gap.toml"
-    Graph(a, g.pinning, name="gap").to_toml(gap)
+    gap = _fig4_variant(tmp_path, "gap", silent=(4,))
     ends_cut = read_schedule(_schedule(tmp_path, [(0.0, FIG4), (0.5, gap)])).report(2.0)
     assert [(w["t0"], w["t1"], w["unreachable"]) for w in ends_cut["windows"]] == [(0.0, 2.0, []), (0.5, 2.0, [5])]
     assert not ends_cut["jointly_connected"] and ends_cut["union_leader_reaches_all"]  # runs, reported as cut off
@@ -212,21 +214,10 @@ def test_the_schedule_report_gives_each_dwell_window_its_union(tmp_path):
     assert periodic["jointly_connected"]
 
 
-def _links(res):
-    scn = res.scenario
-    links = scn.build_network(scn.graph(), 2).info["links"]
-    return links, len(links)
-
-
 def test_a_link_that_is_down_carries_nothing_and_holds_its_last_packet(tmp_path):
     """Link 2 -> 5 absent from the graph over [0.1, 0.2) s: it sends nothing, its weight is 0 and agent 5
     holds the packet of t = 0.099 s (its age grows sample by sample); at 0.2 s it is back, fresh."""
-    g = Graph.from_toml(FIG4)
-    a = g.adjacency.copy()
-    a[4, 1] = 0.0
-    a[4, 2] = 1.0  # agent 5 hears agent 3 meanwhile (so it hears somebody)
-    other = tmp_path / "other.toml"
-    Graph(a, g.pinning, name="other").to_toml(other)
+    other = _fig4_variant(tmp_path, "other", edges={(4, 1): 0.0, (4, 2): 1.0})  # agent 5 hears 3 meanwhile
     res = _run(f'network.schedule="{_schedule(tmp_path, [(0.0, FIG4), (0.1, other), (0.2, FIG4)])}"')
     links, L = _links(res)
     net = res.signals["net"]
@@ -362,11 +353,7 @@ def test_schedules_of_other_sizes_or_never_spanning_are_refused(tmp_path):
     Graph(np.zeros((3, 3)), np.array([1.0, 1.0, 1.0]), name="s").to_toml(small)
     with pytest.raises(ScenarioError, match=r"different N: \[3, 12\]"):
         _run(f'network.schedule="{_schedule(tmp_path, [(0.0, FIG4), (0.1, small)])}"')
-    g = Graph.from_toml(FIG4)
-    cut = g.adjacency.copy()
-    cut[11, :] = 0.0  # agent 12 never hears anyone
-    never = tmp_path / "never.toml"
-    Graph(cut, g.pinning, name="never").to_toml(never)
+    never = _fig4_variant(tmp_path, "never", silent=(11,))  # agent 12 never hears anyone
     with pytest.raises(ScenarioError, match="never reached"):
         _run(f'network.schedule="{_schedule(tmp_path, [(0.0, never)])}"')
     bad_trace = tmp_path / "bad.csv"
