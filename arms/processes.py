@@ -54,24 +54,25 @@ def install_signal_handlers() -> None:
     signal.signal(signal.SIGTERM, handler)
 
 
-def free_port(host: str = LOCALHOST) -> int:
-    """A port free on ``host`` now (a bad address is a :class:`ViewerError` naming ``--bind``)."""
+def _bind(host: str, port: int, refused: str) -> int:
+    """The port a socket binds on ``host`` (0: a free one), released at once; else a :class:`ViewerError`
+    beginning with ``refused``."""
     try:
         with socket.socket() as s:
-            s.bind((host, 0))
+            s.bind((host, port))
             return s.getsockname()[1]
     except OSError as exc:
-        raise ViewerError(f"--bind {host!r}: cannot listen there ({exc.strerror or exc})") from None
+        raise ViewerError(f"{refused} ({exc.strerror or exc})") from None
+
+
+def free_port(host: str = LOCALHOST) -> int:
+    """A port free on ``host`` now (a bad address is a :class:`ViewerError` naming ``--bind``)."""
+    return _bind(host, 0, f"--bind {host!r}: cannot listen there")
 
 
 def check_port_free(host: str, port: int, option: str) -> int:
     """``port`` if nothing listens on it at ``host`` and it can be bound; else a :class:`ViewerError`."""
-    try:
-        with socket.socket() as s:
-            s.bind((host, port))
-    except OSError as exc:
-        raise ViewerError(f"{option} {port}: cannot listen on {host}:{port} ({exc.strerror or exc})") from None
-    return port
+    return _bind(host, port, f"{option} {port}: cannot listen on {host}:{port}")
 
 
 def port_open(host: str, port: int, timeout: float = 0.5) -> bool:

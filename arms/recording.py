@@ -600,11 +600,9 @@ def serve_web(
     import time
     from urllib.parse import quote
 
-    from .processes import Child, free_port
+    from .processes import Child, check_port_free, free_port
 
     path = check_recording(path)
-    from .processes import check_port_free
-
     web_port = check_port_free(bind, web_port, "--web-port") if web_port else free_port(bind)
     grpc_port = check_port_free(bind, grpc_port, "--port") if grpc_port else free_port(bind)
     cmd = [
