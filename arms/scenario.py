@@ -523,7 +523,7 @@ def _bare(info):
 def _field_info(tp, parts: list[str]):
     """The msgspec type info of the field at ``parts`` inside struct type ``tp`` (or None)."""
     info = msgspec.inspect.type_info(tp) if tp is not None else None
-    for name in parts:
+    for n, name in enumerate(parts):
         info = _bare(info)
         while isinstance(info, msgspec.inspect.UnionType):  # e.g. Section | None: its struct
             info = next((_bare(t) for t in info.types if isinstance(_bare(t), msgspec.inspect.StructType)), None)
@@ -532,7 +532,7 @@ def _field_info(tp, parts: list[str]):
         info = next((f for f in info.fields if f.name == name), None)
         if info is None:
             return None
-        info = info if name == parts[-1] else info.type
+        info = info if n == len(parts) - 1 else info.type
     return info
 
 
