@@ -172,11 +172,8 @@ class DaskEngine(Engine):
         else:
             self.name = "scheduler"
             self.client = Client(scheduler, timeout=20)
-            threaded = {
-                addr: w.get("nthreads")
-                for addr, w in self.client.scheduler_info(n_workers=-1).get("workers", {}).items()
-                if w.get("nthreads") != 1
-            }
+            workers = self.client.scheduler_info(n_workers=-1).get("workers", {})
+            threaded = {addr: w.get("nthreads") for addr, w in workers.items() if w.get("nthreads") != 1}
             if threaded:
                 from ..scenario import ScenarioError
 
