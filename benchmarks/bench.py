@@ -464,11 +464,16 @@ def main() -> None:
     wall, cpu = import_cost("rerun")
     loop12 = statistics.median(r["loop"] for r in cmd_runs[(cmd_ns[0], False)])
     say()
+    share = cpu / loop12
     say(
         f"Importing Rerun's Python SDK alone, in a fresh process, takes {wall:.2f} s and {cpu:.2f} s of CPU (best "
-        f"of 3): {100 * cpu / loop12:.0f} % of the N = {cmd_ns[0]} loop without recording ({loop12:.2f} s). On two "
-        "cores that import competes with the command's own start, so at N = 12 the recording cannot cost under "
-        "10 % of the loop whatever it logs; at larger N it is a fixed cost the loop outgrows."
+        f"of 3): {100 * share:.0f} % of the N = {cmd_ns[0]} loop without recording ({loop12:.2f} s). "
+        + (
+            f"On two cores that import competes with the command's own work, so at N = {cmd_ns[0]} the recording "
+            "cannot cost under 10 % of the loop whatever it logs; at larger N it is a fixed cost the loop outgrows."
+            if share > 0.10
+            else "That import alone is within the 10 % target."
+        )
     )
 
     # 4. the alternatives ----------------------------------------------------------------------------
