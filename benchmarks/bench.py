@@ -469,7 +469,7 @@ def main() -> None:
         f"Importing Rerun's Python SDK alone, in a fresh process, takes {wall:.2f} s and {cpu:.2f} s of CPU (best "
         f"of 3): {100 * share:.0f} % of the N = {cmd_ns[0]} loop without recording ({loop12:.2f} s). "
         + (
-            f"On two cores that import competes with the command's own work, so at N = {cmd_ns[0]} the recording "
+            f"On two cores that import competes with the command's own start, so at N = {cmd_ns[0]} the recording "
             "cannot cost under 10 % of the loop whatever it logs; at larger N it is a fixed cost the loop outgrows."
             if share > 0.10
             else "That import alone is within the 10 % target."
