@@ -84,6 +84,11 @@ def _scenario_args(p: argparse.ArgumentParser, plant: bool = True) -> None:
     p.add_argument("--bind", default=LOCALHOST, help=f"address a spawned viewer listens on (default {LOCALHOST})")
 
 
+def _unit(summary: dict) -> str:
+    """The plant's output unit after a space, e.g. ' rad', for a campaign's summary lines; or ''."""
+    return f" {summary['output_unit']}" if summary.get("output_unit") else ""
+
+
 def _engine_options(args) -> dict:
     """The keyword arguments of the campaign engines (sweep, league, tune) from the parsed options."""
     return dict(jobs=args.jobs, scheduler=args.scheduler, serial=args.serial, fresh=args.fresh,
@@ -344,7 +349,7 @@ def cmd_sweep(args) -> int:
     if summary["succeeded"]:
         lo, hi = q["median_ci95"]
         ci = f"95% CI {lo:.4g}-{hi:.4g}" if lo == lo else "no CI: fewer than 3 cases"
-        u = f" {summary['output_unit']}" if summary.get("output_unit") else ""
+        u = _unit(summary)
         print(
             f"RMS tracking error over the settled window, worst agent of each case: median {q['median']:.4g}{u} "
             f"({ci}), p90 {q['p90']:.4g}{u}, max {q['max']:.4g}{u}"
@@ -373,7 +378,7 @@ def cmd_league(args) -> int:
         out=args.out,
         **_engine_options(args),
     )
-    u = f" {s['output_unit']}" if s.get("output_unit") else ""
+    u = _unit(s)
     for g in s["groups"]:
         med = g["settled RMS (median)"]
         print(f"{g['plant']:>8} {g['controller']:>18}: {g['failed']}/{g['cases']} failed, settled RMS median "
@@ -434,7 +439,7 @@ def cmd_tune(args) -> int:
         print("no feasible trial: see OUT/pareto.png")
     else:
         t = b["train"]
-        u = f" {s['output_unit']}" if s.get("output_unit") else ""
+        u = _unit(s)
         print(f"best: trial {b['trial']}, {spec.score} settled RMS {t['tracking']:.4g}{u} over the training graphs")
         if b.get("test"):
             print(
