@@ -166,6 +166,23 @@ def _fn(entry):
     return entry if JIT_DISABLED else entry.compiled
 
 
+CHUNK_BYTES = 1 << 20  # the chunk buffers a sample loop writes into, per buffer (see chunk_rows)
+MIN_CHUNK_ROWS = 100
+
+
+def chunk_rows(n_agents: int, order: int, n_samples: int, chunk_steps: int = 2000) -> int:
+    """Samples per chunk: at most ``chunk_steps``, and as many as fit in :data:`CHUNK_BYTES` of chunk
+    buffers (about 8·N·(2n + 12) bytes a sample), but at least :data:`MIN_CHUNK_ROWS`.
+
+    A chunk that stays in the processor's cache leaves the physics engine's and the controller's
+    data there too (measured at N = 100: 2000 rows, a 26 MB chunk, cost ~6 % more per sample than
+    100–500); a chunk of fewer rows than 100 pays its fixed costs (the hand-over to the sinks) too
+    often.  The chunking never changes a result: random draws follow the sample index, not the chunk.
+    """
+    per_row = 8 * max(n_agents, 1) * (2 * order + 12)
+    return max(1, min(int(chunk_steps), int(n_samples), max(MIN_CHUNK_ROWS, CHUNK_BYTES // per_row)))
+
+
 def prepare(scn: Scenario, plant_kind: str | None = None, chunk_steps: int = 2000) -> Prepared:
     """Build the plant, controller, network and actuator of a run of ``scn`` on ``plant_kind``."""
     kind = scn.check_plant(plant_kind)
@@ -184,7 +201,7 @@ def prepare(scn: Scenario, plant_kind: str | None = None, chunk_steps: int = 200
     y_init = plant.output()
 
     ckind = scn.controller_kind
-    rows = max(1, min(int(chunk_steps), K, max(100, 200_000 // max(N, 1))))
+    rows = chunk_rows(N, n, K, chunk_steps)
     sizer = getattr(ckind, "message_size_for", None)  # a message whose length follows the order n
     msize = sizer(n) if sizer is not None else ckind.message_size
     network = scn.build_network(graph, msize, chunk_rows=rows)
@@ -304,16 +321,31 @@ class CompiledBackend:
     def __init__(self, prep: Prepared, chunks: Chunks):
         self.prep, self.chunks = prep, chunks
         self.plant = prep.plant.compiled()
+        self._call = None
 
     def run(self, k0: int, rows: int, noise: np.ndarray) -> tuple[int, int, int]:
         p = self.prep
         dt = p.scn.simulation.dt
-        done, code, warn = run_chunk(
-            p.ctrl, p.net, p.act, self.plant, p.work, self.chunks.ch, k0, rows, dt, noise, p.noise_std > 0
-        )
+        args = (p.ctrl, p.net, p.act, self.plant, p.work, self.chunks.ch, k0, rows, dt, noise, p.noise_std > 0)
+        if self._call is None:  # the first chunk through numba's dispatcher, which types every argument
+            done, code, warn = run_chunk(*args)
+            self._call = _compiled_for(run_chunk, args)
+        else:  # the next ones straight into the compiled function those types chose (~20 µs, not ~200)
+            done, code, warn = self._call(*args)
         advanced = done - 1 if (code or warn) else done  # the failing sample's step is not taken
         p.plant.t = (k0 + advanced) * dt  # the plant's Python clock follows the compiled steps
         return done, code, warn
+
+
+def _compiled_for(dispatcher, args):
+    """The compiled entry of ``dispatcher`` for the types of ``args`` (after a call with them).
+
+    Every chunk of a run passes arguments of the same types (the same named tuples of arrays, new
+    integers and floats), so the dispatcher's typing of ~60 arrays, done once, holds for all.
+    """
+    sig = tuple(dispatcher.typeof_pyval(a) for a in args)
+    cres = dispatcher.overloads.get(sig)
+    return dispatcher if cres is None else cres.entry_point
 
 
 class StepwiseBackend:
@@ -426,7 +458,6 @@ def simulate(
     buffers while this thread hands the other one to the metrics, the sinks and the recorder: on
     two cores the loop does not wait for its outputs.
     """
-    from concurrent.futures import ThreadPoolExecutor
     from contextlib import nullcontext
 
     from .progress import progress_bar
@@ -434,7 +465,7 @@ def simulate(
     prep = prepare(scn, plant_kind, chunk_steps)
     buffers = (Chunks(prep), Chunks(prep))
     backends = [choose_backend(prep, b) for b in buffers]
-    N, K, C = prep.n_agents, prep.n_samples, prep.chunk_rows
+    N, K = prep.n_agents, prep.n_samples
     dt = scn.simulation.dt
     acc = MetricsAccumulator(scn.settle_window, N, estimate=prep.built.kind.estimate)
     store = Storage(K, scn.simulation.stride, scn.simulation.store_dtype)
@@ -446,63 +477,48 @@ def simulate(
         rec_setup = time.perf_counter() - t_rec
     failure: Failure | None = None
     bar = progress_bar(K, f"{scn.name} on {prep.kind}", enabled=progress)
-    noise_zero = np.zeros((1, N))
-
-    def launch(pool, k: int, which: int):
-        """Fill the inputs of the chunk from sample k into buffer ``which`` and start it."""
-        rows = min(C, K - k)
-        ch = buffers[which].ch
-        ch.y0[:rows] = prep.Y0[k : k + rows]
-        ch.y0dot[:rows] = prep.Y0D[k : k + rows]
-        if prep.network.refill is not None:
-            prep.network.refill(k, rows)
-        noise = prep.noise_rng.normal(0.0, prep.noise_std, (rows, N)) if prep.noise_std > 0 else noise_zero
-        return pool.submit(backends[which].run, k, rows, noise)
 
     k = 0
     hold = getattr(prep.plant, "hold", None)
     kept = 0  # samples every sink has taken
     interrupted: BaseException | None = None
     t_start = time.perf_counter()
+    loop = ChunkProducer(prep, buffers, backends)
     try:
-        with (
-            hold() if hold is not None else nullcontext(),
-            ThreadPoolExecutor(max_workers=1, thread_name_prefix="arms-loop") as pool,
-        ):
-            which = 0
-            fut = launch(pool, 0, 0) if K > 0 else None
-            while fut is not None:
-                try:
-                    done, code, warn = fut.result()
-                except NumericalError as exc:  # e.g. the general-m Bouc–Wen flow (solve_ivp) failed
-                    done, code, warn = 0, 0, 0
-                    failure = Failure(k * dt, type(exc).__name__, None, float("nan"), str(exc))
-                if code:
-                    failure = _code_failure(prep, buffers[which], code, done - 1)
-                elif warn:
-                    failure = _warning_failure(prep, warn, (k + done - 1) * dt)
-                k0, k = k, k + done
-                if failure is None:
-                    w = prep.plant.warnings()
-                    if w:
-                        failure = _warning_failure(prep, w, k * dt)
-                # the next chunk runs while this one goes to the metrics, the sinks and the recorder
-                fut = launch(pool, k, 1 - which) if (failure is None and k < K) else None
-                with deferred_interrupts():  # every sink takes the whole chunk, or none does
-                    if done:
-                        view = buffers[which].view(done)
-                        acc.update(view)
-                        store.update(k0, view)
-                        env.update(k0, view)
-                        for sink in sinks:
-                            sink.update(k0, view)
-                        if recorder is not None:
-                            t_rec = time.perf_counter()
-                            recorder.log_chunk(root, view)
-                            rec_time += time.perf_counter() - t_rec
-                    kept = k
-                bar.update(k)
-                which = 1 - which
+        with hold() if hold is not None else nullcontext(), quick_handover():
+            loop.start()
+            try:
+                while (item := loop.next()) is not None:
+                    which, k0, done, code, warn, error = item
+                    if isinstance(error, NumericalError):  # e.g. the general-m Bouc–Wen flow (solve_ivp) failed
+                        failure = Failure(k0 * dt, type(error).__name__, None, float("nan"), str(error))
+                    elif code:
+                        failure = _code_failure(prep, buffers[which], code, done - 1)
+                    elif warn:
+                        failure = _warning_failure(prep, warn, (k0 + done - 1) * dt)
+                    elif error:  # the engine's warnings, read after the chunk
+                        failure = _warning_failure(prep, error, (k0 + done) * dt)
+                    k = k0 + done
+                    # the loop runs the next chunk meanwhile, into the other buffer
+                    with deferred_interrupts():  # every sink takes the whole chunk, or none does
+                        if done:
+                            view = buffers[which].view(done)
+                            acc.update(view)
+                            store.update(k0, view)
+                            env.update(k0, view)
+                            for sink in sinks:
+                                sink.update(k0, view)
+                            if recorder is not None:
+                                t_rec = time.perf_counter()
+                                recorder.log_chunk(root, view)
+                                rec_time += time.perf_counter() - t_rec
+                        kept = k
+                    bar.update(k)
+                    loop.release(which)
+                    if failure is not None:
+                        break
+            finally:
+                loop.stop()  # waits for a chunk in progress (compiled code cannot be interrupted)
         if failure is None:
             failure = _final_check(prep, scn.simulation.duration)
     except KeyboardInterrupt as exc:  # Ctrl-C or SIGTERM: the run so far becomes the result, then it is raised
@@ -530,6 +546,111 @@ def simulate(
     if interrupted is not None:
         raise RunInterrupted(res) from interrupted
     return res
+
+
+class ChunkProducer:
+    """The run's chunks, back to back, in a worker thread; the caller takes each one with :meth:`next`
+    and gives its buffer back with :meth:`release`.
+
+    The compiled loop releases the interpreter, so on two cores it runs the next chunk while the
+    caller hands the last one to the sinks; between two chunks the worker only fills the next
+    one's inputs (the leader's signal, the network's draws, the sensor noise) and calls the
+    compiled function.  An item is ``(buffer, k0, done, code, warn, error)``: ``error`` is the
+    :class:`NumericalError` a chunk raised, or the engine's warnings read after it; the worker
+    stops after a chunk with a failure.  Any other exception in the worker is raised by :meth:`next`.
+    """
+
+    def __init__(self, prep: Prepared, buffers: tuple, backends: list):
+        import queue
+
+        self.prep, self.buffers, self.backends = prep, buffers, backends
+        self._free: queue.SimpleQueue = queue.SimpleQueue()
+        self._full: queue.SimpleQueue = queue.SimpleQueue()
+        self._Empty = queue.Empty
+        for b in range(len(buffers)):
+            self._free.put(b)
+        self._stop = False
+        self._thread = threading.Thread(target=self._work, name="arms-loop", daemon=True)
+        self._noise_zero = np.zeros((1, prep.n_agents))
+
+    def start(self) -> None:
+        self._thread.start()
+
+    def _work(self) -> None:
+        prep, K, C = self.prep, self.prep.n_samples, self.prep.chunk_rows
+        k = 0
+        try:
+            while k < K and not self._stop:
+                which = self._free.get()
+                if which is None:
+                    break
+                rows = min(C, K - k)
+                ch = self.buffers[which].ch
+                ch.y0[:rows] = prep.Y0[k : k + rows]
+                ch.y0dot[:rows] = prep.Y0D[k : k + rows]
+                if prep.network.refill is not None:
+                    prep.network.refill(k, rows)
+                noise = (
+                    prep.noise_rng.normal(0.0, prep.noise_std, (rows, prep.n_agents))
+                    if prep.noise_std > 0
+                    else self._noise_zero
+                )
+                try:
+                    done, code, warn = self.backends[which].run(k, rows, noise)
+                except NumericalError as exc:
+                    self._full.put((which, k, 0, 0, 0, exc))
+                    break
+                error = None if (code or warn) else (prep.plant.warnings() or None)
+                self._full.put((which, k, done, code, warn, error))
+                k += done
+                if code or warn or error:
+                    break
+        except BaseException as exc:  # noqa: BLE001  (a programming error: the caller raises it)
+            self._full.put(exc)
+        finally:
+            self._full.put(None)
+
+    def next(self):
+        """The next chunk's item, or None at the end (waits; Ctrl-C and SIGTERM are taken meanwhile)."""
+        while True:
+            try:
+                item = self._full.get(timeout=0.25)
+            except self._Empty:
+                continue
+            if isinstance(item, BaseException):
+                raise item
+            return item
+
+    def release(self, which: int) -> None:
+        self._free.put(which)
+
+    def stop(self) -> None:
+        """Stop after the chunk in progress and wait for the worker."""
+        self._stop = True
+        self._free.put(None)
+        if self._thread.is_alive() or self._thread.ident is not None:
+            self._thread.join()
+
+
+SWITCH_INTERVAL = 2e-4  # [s] the interpreter's thread switch interval during a run (Python's default: 5e-3)
+
+
+@contextmanager
+def quick_handover():
+    """A shorter interpreter switch interval for the block (:data:`SWITCH_INTERVAL`), then the old one.
+
+    Between two chunks the loop's worker thread needs the interpreter for a moment; while this
+    thread hands a chunk to the sinks, it would otherwise wait up to Python's 5 ms for it.
+    """
+    import sys
+
+    before = sys.getswitchinterval()
+    if before > SWITCH_INTERVAL:
+        sys.setswitchinterval(SWITCH_INTERVAL)
+    try:
+        yield
+    finally:
+        sys.setswitchinterval(before)
 
 
 @contextmanager

@@ -321,6 +321,25 @@ def test_same_seed_same_drops_across_processes(tmp_path):
     assert not np.array_equal(other.signals["net"], here.signals["net"])  # the seed matters
 
 
+def test_the_chunking_of_the_loop_never_changes_the_draws():
+    """Losses, jitter, failure chains and sensor noise follow the sample index, not the chunk."""
+    sets = [
+        "network.loss=0.3",
+        "network.loss_burst=2.0",
+        "network.jitter=0.004",
+        "network.link_mtbf=0.2",
+        "network.link_mttr=0.05",
+        "reality.sensor_noise_std=0.001",
+    ]
+    scn = load_scenario("example2", [SHORT, *FULL, *sets])
+    whole = simulate(scn, "mujoco", progress=False, chunk_steps=400)
+    assert whole.metrics["steps"] == 400
+    for rows in (1, 37, 150):
+        parts = simulate(scn, "mujoco", progress=False, chunk_steps=rows)
+        np.testing.assert_array_equal(parts.signals["net"], whole.signals["net"])
+        np.testing.assert_array_equal(parts.signals["y"], whole.signals["y"])
+
+
 BAD = [
     (["network.delay=-0.001"], "network.delay"),
     (["network.jitter=-1"], "network.jitter"),

@@ -15,9 +15,10 @@ newest packet stays held.  A lost packet, by contrast, leaves the link in the gr
 value.  Link slots follow the padded in-neighbour table of the union of every graph of the run
 (so Φ_{i,1} keeps one layout); the leader's link of agent i is its own link, not a slot.
 
-Random numbers come per chunk from ``default_rng([seed, 2])``: for each chunk, one uniform draw per
-link and sample for the losses, then one for the jitter; the failure chains from
-``default_rng([seed, 3])`` at the start.  A run is therefore the same in any process.
+Random numbers come from ``default_rng([seed, 2])``: for each sample, one uniform draw per link
+for the losses, then one per link for the jitter (drawn a chunk at a time, in sample order, so
+the chunking of the loop never changes them); the failure chains from ``default_rng([seed, 3])``
+at the start.  A run is therefore the same in any process and for any chunk size.
 """
 
 from __future__ import annotations
@@ -481,12 +482,14 @@ def standard(graph: Graph, message_size: int, section=None, scn=None, chunk_rows
     rng = np.random.default_rng([scn.simulation.seed, 2])
 
     def refill(k0: int, rows: int) -> None:
-        """The draws of the next chunk of ``rows`` samples from sample k0: losses, then jitter."""
+        """The draws of the next chunk of ``rows`` samples from sample k0: per sample, one per link for
+        the losses, then one per link for the jitter (one stream, so the chunking never changes them)."""
         NS[state_size] = rows
         NS[state_size + 1] = k0
         draws = NS[state_size + 2 : state_size + 2 + 2 * rows * L].reshape(2, rows, L)
-        draws[0] = rng.random((rows, L))
-        draws[1] = rng.random((rows, L))
+        u = rng.random((rows, 2, L))
+        draws[0] = u[:, 0]
+        draws[1] = u[:, 1]
 
     w0 = np.zeros((N, Kslots))
     b0 = np.zeros(N)
