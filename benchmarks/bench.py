@@ -78,6 +78,65 @@ def bare_mj_step(n: int, steps: int, timers: bool) -> float:
         mujoco.set_mjcb_time(previous)
 
 
+_REPLAY: list = []
+
+
+def _replay_kernel():
+    """The compiled replay loop (built on first use): the plant's own ``advance`` with given torques."""
+    if not _REPLAY:
+        import numba
+
+        @numba.njit
+        def replay(plant, torques, dt, applied):
+            warned = 0
+            for k in range(torques.shape[0]):
+                warned += plant.advance(plant.PP, plant.IPP, plant.PS, torques[k], k * dt, dt, applied)
+            return warned
+
+        _REPLAY.append(replay)
+    return _REPLAY[0]
+
+
+class RunPhysics:
+    """The run's physics alone: the closed loop of ``example2`` with ``sets`` on MuJoCo is run once
+    with every sample stored, and :meth:`time` replays its torques through the plant's compiled
+    ``advance`` (the same ``mj_step`` calls, controls and disturbance torques, from the same initial
+    state, MuJoCo's timers as in the run) with no controller, network or hysteresis.
+
+    This is bare ``mj_step`` on the trajectory the loop drives.  Arms at rest (``bare_mj_step``)
+    take fast paths of the engine's trigonometry and cost ~10 % less per step than arms in motion.
+    """
+
+    def __init__(self, sets: list[str]):
+        self.scn = load_scenario("example2", [*sets, "simulation.store_every=1", "simulation.store_dtype=float64"])
+        res = simulate(self.scn, "mujoco", progress=False)
+        self.torques = np.ascontiguousarray(res.signals["u"], dtype=float)
+        self.q_last = res.signals["y"][-1]
+        self.replay = _replay_kernel()
+        prep, plant = self._plant()  # prep owns the engine's data the compiled plant points into: keep it
+        self.replay(plant, self.torques[:1], self.scn.simulation.dt, np.zeros(self.torques.shape[1]))  # compiles
+
+    def _plant(self):
+        from arms.simulate import prepare
+
+        prep = prepare(self.scn, "mujoco")
+        return prep, prep.plant.compiled()
+
+    def time(self) -> tuple[float, float]:
+        """(seconds per sample, max |q| difference at the last stored sample, replay against the run)."""
+        prep, plant = self._plant()
+        applied = np.zeros(self.torques.shape[1])
+        with prep.plant.hold():
+            t = time.perf_counter()
+            self.replay(plant, self.torques[:-1], self.scn.simulation.dt, applied)  # to the last stored sample
+            per = (time.perf_counter() - t) / (self.torques.shape[0] - 1)
+        return per, float(np.max(np.abs(prep.plant.state()[:, 0] - self.q_last)))
+
+
+def _met(ok: bool) -> str:
+    return "met" if ok else "NOT met"
+
+
 def import_cost(module: str, reps: int = 3) -> tuple[float, float]:
     """(wall, CPU) seconds of ``import module`` in a fresh interpreter, best of ``reps`` (beyond a bare start)."""
     code = (
@@ -221,7 +280,7 @@ def main() -> None:
     # 1. the loop --------------------------------------------------------------------------------------
     configs = []
     for n in sizes:
-        configs += [("bare", n), ("bare-no-timers", n), ("mujoco", n), ("analytic", n)]
+        configs += [("bare", n), ("bare-no-timers", n), ("physics", n), ("mujoco", n), ("analytic", n)]
         if n == 12:
             configs.append(("mujoco-network", n))
     times: dict[tuple, list] = {c: [] for c in configs}
@@ -230,10 +289,16 @@ def main() -> None:
         for n, d in sizes.items()
         for kind in ("mujoco", "analytic", "mujoco-network")
     }
+    physics = {n: RunPhysics(sets(n, d)) for n, d in sizes.items()}
+    replay_gap = 0.0
     for rep in range(args.reps):
         for kind, n in configs:
             steps = int(round(sizes[n] / dt))
-            if kind == "bare":
+            if kind == "physics":
+                per, gap = physics[n].time()
+                replay_gap = max(replay_gap, gap)
+                times[(kind, n)].append(per)
+            elif kind == "bare":
                 times[(kind, n)].append(bare_mj_step(n, steps, timers=True))
             elif kind == "bare-no-timers":
                 times[(kind, n)].append(bare_mj_step(n, steps, timers=False))
@@ -263,17 +328,34 @@ def main() -> None:
         + " (N = 12 is Example 2 on the Fig. 4 reconstruction; larger N a shallow random digraph: a tenth "
         "of the followers pinned, every other one listening to one of them). The loop is the closed loop "
         "with the metrics and the stored signals (`wall_time_s`), its own outputs aside. MuJoCo's "
-        "profiling timers are off while the loop runs (`mujoco.timers = false`); the like-for-like "
-        "baseline is bare `mj_step` with them off too, and both baselines are shown."
+        "profiling timers are off while the loop runs (`mujoco.timers = false`). Three baselines: "
+        "**the run's physics**, bare `mj_step` on the run's own trajectory (the loop's torques, stored at "
+        "every sample, replayed through the plant's compiled step with no controller, from the same "
+        "initial state, timers off: the like-for-like one); and bare `mj_step` of the scene at rest, "
+        "timers off and on (MuJoCo's default), as the earlier reports measured it. Arms at rest take fast "
+        "paths of the engine's trigonometry, so at rest is the cheaper baseline."
     )
     say()
-    say("| N | configuration | µs per step | × bare mj_step (timers off) | × bare mj_step (default) | target |")
-    say("|---|---|---|---|---|---|")
+    say(
+        "| N | configuration | µs per step | × the run's physics | × bare at rest (timers off) "
+        "| × bare at rest (default) | target |"
+    )
+    say("|---|---|---|---|---|---|---|")
     verdicts = []
     for n in sizes:
-        bare, bare0 = med[("bare", n)], med[("bare-no-timers", n)]
-        say(f"| {n} | bare mj_step, MuJoCo's timers on (default) | {bare * 1e6:.1f} | {bare / bare0:.2f} | 1.00 | |")
-        say(f"| {n} | bare mj_step, timers off | {bare0 * 1e6:.1f} | 1.00 | {bare0 / bare:.2f} | |")
+        bare, bare0, phys = med[("bare", n)], med[("bare-no-timers", n)], med[("physics", n)]
+        say(
+            f"| {n} | bare mj_step at rest, MuJoCo's timers on (default) | {bare * 1e6:.1f} | {bare / phys:.2f} "
+            f"| {bare / bare0:.2f} | 1.00 | |"
+        )
+        say(
+            f"| {n} | bare mj_step at rest, timers off | {bare0 * 1e6:.1f} | {bare0 / phys:.2f} | 1.00 "
+            f"| {bare0 / bare:.2f} | |"
+        )
+        say(
+            f"| {n} | the run's physics (its torques replayed, timers off) | {phys * 1e6:.1f} | 1.00 "
+            f"| {phys / bare0:.2f} | {phys / bare:.2f} | |"
+        )
         for kind in ("mujoco", "mujoco-network", "analytic"):
             if (kind, n) not in med:
                 continue
@@ -281,20 +363,19 @@ def main() -> None:
             target = ""
             if kind == "mujoco":
                 lim = 1.5 if n == 12 else 1.6
-                ok0, ok = per / bare0 <= lim, per / bare <= lim
+                okp, ok0, ok = per / phys <= lim, per / bare0 <= lim, per / bare <= lim
                 target = (
-                    f"≤ {lim:g}× bare: {'met' if ok0 else 'NOT met'} like for like, {'met' if ok else 'NOT met'} "
-                    f"against the default; earlier ≤ {4 if n == 12 else 2}×: "
-                    f"{'met' if per / bare <= (4 if n == 12 else 2) else 'NOT met'}"
+                    f"≤ {lim:g}×: {_met(okp)} against the run's physics, {_met(ok0)} against bare at rest "
+                    f"(timers off), {_met(ok)} against the default; earlier ≤ {4 if n == 12 else 2}× bare: "
+                    f"{_met(per / bare <= (4 if n == 12 else 2))}"
                 )
                 verdicts.append(
                     (
-                        f"closed loop ≤ {lim:g} × bare `mj_step` at N = {n}",
-                        f"{per / bare0:.2f} × (timers off both), {per / bare:.2f} × (bare with its default timers)",
-                        ("met" if ok0 else "NOT met")
-                        + " like for like; "
-                        + ("met" if ok else "NOT met")
-                        + " against the default",
+                        f"closed loop ≤ {lim:g} × `mj_step` at N = {n}",
+                        f"{per / phys:.2f} × the run's physics, {per / bare0:.2f} × bare at rest (timers off "
+                        f"both), {per / bare:.2f} × bare at rest (its default timers)",
+                        f"{_met(okp)} against the run's physics; {_met(ok0)} against bare at rest; "
+                        f"{_met(ok)} against the default",
                     )
                 )
             if kind == "mujoco-network":
@@ -314,7 +395,13 @@ def main() -> None:
                 "mujoco-network": "closed loop, MuJoCo, network model on",
                 "analytic": "closed loop, analytic plant",
             }[kind]
-            say(f"| {n} | {label} | {per * 1e6:.1f} | {per / bare0:.2f} | {per / bare:.2f} | {target} |")
+            ratios = f"{per / phys:.2f} | {per / bare0:.2f} | {per / bare:.2f}"
+            say(f"| {n} | {label} | {per * 1e6:.1f} | {ratios} | {target} |")
+    say()
+    say(
+        f"The replays followed their runs: at the last stored sample the replayed arms' angles differ from "
+        f"the run's by at most {replay_gap:.1e} rad."
+    )
 
     # 2. the whole command ----------------------------------------------------------------------------
     cmd_runs = {}
