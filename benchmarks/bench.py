@@ -685,6 +685,14 @@ What made it cost what it costs now:
 - **Outputs beside the loop.** The compiled loop releases the interpreter and runs in a worker
   thread on one of two chunk buffers while the main thread hands the other to the metrics, the
   stored signals and the recording.
+- **Chunks back to back, in cache.** The worker runs chunk after chunk by itself
+  (`arms.simulate.ChunkProducer`): it used to wait for the main thread between two chunks, up to
+  Python's 5 ms switch interval (a run shortens it to 0.2 ms), and each chunk went through
+  numba's dispatcher, which types the ~60 arrays of its arguments (~200 µs; now once per run,
+  then ~20 µs). Chunks hold at most about 1 MiB of buffers (`arms.simulate.chunk_rows`, at least
+  100 samples): a 2000-sample chunk of 26 MB at N = 100 pushed MuJoCo's and the controller's data
+  out of the cache at every sample. Together, N = 100: 149 → 124 µs a step. The network's random
+  draws now follow the sample index, so no chunk size changes a run.
 
 ## How the command got here
 

@@ -133,3 +133,43 @@ def test_an_interrupt_waits_for_the_chunk_being_handed_on():
         assert seen == [signal.SIGTERM]
     finally:
         signal.signal(signal.SIGTERM, previous)
+
+
+def test_the_loop_worker_hands_chunks_in_order_and_raises_what_it_raised(monkeypatch):
+    """The chunks come back to back from the worker thread, in sample order, sized by chunk_rows();
+    an error in the worker (a programming error, not a numerical failure) is raised by simulate, and
+    the interpreter's switch interval is restored after the run either way."""
+    import sys
+
+    import arms.simulate as sim
+    from arms.scenario import load_scenario
+
+    assert sim.chunk_rows(12, 2, 20_000) == (1 << 20) // (8 * 12 * 16)  # 682 rows: one MiB of buffers
+    assert sim.chunk_rows(1000, 2, 20_000) == sim.MIN_CHUNK_ROWS
+    assert sim.chunk_rows(12, 2, 300) == 300 and sim.chunk_rows(12, 2, 20_000, chunk_steps=50) == 50
+    before = sys.getswitchinterval()
+    seen = []
+
+    class Sink:
+        def update(self, k0, view):
+            seen.append((k0, view["time"].size, float(view["time"][0])))
+
+    scn = load_scenario("example2", ["simulation.duration=0.35"])
+    res = sim.simulate(scn, "analytic", progress=False, chunk_steps=100, sinks=(Sink(),))
+    assert res.success and sys.getswitchinterval() == before
+    assert [(k0, rows) for k0, rows, _ in seen] == [(0, 100), (100, 100), (200, 100), (300, 50)]
+    assert [t for _, _, t in seen] == pytest.approx([0.0, 0.1, 0.2, 0.3], abs=1e-12)
+
+    calls = []
+    original = sim.CompiledBackend.run
+
+    def broken(self, k0, rows, noise):
+        calls.append(k0)
+        if k0 >= 200:
+            raise RuntimeError("a bug in a backend")
+        return original(self, k0, rows, noise)
+
+    monkeypatch.setattr(sim.CompiledBackend, "run", broken)
+    with pytest.raises(RuntimeError, match="a bug in a backend"):
+        sim.simulate(scn, "analytic", progress=False, chunk_steps=100)
+    assert calls == [0, 100, 200] and sys.getswitchinterval() == before
