@@ -25,7 +25,9 @@ in-neighbour table of the graph, K slots per agent):
 Network model: ``deliver(NP, INP, NS, k, t, sent, lead_sent, recv, age, w, b, lead, stats)``
 writes what each receiver has at this sample; ``age``, ``w``, ``b`` and ``lead`` persist between
 samples (they start as 0, the graph's a_ij, its b_i and the first messages), so a model writes
-only what changes.
+only what changes.  The slots of agent i beyond its neighbour count are padding: weight 0, and
+their messages are the first ones (a model need not write them; a controller reads only the
+slots in use).
 
 Plant: an analytic plant gives ``rhs(PP, t, x, u, dx)`` and the loop integrates it (RK4); an
 engine gives ``measure(PP, IPP, PS, t, x)`` and ``advance(PP, IPP, PS, u, t, dt, applied) ->

@@ -124,12 +124,14 @@ def deliver_ideal(NP, INP, NS, k, t, sent, lead_sent, recv, age, w, b, lead, sta
     """Every message arrives at once over the fixed graph (the paper's assumption).
 
     The link weights, the pinning and the ages never change here: they are the loop's initial
-    ones (w = a_ij, b = b_i, ages 0), so only the messages are written.
+    ones (w = a_ij, b = b_i, ages 0), so only the messages are written, on each agent's slots in
+    use (the padding slots beyond them keep the first messages, with weight 0).
     """
     N, K, m = INP[0], INP[1], INP[2]
     y0, y0dot = lead_sent[0], lead_sent[1]
+    o_count = 3 + N * K
     for i in range(N):
-        for s in range(K):
+        for s in range(INP[o_count + i]):
             j = INP[3 + i * K + s]
             for c in range(m):
                 recv[i, s, c] = sent[j, c]
@@ -142,7 +144,7 @@ def ideal(graph, message_size: int, section=None, scn=None, chunk_rows: int = 0)
     idx, wgt = graph.neighbours
     N, K = idx.shape
     count = (wgt > 0).sum(axis=1).astype(np.int64)
-    INP = np.concatenate([[N, K, message_size], idx.ravel()]).astype(np.int64)
+    INP = np.concatenate([[N, K, message_size], idx.ravel(), count]).astype(np.int64)
     NP = np.concatenate([wgt.ravel(), graph.pinning]).astype(float)
     return BuiltNetwork(deliver_ideal, NP, INP, np.zeros(1), idx, count, np.array(wgt), np.array(graph.pinning))
 
