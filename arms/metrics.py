@@ -32,8 +32,14 @@ class MetricsAccumulator:
         self.age_sum, self.age_n, self.age_max = 0.0, 0, 0.0
         self.finite = True
 
+    KERNEL = ("time", "y", "y0", "x", "u_d", "u", "v", "theta", "applied")  # what metrics_chunk reads
+    FIELDS = ("max_win", "obs_win", "max_u_win", "max_applied_win", "max_ud", "max_u", "max_inv", "max_x")
+
     def update(self, c: dict) -> None:
         if c["time"].size == 0:
+            return
+        if self._compiled(c):
+            self._update_compiled(c)
             return
         if self.finite:  # every signal of every sample (what validate checks), not only what is stored
             self.finite = all(bool(np.isfinite(a).all()) for a in c.values())
@@ -68,6 +74,56 @@ class MetricsAccumulator:
             self.tv += np.abs(ud[0] - self.last_ud)
         self.tv += np.sum(np.abs(np.diff(ud, axis=0)), axis=0)
         self.last_ud = ud[-1].copy()
+        self._numpy = True
+
+    def _compiled(self, c: dict) -> bool:
+        """Whether this chunk goes to :func:`arms.kernels.metrics_chunk` (compiled code available,
+        float64 signals, and not begun by the numpy path)."""
+        if getattr(self, "_numpy", False) or "numba" not in sys.modules:
+            return False
+        from controllers._jit import JIT_DISABLED
+
+        if JIT_DISABLED or not all(n in c and c[n].dtype == np.float64 for n in self.KERNEL):
+            return False
+        est = c.get(self.estimate) if self.estimate is not None else None
+        return est is None or (est.dtype == np.float64 and est.ndim == 3 and est.shape == c["x"].shape)
+
+    def _update_compiled(self, c: dict) -> None:
+        """:meth:`update` in one pass for the signals of :data:`KERNEL` (the same sums, in the same
+        order, and the same maxima); the other signals' finiteness and ‖Ŵ‖ in numpy."""
+        from .kernels import metrics_chunk
+
+        acc = getattr(self, "_acc", None)
+        if acc is None:
+            acc = self._acc = np.array([1.0, 0, *(getattr(self, f) for f in self.FIELDS), 0.0])
+            self._last = np.zeros(self.tv.size)
+        x = c["x"]
+        est = c.get(self.estimate) if self.estimate is not None else None
+        acc[0] = 1.0 if self.finite else 0.0
+        metrics_chunk(
+            c["time"], c["y"], c["y0"], x, c["u_d"], c["u"], c["v"], c["theta"], c["applied"],
+            x if est is None else est, 0 if est is None else est.shape[2], self.t0, self.t1,
+            acc, self.sq_tot, self.sq_win, self.tv, self._last,
+        )  # fmt: skip
+        rows = c["time"].size
+        self.n_tot += rows
+        self.n_win = int(acc[1])
+        for k, f in enumerate(self.FIELDS):
+            setattr(self, f, float(acc[2 + k]))
+        self.finite = bool(acc[0] == 1.0)
+        if self.finite:
+            skip = {*self.KERNEL, self.estimate}
+            self.finite = all(bool(np.isfinite(a).all()) for n, a in c.items() if n not in skip)
+        if "W_norm" in c:
+            self.max_w = max(self.max_w, float(np.max(c["W_norm"])))
+        net = c.get("net")
+        if net is not None and net.shape[1] >= 4:
+            self.sent += float(net[:, 0].sum())
+            self.arrived += float(net[:, 1].sum())
+            self.age_sum += float(net[:, 2].sum())
+            self.age_n += net.shape[0]
+            self.age_max = max(self.age_max, float(net[:, 3].max()))
+        self.last_ud = self._last
 
 
 class Envelopes:
@@ -113,12 +169,18 @@ class Envelopes:
                 out[f"obs{k + 1}"] = obs[:, :, k]
         return out
 
+    PER_AGENT = ("y", "e", "u", "v")  # then obs1.., per agent; then the two over agents:
+    OVER_AGENTS = ("y0", "rms_e")
+
     def update(self, k0: int, c: dict) -> None:
         rows = c["time"].size
         if rows == 0:
             return
         edges = self.edges
         b0 = int(np.searchsorted(edges, k0, side="right")) - 1
+        if self._compiled(c):
+            self._update_compiled(k0, b0, c)
+            return
         b1 = int(np.searchsorted(edges, k0 + rows - 1, side="right")) - 1
         starts = np.maximum(edges[b0 : b1 + 1], k0) - k0
         B = edges.size - 1
@@ -131,6 +193,52 @@ class Envelopes:
             np.minimum(self.lo[name][b0 : b1 + 1], lo, out=self.lo[name][b0 : b1 + 1])
             np.maximum(self.hi[name][b0 : b1 + 1], hi, out=self.hi[name][b0 : b1 + 1])
         self.reached = max(self.reached, b1 + 1)
+
+    def _compiled(self, c: dict) -> bool:
+        """Whether this chunk goes to the compiled kernel: the standard signals (not a subclass's
+        own ``_parts``), float64, compiled code available."""
+        if type(self)._parts is not Envelopes._parts or "numba" not in sys.modules:
+            return False
+        if self.lo and not hasattr(self, "_lo"):  # begun by the numpy path: stay on it
+            return False
+        from controllers._jit import JIT_DISABLED
+
+        return not JIT_DISABLED and all(c[n].dtype == np.float64 for n in ("y", "y0", "u", "v", "x"))
+
+    def _update_compiled(self, k0: int, b0: int, c: dict) -> None:
+        """:meth:`update` in one pass (:func:`arms.kernels.envelope_chunk`): the same buckets, minima
+        and maxima (the RMS over agents summed in order, not pairwise: equal to ~1e-16)."""
+        from .kernels import envelope_chunk
+
+        est = c.get(self.estimate) if self.estimate is not None else None
+        n_obs = 0 if est is None else est.shape[2]
+        if not self.lo:
+            B, N = self.edges.size - 1, c["y"].shape[1]
+            names = [*self.PER_AGENT, *(f"obs{k + 1}" for k in range(n_obs))]
+            self._lo, self._hi = np.full((len(names), B, N), np.inf), np.full((len(names), B, N), -np.inf)
+            self._lo1, self._hi1 = np.full((2, B, 1), np.inf), np.full((2, B, 1), -np.inf)
+            for s, name in enumerate(names):
+                self.lo[name], self.hi[name] = self._lo[s], self._hi[s]
+            for s, name in enumerate(self.OVER_AGENTS):
+                self.lo[name], self.hi[name] = self._lo1[s], self._hi1[s]
+        x = c["x"]
+        b1 = envelope_chunk(
+            k0,
+            b0,
+            self.edges,
+            c["y"],
+            c["y0"],
+            c["u"],
+            c["v"],
+            x,
+            x if est is None else est,
+            n_obs,
+            self._lo,
+            self._hi,
+            self._lo1[:, :, 0],
+            self._hi1[:, :, 0],
+        )
+        self.reached = max(self.reached, int(b1) + 1)
 
     @property
     def time(self) -> np.ndarray:

@@ -184,3 +184,77 @@ def test_the_figures_envelopes_hold_every_extreme_of_the_loop():
     # after the first sample the stored rows (every 10th) miss peaks the envelopes keep
     late = slim.envelopes.time > 0.05
     assert max(-lo[late].min(), hi[late].max()) > np.abs(slim["u"][slim.time > 0.05]).max()
+
+
+def test_the_compiled_envelopes_are_the_numpy_ones():
+    """Envelopes.update's compiled kernel against its numpy form, chunk by chunk over a whole run:
+    the same buckets, the same minima and maxima (the RMS over agents to rounding)."""
+    import arms
+    from arms.metrics import Envelopes
+
+    class NumpyEnvelopes(Envelopes):
+        def _parts(self, c):  # the same signals, through the numpy path
+            return Envelopes._parts(self, c)
+
+    full = arms.run("example2", "mujoco", duration=1.0, simulation__store_every=1, simulation__store_dtype="float64")
+    sig = full.signals
+    K = sig["time"].size
+    fast, ref = Envelopes(K, 1e-3, "xhat", 2, buckets=64), NumpyEnvelopes(K, 1e-3, "xhat", 2, buckets=64)
+    for k0 in range(0, K, 137):  # chunks across bucket edges
+        view = {name: a[k0 : k0 + 137] for name, a in sig.items()}
+        fast.update(k0, view)
+        ref.update(k0, view)
+    assert hasattr(fast, "_lo") and not hasattr(ref, "_lo")  # each went its own way
+    assert fast.reached == ref.reached == 64
+    assert list(fast.lo) == ["y", "e", "u", "v", "obs1", "obs2", "y0", "rms_e"]
+    for name in ref.lo:
+        for a, b in zip(fast.get(name), ref.get(name), strict=True):
+            if name == "rms_e":
+                np.testing.assert_allclose(a, b, rtol=1e-14, atol=0, err_msg=name)
+            else:
+                np.testing.assert_array_equal(a, b, err_msg=name)
+    # a NaN in a bucket is that bucket's min and max, as np.minimum / np.maximum have it
+    bad = {name: a[:50].copy() for name, a in sig.items()}
+    bad["u"][20, 3] = np.nan
+    one, two = Envelopes(50, 1e-3, "xhat", 2, buckets=5), NumpyEnvelopes(50, 1e-3, "xhat", 2, buckets=5)
+    one.update(0, bad)
+    two.update(0, bad)
+    np.testing.assert_array_equal(one.get("u")[0], two.get("u")[0])
+    assert np.isnan(one.get("u")[0][2, 3]) and np.isnan(one.get("u")[1][2, 3])
+
+
+def test_the_compiled_metrics_are_the_numpy_ones():
+    """MetricsAccumulator's compiled kernel against its numpy form on the chunks of a run: every
+    sum, count and maximum equal (bit for bit), also when a chunk holds a NaN."""
+    import arms
+    from arms.metrics import MetricsAccumulator
+
+    full = arms.run("example2", "mujoco", duration=12.0, simulation__store_every=1, simulation__store_dtype="float64")
+    sig = {n: a for n, a in full.signals.items()}
+    N = sig["y"].shape[1]
+    window = full.scenario.settle_window
+    fast, ref = MetricsAccumulator(window, N), MetricsAccumulator(window, N)
+    ref._numpy = True  # the numpy path throughout
+    K = sig["time"].size
+    for k0 in range(0, K, 1500):
+        view = {name: a[k0 : k0 + 1500] for name, a in sig.items()}
+        fast.update(view)
+        ref.update(view)
+    assert hasattr(fast, "_acc") and not hasattr(ref, "_acc")
+    names = ["n_win", "n_tot", "max_win", "obs_win", "max_ud", "max_u", "max_inv", "max_x", "max_w"]
+    names += ["max_u_win", "max_applied_win", "finite"]
+    assert fast.n_win > 0 and fast.obs_win > 0
+    for name in names:
+        assert getattr(fast, name) == getattr(ref, name), name
+    for name in ("sq_tot", "sq_win", "tv", "last_ud"):
+        np.testing.assert_array_equal(getattr(fast, name), getattr(ref, name), err_msg=name)
+    bad = {name: a[:200].copy() for name, a in sig.items()}
+    bad["u"][150, 2] = np.nan
+    one, two = MetricsAccumulator(window, N), MetricsAccumulator(window, N)
+    two._numpy = True
+    for acc in (one, two):
+        acc.update({name: a[:100] for name, a in bad.items()})
+        acc.update({name: a[100:] for name, a in bad.items()})
+    assert one.finite is two.finite is False
+    for name in names:
+        assert getattr(one, name) == getattr(two, name), name

@@ -1,0 +1,171 @@
+"""Compiled kernels for what a run takes from every sample beside the loop (:mod:`arms.metrics`).
+
+The main thread hands each chunk to the metrics and the figures' envelopes while the loop's
+worker thread runs the next one; on two cores (often two hyperthreads of one core) what the main
+thread does per sample slows the loop.  A kernel here takes a chunk in one pass, without the
+temporary arrays and the dozens of numpy calls the same statistics cost in numpy.  Kept apart
+from :mod:`arms.metrics` so that a process drawing figures (which reads the envelopes) never
+imports numba.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from controllers._jit import law
+
+__all__ = ["envelope_chunk", "metrics_chunk"]
+
+
+@law(inline="always")
+def _lower(cur, val):
+    """np.minimum's rule: NaN wins."""
+    if cur != cur:
+        return cur
+    return val if (val < cur or val != val) else cur
+
+
+@law(inline="always")
+def _upper(cur, val):
+    """np.maximum's rule: NaN wins."""
+    if cur != cur:
+        return cur
+    return val if (val > cur or val != val) else cur
+
+
+@law(nogil=True)
+def envelope_chunk(k0, b0, edges, y, y0, u, v, x, est, n_obs, lo, hi, lo1, hi1):
+    """The min and max per bucket of the rows of one chunk (sample k0 on, bucket b0 first), in place.
+
+    Per agent (``lo``/``hi`` (4 + n_obs, B, N)): y, e = y − y0, u, v, and x_k − est_k for
+    k < n_obs; over agents (``lo1``/``hi1`` (2, B)): y0 and the RMS of e over agents.
+    """
+    rows, N = y.shape
+    b = b0
+    for j in range(rows):
+        k = k0 + j
+        while edges[b + 1] <= k:
+            b += 1
+        r = y0[j]
+        s2 = 0.0
+        for i in range(N):
+            yi = y[j, i]
+            e = yi - r
+            s2 += e * e
+            lo[0, b, i] = _lower(lo[0, b, i], yi)
+            hi[0, b, i] = _upper(hi[0, b, i], yi)
+            lo[1, b, i] = _lower(lo[1, b, i], e)
+            hi[1, b, i] = _upper(hi[1, b, i], e)
+            lo[2, b, i] = _lower(lo[2, b, i], u[j, i])
+            hi[2, b, i] = _upper(hi[2, b, i], u[j, i])
+            lo[3, b, i] = _lower(lo[3, b, i], v[j, i])
+            hi[3, b, i] = _upper(hi[3, b, i], v[j, i])
+            for c in range(n_obs):
+                d = x[j, i, c] - est[j, i, c]
+                lo[4 + c, b, i] = _lower(lo[4 + c, b, i], d)
+                hi[4 + c, b, i] = _upper(hi[4 + c, b, i], d)
+        rms = math.sqrt(s2 / N)
+        lo1[0, b] = _lower(lo1[0, b], r)
+        hi1[0, b] = _upper(hi1[0, b], r)
+        lo1[1, b] = _lower(lo1[1, b], rms)
+        hi1[1, b] = _upper(hi1[1, b], rms)
+    return b
+
+
+@law(inline="always")
+def _finite2(a):
+    for j in range(a.shape[0]):
+        for i in range(a.shape[1]):
+            if not math.isfinite(a[j, i]):
+                return False
+    return True
+
+
+@law(nogil=True)
+def metrics_chunk(time, y, y0, x, ud, u, v, theta, applied, est, n_est, t0, t1, acc, sq_tot, sq_win, tv, last_ud):
+    """One chunk into the running metrics of :class:`arms.metrics.MetricsAccumulator`, in place.
+
+    ``acc`` = [finite, n_win, max_win, obs_win, max_u_win, max_applied_win, max_ud, max_u, max_inv,
+    max_x, has_last]; each maximum is taken over the chunk first and kept only if larger (a NaN in
+    the chunk leaves it as it was, as Python's ``max(old, nan)`` does; ``finite`` records it); the
+    sums over the chunk's rows are added once per chunk, in row order (as numpy's axis-0 sums).
+    """
+    rows, N = y.shape
+    n = x.shape[2]
+    finite = acc[0] == 1.0
+    if finite:
+        for j in range(rows):
+            if not (math.isfinite(time[j]) and math.isfinite(y0[j])):
+                finite = False
+                break
+        if finite:
+            finite = _finite2(y) and _finite2(ud) and _finite2(u) and _finite2(v) and _finite2(theta)
+            finite = finite and _finite2(applied)
+        if finite:
+            for j in range(rows):
+                for i in range(N):
+                    for c in range(n):
+                        if not math.isfinite(x[j, i, c]):
+                            finite = False
+                        if c < n_est and not math.isfinite(est[j, i, c]):
+                            finite = False
+    acc[0] = 1.0 if finite else 0.0
+    m_win = m_obs = m_uw = m_aw = m_ud = m_u = m_inv = m_x = -math.inf
+    any_win = False
+    n_win = 0
+    part_tot = np.zeros(N)
+    part_win = np.zeros(N)
+    part_tv = np.zeros(N)
+    for j in range(rows):
+        w = time[j] >= t0 and time[j] <= t1
+        if w:
+            any_win = True
+            n_win += 1
+        r = y0[j]
+        for i in range(N):
+            e = y[j, i] - r
+            part_tot[i] += e * e
+            a_ud, a_u = abs(ud[j, i]), abs(u[j, i])
+            m_ud = _upper(m_ud, a_ud)
+            m_u = _upper(m_u, a_u)
+            m_inv = _upper(m_inv, abs(u[j, i] - ud[j, i]))
+            for c in range(n):
+                m_x = _upper(m_x, abs(x[j, i, c]))
+            if w:
+                part_win[i] += e * e
+                m_win = _upper(m_win, abs(e))
+                m_uw = _upper(m_uw, a_u)
+                m_aw = _upper(m_aw, abs(applied[j, i]))
+                for c in range(n_est):
+                    m_obs = _upper(m_obs, abs(x[j, i, c] - est[j, i, c]))
+            if j > 0:
+                part_tv[i] += abs(ud[j, i] - ud[j - 1, i])
+    for i in range(N):
+        sq_tot[i] += part_tot[i]
+        if acc[10] == 1.0:
+            tv[i] += abs(ud[0, i] - last_ud[i])
+        tv[i] += part_tv[i]
+        last_ud[i] = ud[rows - 1, i]
+    acc[10] = 1.0
+    if any_win:
+        for i in range(N):
+            sq_win[i] += part_win[i]
+        acc[1] += n_win
+        if m_win > acc[2]:
+            acc[2] = m_win
+        if n_est > 0 and m_obs > acc[3]:
+            acc[3] = m_obs
+        if m_uw > acc[4]:
+            acc[4] = m_uw
+        if m_aw > acc[5]:
+            acc[5] = m_aw
+    if m_ud > acc[6]:
+        acc[6] = m_ud
+    if m_u > acc[7]:
+        acc[7] = m_u
+    if m_inv > acc[8]:
+        acc[8] = m_inv
+    if m_x > acc[9]:
+        acc[9] = m_x
