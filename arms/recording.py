@@ -42,11 +42,13 @@ MAX_ARM_VIEWS = 24  # per-arm plots in the blueprint's grid; all arms are record
 
 def _error_colours(err: np.ndarray, scale: float) -> np.ndarray:
     """|e| -> RGBA, green (0) through yellow to red (>= scale)."""
-    a = np.clip(np.abs(err) / scale, 0.0, 1.0)
-    r = np.clip(2.0 * a, 0.0, 1.0)
-    g = np.clip(2.0 * (1.0 - a), 0.0, 1.0)
-    rgba = np.stack([r, g, np.full_like(a, 0.15), np.ones_like(a)], axis=-1)
-    return (rgba * 255).astype(np.uint8)
+    a = np.minimum(np.abs(err) * (2.0 / scale), 2.0)  # 2·clip(|e|/scale, 0, 1)
+    rgba = np.empty((*a.shape, 4), np.uint8)
+    rgba[..., 0] = np.minimum(a, 1.0) * 255.0  # r = min(2a, 1)
+    rgba[..., 1] = np.minimum(2.0 - a, 1.0) * 255.0  # g = min(2(1 − a), 1)
+    rgba[..., 2] = int(0.15 * 255)
+    rgba[..., 3] = 255
+    return rgba
 
 
 def blueprint(
@@ -454,14 +456,13 @@ def _link_arrows(arms: dict, q: np.ndarray, first: int) -> tuple[np.ndarray, np.
         link_rot = np.stack([_rotmat(w) for w in arms["link_quat"][sel]])
         down = np.array([0.0, 0.0, -arms["link_length"]])  # the link hangs along −z of its body at q = 0
         v0 = np.einsum("mij,j->mi", link_rot, down)  # in the base frame, before the hinge turns
-        arms["arrow_frames"] = (base_rot, hinge, v0)
-    base_rot, hinge, v0 = arms["arrow_frames"]
-    axes = arms["axes"][sel]  # (m, 3), unit
-    # Rodrigues: rotate v0 about each arm's axis by q
-    c, s = np.cos(q)[..., None], np.sin(q)[..., None]
-    k = axes[None, :, :]
-    v = v0[None] * c + np.cross(k, v0[None]) * s + k * np.sum(k * v0[None], axis=-1, keepdims=True) * (1.0 - c)
-    vec = np.einsum("mij,rmj->rmi", base_rot, v)
+        k = arms["axes"][sel]  # (m, 3), unit
+        # Rodrigues, v(q) = v∥ + cos q·v⊥ + sin q·(k × v0), each part turned into the world once
+        par = k * np.sum(k * v0, axis=-1, keepdims=True)
+        world = [np.einsum("mij,mj->mi", base_rot, w) for w in (par, v0 - par, np.cross(k, v0))]
+        arms["arrow_frames"] = (hinge, *world)
+    hinge, w_par, w_perp, w_cross = arms["arrow_frames"]
+    vec = w_par[None] + np.cos(q)[..., None] * w_perp[None] + np.sin(q)[..., None] * w_cross[None]
     return np.broadcast_to(hinge[None], (rows, m, 3)), vec
 
 
