@@ -456,8 +456,30 @@ def simulate(
 
     The compiled loop runs in a worker thread (it releases the interpreter) on one of two chunk
     buffers while this thread hands the other one to the metrics, the sinks and the recorder: on
-    two cores the loop does not wait for its outputs.
+    two cores the loop does not wait for its outputs.  BLAS runs on one thread meanwhile
+    (:func:`single_threaded_blas`).
     """
+    with single_threaded_blas():
+        return _simulate(scn, plant_kind, progress, recorder, root, chunk_steps, sinks)
+
+
+@contextmanager
+def single_threaded_blas():
+    """BLAS (OpenBLAS, MKL, ...) limited to one thread for the block, then as it was (threadpoolctl).
+
+    A run's matrix work is n × n with n ≤ 4 (the observer's discretisation and Lyapunov
+    equations) and a few graph-sized vectors: no gain from BLAS threads, but after each call
+    OpenBLAS's threads spin for a while (~0.1 s), and on two cores they took the loop's core
+    from it (measured, N = 12, 5 s runs: 16.8–17.7 µs a step on one BLAS thread against
+    18.1–22.5 µs on two).
+    """
+    from threadpoolctl import threadpool_limits
+
+    with threadpool_limits(limits=1, user_api="blas"):
+        yield
+
+
+def _simulate(scn, plant_kind, progress, recorder, root, chunk_steps, sinks) -> RunResult:
     from contextlib import nullcontext
 
     from .progress import progress_bar

@@ -693,6 +693,15 @@ What made it cost what it costs now:
   100 samples): a 2000-sample chunk of 26 MB at N = 100 pushed MuJoCo's and the controller's data
   out of the cache at every sample. Together, N = 100: 149 → 124 µs a step. The network's random
   draws now follow the sample index, so no chunk size changes a run.
+- **Less beside the loop.** What the main thread does with a chunk meanwhile slows the loop on
+  two cores (measured: the same loop with the metrics and envelopes switched off was 5–8 % faster
+  at N = 12 and 100). The metrics and the figures' envelopes of a chunk are now one compiled pass
+  each (`arms/kernels.py`: 0.77 → 0.09 ms a chunk for the envelopes at N = 100, 0.79 → 0.32 ms for
+  the metrics at N = 12), equal to the numpy forms they replace (tested bit for bit).
+- **BLAS on one thread.** After the set-up's few small LAPACK calls (the observer's
+  discretisation, Lyapunov equations), OpenBLAS's threads spin for ~0.1 s, on the core the loop
+  needs. A run now holds BLAS to one thread (threadpoolctl, whoever imported numpy first): N = 12,
+  5 s runs, 16.8–17.8 µs a step against 18.1–22.5 µs (medians of 5, three processes each).
 
 ## How the command got here
 

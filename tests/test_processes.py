@@ -173,3 +173,30 @@ def test_the_loop_worker_hands_chunks_in_order_and_raises_what_it_raised(monkeyp
     with pytest.raises(RuntimeError, match="a bug in a backend"):
         sim.simulate(scn, "analytic", progress=False, chunk_steps=100)
     assert calls == [0, 100, 200] and sys.getswitchinterval() == before
+
+
+def test_a_run_holds_blas_to_one_thread_and_gives_the_threads_back(monkeypatch):
+    """During simulate every BLAS library runs on one thread (its spinning threads took the loop's
+    core); after it, the limits are what they were."""
+    from threadpoolctl import threadpool_info
+
+    import arms.simulate as sim
+    from arms.scenario import load_scenario
+
+    def blas_threads():
+        return sorted((i["filepath"], i["num_threads"]) for i in threadpool_info() if i["user_api"] == "blas")
+
+    before = blas_threads()
+    assert before, "no BLAS library loaded (numpy and scipy bring OpenBLAS)"
+    during = []
+    original = sim.prepare
+
+    def spy(*args, **kw):
+        during.append(blas_threads())
+        return original(*args, **kw)
+
+    monkeypatch.setattr(sim, "prepare", spy)
+    res = sim.simulate(load_scenario("example2", ["simulation.duration=0.05"]), "analytic", progress=False)
+    assert res.success
+    assert during and all(n == 1 for _, n in during[0])
+    assert blas_threads() == before
