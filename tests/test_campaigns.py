@@ -146,9 +146,9 @@ def test_a_remote_worker_killed_under_a_case_fails_it_and_the_scheduler_keeps_it
     addr, sched, worker = _dask_cluster()
     try:
         out = tmp_path / "rk"
-        p = _start_long_sweep(out, cases=6, duration=30.0, engine=("--scheduler", addr))
+        p = _start_long_sweep(out, cases=6, duration=100.0, engine=("--scheduler", addr))
         _wait_rows(out, 1, p)
-        time.sleep(0.5)
+        _sleep_into_the_next_case(out)
         victims = sorted(q for q in descendants(worker.pid) if "multiprocessing.spawn" in processes()[q][1])
         os.kill(victims[0], signal.SIGKILL)
         _, err = p.communicate(timeout=300)
@@ -271,6 +271,13 @@ def _start_long_sweep(out: Path, cases: int = 24, duration: float = 6.0, engine=
     return subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
 
 
+def _sleep_into_the_next_case(out: Path) -> None:
+    """After the first row: wait a third of that case's loop time (at least 0.5 s), so that both
+    workers, which began their second cases about when the first ended, are well inside them."""
+    first = float(_rows(out)[0]["wall_time_s"])
+    time.sleep(max(0.5, first / 3.0))
+
+
 def _wait_rows(out: Path, n: int, proc, timeout: float = 240) -> None:
     deadline = time.time() + timeout
     while time.time() < deadline:
@@ -349,11 +356,11 @@ def test_killed_sweep_keeps_its_rows_leaves_no_worker_and_resumes(sig, tmp_path)
 def test_a_worker_killed_under_a_case_fails_that_case_only(tmp_path):
     out = tmp_path / "wk"
     # cases of ~2 s, so that the kill lands inside a case, not on the boundary between two (a
-    # worker killed just as it is handed its next case fails that one as well, which Dask counts
-    # as processing there)
-    p = _start_long_sweep(out, cases=8, duration=30.0)
+    # worker killed just as it is handed its next case, or just as it hands back its result, fails
+    # that one as well, which Dask counts as processing there)
+    p = _start_long_sweep(out, cases=8, duration=100.0)
     _wait_rows(out, 1, p)
-    time.sleep(0.5)  # both workers are inside a case now
+    _sleep_into_the_next_case(out)  # both workers are inside a case now
     victim = sorted(_workers_of(p.pid))[0]
     os.kill(victim, signal.SIGKILL)
     _, err = p.communicate(timeout=300)
