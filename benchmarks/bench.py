@@ -698,6 +698,10 @@ What made it cost what it costs now:
   at N = 12 and 100). The metrics and the figures' envelopes of a chunk are now one compiled pass
   each (`arms/kernels.py`: 0.77 → 0.09 ms a chunk for the envelopes at N = 100, 0.79 → 0.32 ms for
   the metrics at N = 12), equal to the numpy forms they replace (tested bit for bit).
+- **The controller's views inlined.** The step took its packed arrays' views from helper functions
+  (`_views`, `_scratch`) that returned tuples of ~25 arrays, each handed back with its reference
+  counting; compiled into the step instead (numba `inline="always"`), one step of 12 agents went
+  from 2.58 to 1.81 µs (the engine's array helpers and the network's tables likewise).
 - **BLAS on one thread.** After the set-up's few small LAPACK calls (the observer's
   discretisation, Lyapunov equations), OpenBLAS's threads spin for ~0.1 s, on the core the loop
   needs. A run now holds BLAS to one thread (threadpoolctl, whoever imported numpy first): N = 12,

@@ -220,13 +220,13 @@ def _shaped_overload(a, shape):
     return None
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, inline="always")
 def f8_array(addr, n):
     """The n float64 values at address ``addr`` as an array (no copy)."""
     return numba.carray(_f8ptr(addr), n)
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, inline="always")
 def i4_array(addr, n):
     """The n int32 values at address ``addr`` as an array (no copy)."""
     return numba.carray(_i4ptr(addr), n)

@@ -287,7 +287,7 @@ def leaky_factors(gain: float, leak: float, dt: float, method: str) -> tuple[flo
 HEADER = 16  # IP[0:16]: sizes and switches; IP[16:16+N]: neighbour counts
 
 
-@law
+@law(inline="always")
 def _p_offsets(N, n, p, p1):
     o_rho = 0
     o_tau = o_rho + n
@@ -328,7 +328,7 @@ def _p_offsets(N, n, p, p1):
     )
 
 
-@law
+@law(inline="always")
 def _s_offsets(N, n, p, p1):
     o_xhat = 0
     o_w = o_xhat + N * n
@@ -339,7 +339,7 @@ def _s_offsets(N, n, p, p1):
     return o_xhat, o_w, o_m1, o_d1, o_abar, end
 
 
-@law
+@law(inline="always")
 def _views(P, IP, S):
     N, n, p, p1 = IP[0], IP[1], IP[2], IP[3]
     o = _p_offsets(N, n, p, p1)
@@ -455,7 +455,7 @@ def scratch_size(n, p, p1, K):
     return p + p1 + 5 * n + max(K, 1) + 2 * n
 
 
-@law
+@law(inline="always")
 def _scratch(S, IP):
     """Views of the scratch tail of S (after the state; overwritten at every sample, never read before written)."""
     N, n, p, p1, K = IP[0], IP[1], IP[2], IP[3], IP[4]

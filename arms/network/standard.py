@@ -51,7 +51,7 @@ def quantize(v, q):
     return q * math.floor(v / q + 0.5) if q > 0.0 else v
 
 
-@law
+@law(inline="always")
 def _tables(NP, INP, NS):
     """Views of the packed arrays (the layout :func:`standard` writes)."""
     m, L = INP[2], INP[3]
