@@ -153,19 +153,8 @@ def metrics_chunk(time, y, y0, x, ud, u, v, theta, applied, est, n_est, t0, t1, 
         for i in range(N):
             sq_win[i] += part_win[i]
         acc[1] += n_win
-        if m_win > acc[2]:
-            acc[2] = m_win
-        if n_est > 0 and m_obs > acc[3]:
-            acc[3] = m_obs
-        if m_uw > acc[4]:
-            acc[4] = m_uw
-        if m_aw > acc[5]:
-            acc[5] = m_aw
-    if m_ud > acc[6]:
-        acc[6] = m_ud
-    if m_u > acc[7]:
-        acc[7] = m_u
-    if m_inv > acc[8]:
-        acc[8] = m_inv
-    if m_x > acc[9]:
-        acc[9] = m_x
+    # a maximum nothing was taken of (no window row, no estimate) is still −inf: it changes nothing
+    chunk_max = (m_win, m_obs, m_uw, m_aw, m_ud, m_u, m_inv, m_x)
+    for k in range(8):
+        if chunk_max[k] > acc[2 + k]:
+            acc[2 + k] = chunk_max[k]

@@ -61,6 +61,15 @@ class MetricsAccumulator:
         self.max_u = max(self.max_u, float(np.max(np.abs(c["u"]))))
         self.max_inv = max(self.max_inv, float(np.max(np.abs(c["u"] - ud))))
         self.max_x = max(self.max_x, float(np.max(np.abs(c["x"]))))
+        self._update_weights_and_network(c)
+        if self.last_ud is not None:
+            self.tv += np.abs(ud[0] - self.last_ud)
+        self.tv += np.sum(np.abs(np.diff(ud, axis=0)), axis=0)
+        self.last_ud = ud[-1].copy()
+        self._numpy = True
+
+    def _update_weights_and_network(self, c: dict) -> None:
+        """‖Ŵ‖'s maximum and the network's statistics (both paths of :meth:`update`)."""
         if "W_norm" in c:
             self.max_w = max(self.max_w, float(np.max(c["W_norm"])))
         net = c.get("net")
@@ -70,11 +79,6 @@ class MetricsAccumulator:
             self.age_sum += float(net[:, 2].sum())
             self.age_n += net.shape[0]
             self.age_max = max(self.age_max, float(net[:, 3].max()))
-        if self.last_ud is not None:
-            self.tv += np.abs(ud[0] - self.last_ud)
-        self.tv += np.sum(np.abs(np.diff(ud, axis=0)), axis=0)
-        self.last_ud = ud[-1].copy()
-        self._numpy = True
 
     def _compiled(self, c: dict) -> bool:
         """Whether this chunk goes to :func:`arms.kernels.metrics_chunk` (compiled code available,
@@ -114,15 +118,7 @@ class MetricsAccumulator:
         if self.finite:
             skip = {*self.KERNEL, self.estimate}
             self.finite = all(bool(np.isfinite(a).all()) for n, a in c.items() if n not in skip)
-        if "W_norm" in c:
-            self.max_w = max(self.max_w, float(np.max(c["W_norm"])))
-        net = c.get("net")
-        if net is not None and net.shape[1] >= 4:
-            self.sent += float(net[:, 0].sum())
-            self.arrived += float(net[:, 1].sum())
-            self.age_sum += float(net[:, 2].sum())
-            self.age_n += net.shape[0]
-            self.age_max = max(self.age_max, float(net[:, 3].max()))
+        self._update_weights_and_network(c)
         self.last_ud = self._last
 
 

@@ -297,15 +297,18 @@ def test_the_compiled_and_stepwise_backends_carry_the_network_alike():
     np.testing.assert_allclose(a.signals["y"], b.signals["y"], rtol=0, atol=1e-12)
 
 
+# every effect of the network model that draws random numbers
+RANDOM_EFFECTS = [
+    "network.loss=0.3",
+    "network.loss_burst=2.0",
+    "network.jitter=0.004",
+    "network.link_mtbf=0.2",
+    "network.link_mttr=0.05",
+]
+
+
 def test_same_seed_same_drops_across_processes(tmp_path):
-    sets = [
-        "network.loss=0.3",
-        "network.loss_burst=2.0",
-        "network.jitter=0.004",
-        "network.link_mtbf=0.2",
-        "network.link_mttr=0.05",
-        "simulation.seed=7",
-    ]
+    sets = [*RANDOM_EFFECTS, "simulation.seed=7"]
     here = _run(*sets)
     code = (
         "import sys, numpy as np\nfrom arms.scenario import load_scenario\nfrom arms.simulate import simulate\n"
@@ -323,14 +326,7 @@ def test_same_seed_same_drops_across_processes(tmp_path):
 
 def test_the_chunking_of_the_loop_never_changes_the_draws():
     """Losses, jitter, failure chains and sensor noise follow the sample index, not the chunk."""
-    sets = [
-        "network.loss=0.3",
-        "network.loss_burst=2.0",
-        "network.jitter=0.004",
-        "network.link_mtbf=0.2",
-        "network.link_mttr=0.05",
-        "reality.sensor_noise_std=0.001",
-    ]
+    sets = [*RANDOM_EFFECTS, "reality.sensor_noise_std=0.001"]
     scn = load_scenario("example2", [SHORT, *FULL, *sets])
     whole = simulate(scn, "mujoco", progress=False, chunk_steps=400)
     assert whole.metrics["steps"] == 400
