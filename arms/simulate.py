@@ -19,6 +19,7 @@ that fails) end a run as "diverged"; a programming error raises.
 
 from __future__ import annotations
 
+import queue
 import signal
 import threading
 import time
@@ -583,12 +584,9 @@ class ChunkProducer:
     """
 
     def __init__(self, prep: Prepared, buffers: tuple, backends: list):
-        import queue
-
         self.prep, self.buffers, self.backends = prep, buffers, backends
         self._free: queue.SimpleQueue = queue.SimpleQueue()
         self._full: queue.SimpleQueue = queue.SimpleQueue()
-        self._Empty = queue.Empty
         for b in range(len(buffers)):
             self._free.put(b)
         self._stop = False
@@ -637,7 +635,7 @@ class ChunkProducer:
         while True:
             try:
                 item = self._full.get(timeout=0.25)
-            except self._Empty:
+            except queue.Empty:
                 continue
             if isinstance(item, BaseException):
                 raise item
@@ -650,7 +648,7 @@ class ChunkProducer:
         """Stop after the chunk in progress and wait for the worker."""
         self._stop = True
         self._free.put(None)
-        if self._thread.is_alive() or self._thread.ident is not None:
+        if self._thread.ident is not None:  # started
             self._thread.join()
 
 
