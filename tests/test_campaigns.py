@@ -138,26 +138,44 @@ def test_running_dask_cluster_by_scheduler_address(serial_table, tmp_path):
         sched.stop()
 
 
-def test_a_remote_worker_killed_under_a_case_fails_it_and_the_scheduler_keeps_its_setting(tmp_path):
-    """On a scheduler of default configuration (allowed-failures 3), the sweep still does not retry a
-    case whose worker died; the scheduler's own value is back afterwards."""
+def _per_worker(client) -> int:
+    """The most cases the scheduler has processing on one worker now."""
+    return max((len(keys) for keys in client.processing().values()), default=0)
+
+
+def test_a_remote_worker_killed_in_its_first_case_fails_that_case_only_and_the_scheduler_keeps_its_setting(tmp_path):
+    """On a scheduler of default configuration (allowed-failures 3, worker saturation 1.1), a worker is
+    killed the moment it is handed its first case: Dask hands small groups of tasks to workers two at a
+    time, so the sweep must keep every case but the running one off the workers; exactly that case
+    fails, not retried, and the scheduler's own values are back afterwards."""
     from distributed import Client
 
     addr, sched, worker = _dask_cluster()
     try:
-        out = tmp_path / "rk"
-        p = _start_long_sweep(out, cases=6, duration=100.0, engine=("--scheduler", addr))
-        _wait_rows(out, 1, p)
-        _sleep_into_the_next_case(out)
-        victims = sorted(q for q in descendants(worker.pid) if "multiprocessing.spawn" in processes()[q][1])
-        os.kill(victims[0], signal.SIGKILL)
-        _, err = p.communicate(timeout=300)
-        assert p.returncode == 1, err
-        rows = _rows(out)
-        assert sorted(int(r["seed"]) for r in rows) == list(range(6))
-        failed = [r for r in rows if r["success"] != "True"]
-        assert len(failed) == 1 and "not retried" in failed[0]["message"], [(r["seed"], r["message"]) for r in failed]
         with Client(addr, timeout=20) as c:
+            c.wait_for_workers(2, timeout=60)
+            pids = c.run(os.getpid)
+            out = tmp_path / "rk"
+            p = _start_long_sweep(out, cases=12, duration=50.0, engine=("--scheduler", addr))
+            deadline = time.time() + 120
+            while not (busy := [w for w, keys in c.processing().items() if keys]) and time.time() < deadline:
+                assert p.poll() is None, p.communicate()
+                time.sleep(0.01)
+            assert busy, "no case reached a worker"
+            os.kill(pids[busy[0]], signal.SIGKILL)  # a worker in its first case
+            seen = 0
+            while p.poll() is None:  # the rest of the campaign: never two cases on a worker
+                seen = max(seen, _per_worker(c))
+                time.sleep(0.05)
+            _, err = p.communicate(timeout=300)
+            assert p.returncode == 1, err
+            assert seen == 1
+            rows = _rows(out)
+            assert sorted(int(r["seed"]) for r in rows) == list(range(12))
+            failed = [r for r in rows if r["success"] != "True"]
+            assert len(failed) == 1 and "not retried" in failed[0]["message"], [
+                (r["seed"], r["message"]) for r in failed
+            ]
             settings = c.run_on_scheduler(
                 lambda dask_scheduler: (dask_scheduler.allowed_failures, dask_scheduler.WORKER_SATURATION)
             )
@@ -165,6 +183,46 @@ def test_a_remote_worker_killed_under_a_case_fails_it_and_the_scheduler_keeps_it
     finally:
         worker.stop()
         sched.stop()
+
+
+@pytest.mark.parametrize("queues", [True, False], ids=["scheduler-queues", "no-queue"])
+def test_a_case_never_waits_on_a_worker_behind_another(queues, tmp_path):
+    """Small campaigns (which Dask hands to the workers at once) and large ones (queued on its scheduler
+    from the first batch on), on a scheduler that queues and on one that does not: at every sample, at
+    most one case processing per worker, and the table the serial engine gives."""
+    import threading
+
+    from arms.campaigns import sweep
+    from arms.campaigns.engine import DaskEngine
+
+    engine = DaskEngine(jobs=2)
+    engine.queues = queues  # as on a running scheduler started with worker saturation inf
+    seen, stop = [], threading.Event()
+
+    def watch():
+        while not stop.is_set():
+            seen.append(_per_worker(engine.client))
+            time.sleep(0.01)
+
+    watcher = threading.Thread(target=watch)
+    watcher.start()
+    try:
+        for n in (4, 12):  # fewer than 2 × threads + 2, and more
+            rows, _ = sweep(
+                "example2", range(n), ["simulation.duration=1"], out=tmp_path / f"n{n}", engine=engine, progress=False
+            )
+            assert sorted(int(r["seed"]) for r in rows) == list(range(n)) and all(r["success"] == "True" for r in rows)
+    finally:
+        stop.set()
+        watcher.join()
+        engine.close()
+    assert max(seen) == 1 and seen.count(1) > 20, (max(seen), len(seen))
+    ref, _ = sweep(
+        "example2", range(12), ["simulation.duration=1"], out=tmp_path / "serial", serial=True, progress=False
+    )
+    assert sorted((r["key"], r["rms_tracking_error_settled"]) for r in rows) == sorted(
+        (r["key"], r["rms_tracking_error_settled"]) for r in ref
+    )
 
 
 def test_a_cluster_of_threaded_workers_is_refused(tmp_path, capsys):
@@ -355,9 +413,8 @@ def test_killed_sweep_keeps_its_rows_leaves_no_worker_and_resumes(sig, tmp_path)
 
 def test_a_worker_killed_under_a_case_fails_that_case_only(tmp_path):
     out = tmp_path / "wk"
-    # cases of ~2 s, so that the kill lands inside a case, not on the boundary between two (a
-    # worker killed just as it is handed its next case, or just as it hands back its result, fails
-    # that one as well, which Dask counts as processing there)
+    # cases of ~2 s, so that the kill lands inside a case, not between two (a worker killed with no
+    # case on it fails none)
     p = _start_long_sweep(out, cases=8, duration=100.0)
     _wait_rows(out, 1, p)
     _sleep_into_the_next_case(out)  # both workers are inside a case now

@@ -14,8 +14,16 @@ scenario, its graph and the files its scenario names, by value (:mod:`arms.campa
 case that raises, or whose worker dies under it, is a failed row with its message; it is never
 retried silently (``allowed-failures = 0`` on the local scheduler; on a running one the command
 sets it to 0, and the worker saturation to 1, for its campaign and puts the scheduler's values
-back at the end).  A running cluster's workers must run one thread each.  Submissions are bounded
-(a window of in-flight cases), so a campaign of 10⁵ cases does not hold 10⁵ payloads at once.
+back at the end).  A running cluster's workers must run one thread each.
+
+No case waits on a worker behind the running one, since it would fail with it if that worker died
+(Dask counts every case handed to a worker as processing there).  Dask queues tasks on the scheduler,
+handing one to each worker as it frees (worker saturation 1), only for a group of more than twice
+the cluster's threads; a smaller group it hands to the workers at once, several per worker.  So a
+campaign of more cases than that keeps ``QUEUE_DEPTH`` cases per worker in the cluster, sent in one
+batch at first so that the group is large from its first case; a smaller one, or one on a scheduler
+that does not queue, keeps one case per worker and sends the next when one ends
+(:meth:`DaskEngine.run`).  Either way a campaign of 10⁵ cases never holds 10⁵ payloads at once.
 """
 
 from __future__ import annotations
@@ -137,7 +145,7 @@ def _scheduler_settings(values: dict, dask_scheduler=None) -> dict:
 class DaskEngine(Engine):
     """A Dask cluster: local (started and ended here) or at ``scheduler`` (already running)."""
 
-    def __init__(self, jobs: int = 2, scheduler: str | None = None, window: int | None = None):
+    def __init__(self, jobs: int = 2, scheduler: str | None = None):
         import dask
         from distributed import Client, LocalCluster, WorkerPlugin
 
@@ -188,47 +196,66 @@ class DaskEngine(Engine):
             self._restore = self.client.run_on_scheduler(
                 _scheduler_settings, {"allowed_failures": 0, "WORKER_SATURATION": 1.0}
             )
+        # whether the scheduler queues tasks (a finite worker saturation; one it was started without is left so)
+        self.queues = self.cluster is not None or "WORKER_SATURATION" in self._restore
         self.workers = max(1, len(self.client.scheduler_info(n_workers=-1).get("workers", {})) or jobs)
         self.client.run(_warm)
         self.start_s = time.perf_counter() - t0
-        self.window = window or 8 * self.workers
+
+    SLOTS_EVERY_S = 1.0
+    QUEUE_DEPTH = 4
+    _slots, _slots_t = 1, -float("inf")
+
+    def slots(self, refresh: bool = False) -> int:
+        """The worker threads the scheduler has (at least one, which waits for a worker if none is left).
+        Asked of the scheduler at most every ``SLOTS_EVERY_S`` (workers that join are used from then
+        on), or at once with ``refresh``."""
+        now = time.monotonic()
+        if refresh or now - self._slots_t >= self.SLOTS_EVERY_S:
+            self._slots = max(1, sum(self.client.nthreads().values()))
+            self._slots_t = now
+        return self._slots
 
     def run(self, cases, on_row) -> None:
+        """Run ``cases`` (a sequence), handing each row to ``on_row`` as it ends; never more than one case
+        on a worker at a time (see the module's docstring)."""
+        import itertools
+
         from distributed import as_completed
 
         pending = iter(cases)
         futures = {}
+        ac = as_completed()
+        # queued on the scheduler: a group of more than twice the threads, from its first batch on
+        queued = self.queues and len(cases) > 2 * self.slots(refresh=True) + 1
 
-        def submit_next():
-            case = next(pending, None)
-            if case is None:
-                return None
-            fut = self.client.submit(run_case, case, key=f"case-{case.key}", pure=False, retries=0)
-            futures[fut] = case
-            return fut
+        def fill(refresh: bool = False) -> None:
+            slots = self.slots(refresh)
+            depth = self.QUEUE_DEPTH * slots + 2 if queued else slots
+            batch = list(itertools.islice(pending, max(0, depth - len(futures))))
+            if batch:  # one graph: Dask judges the group with the whole batch in it
+                keys = [f"case-{case.key}" for case in batch]
+                for fut, case in zip(
+                    self.client.map(run_case, batch, key=keys, pure=False, retries=0), batch, strict=True
+                ):
+                    futures[fut] = case
+                    ac.add(fut)
 
-        for _ in range(self.window):
-            if submit_next() is None:
-                break
-        ac = as_completed(list(futures))
+        fill()
         try:
             for fut in ac:
                 case = futures.pop(fut)
+                died = fut.status != "finished" and type(fut.exception()).__name__ == "KilledWorker"
+                fill(refresh=died)  # the next case first: unqueued, its worker is idle until it arrives
                 if fut.status == "finished":
                     row = fut.result()
-                else:
+                elif died:
+                    row = failed_row(case, "worker failed: its process died while running this case (not retried)")
+                else:  # run_case makes a row of every failure of the case itself: this is the case's code
                     exc = fut.exception()
-                    name = type(exc).__name__
-                    if name == "KilledWorker":
-                        msg = "worker failed: its process died while running this case (not retried)"
-                    else:  # run_case makes a row of every failure of the case itself: this is the case's code
-                        msg = f"case raised: {name}: {exc}".splitlines()[0]
-                    row = failed_row(case, msg)
+                    row = failed_row(case, f"case raised: {type(exc).__name__}: {exc}".splitlines()[0])
                 fut.release()
                 on_row(row)
-                nxt = submit_next()
-                if nxt is not None:
-                    ac.add(nxt)
         finally:
             for fut in list(futures):
                 fut.cancel()
