@@ -413,22 +413,16 @@ def main() -> None:
     cmd_ns = (12,) if args.quick else (12, 100, 1000)
     duration = 2.0 if args.quick else 20.0
     trace = tmp / "trace.txt"
-    for n in cmd_ns:
-        reps = args.reps if n == 12 else 1
-        for rec in (True, False):
-            runs = []
-            for r in range(reps):
+    for n in cmd_ns:  # with and without the recording in turn, so that the machine's drift hits both alike
+        for r in range(args.reps):
+            for rec in (True, False):
                 extra = ["--duration", f"{duration:g}"] + ([] if rec else ["--no-rrd"])
                 out = tmp / f"cmd{n}-{int(rec)}-{r}"
-                runs.append(
-                    command(
-                        ["run", "example2", *cmd_sets[n], *extra],
-                        out,
-                        trace if (n == 12 and rec and r == reps - 1) else None,
-                    )
+                traced = trace if (n == 12 and rec and r == args.reps - 1) else None
+                cmd_runs.setdefault((n, rec), []).append(
+                    command(["run", "example2", *cmd_sets[n], *extra], out, traced)
                 )
-            cmd_runs[(n, rec)] = runs
-            note(f"command N = {n}, {'with' if rec else 'without'} recording: done")
+        note(f"command N = {n}, with and without recording, {args.reps} pairs: done")
     say()
     say("## The whole command")
     say()
@@ -438,7 +432,7 @@ def main() -> None:
         "Beyond its loop, the command imports Python's numerical stack, builds the run, writes its files and "
         "waits for its output process (Rerun and matplotlib, started first, beside the loop). The "
         "target compares that time with bare `mj_step` (timers on, as the earlier figure did) over the same steps. "
-        f"Medians of {args.reps} runs at N = 12, one run at N = 100 and 1000."
+        f"Medians of {args.reps} runs at each N."
     )
     say()
     say(
@@ -530,7 +524,10 @@ def main() -> None:
         la, lb = statistics.median(r["loop"] for r in a), statistics.median(r["loop"] for r in b)
         wa, wb = statistics.median(r["wall"] for r in a), statistics.median(r["wall"] for r in b)
         rrd = statistics.median((tmp / f"cmd{n}-1-{i}" / "run.rrd").stat().st_size for i in range(len(a)))
-        share = max(wa - wb, la - lb, 0.0) / lb
+        # each pair's cost (the two runs made one after the other), then the median over the pairs
+        share = statistics.median(
+            max(x["wall"] - y["wall"], x["loop"] - y["loop"], 0.0) / y["loop"] for x, y in zip(a, b, strict=True)
+        )
         ok = share <= 0.10
         verdicts.append(
             (
@@ -545,8 +542,9 @@ def main() -> None:
         )
     say()
     say(
-        "(The cost is the larger of the two differences, command and loop, over the loop without recording; a "
-        "negative difference is noise and counts as 0.)"
+        f"(The runs with and without the recording alternate, {args.reps} pairs at each N. A pair's cost is the "
+        "larger of its two differences, command and loop, over its loop without recording (a negative difference "
+        "is noise and counts as 0); the cost shown is the median over the pairs. The other columns are medians.)"
     )
     wall, cpu = import_cost("rerun")
     loop12 = statistics.median(r["loop"] for r in cmd_runs[(cmd_ns[0], False)])
