@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import copy
 import difflib
+import functools
 import re
 import tomllib
 from pathlib import Path
@@ -461,11 +462,18 @@ def _struct_keys(tp, prefix: str) -> list[str]:
     return out
 
 
+@functools.cache
+def _hints(tp) -> dict:
+    """A Section type's resolved annotations (resolving them is most of the cost of listing keys)."""
+    import typing
+
+    return typing.get_type_hints(tp, include_extras=True)
+
+
 def _section_type(tp, name: str):
     import typing
 
-    hints = typing.get_type_hints(tp, include_extras=True)
-    h = hints.get(name)
+    h = _hints(tp).get(name)
     if typing.get_origin(h) is Annotated:
         h = typing.get_args(h)[0]
     if isinstance(h, type) and issubclass(h, msgspec.Struct):
