@@ -150,9 +150,11 @@ class RunFigures:
     """The figures of a run: outputs and leader (Fig. 5/8), observer errors (Fig. 6/9), controls
     (Fig. 7/10).
 
-    They are built before the data (axes, labels, legends), can be drawn once on placeholder
-    data (:meth:`warm`: fonts, ticks and text layouts are then ready), and are filled and saved
-    at the end (:meth:`fill`, :meth:`save`); the output process warms them while the loop runs.
+    They are built before the data (axes, labels, legends: the output process does it while the
+    loop runs) and are filled and saved at the end (:meth:`fill`, :meth:`save`).  They are not
+    drawn beforehand: a draw on placeholder data (fonts, ticks and text layouts made ready) cost
+    0.2–0.35 s of CPU beside a 12-arm loop on two cores and saved 0.03 s at the end, so the
+    command took 0.02–0.06 s longer with it (16 alternating pairs) and the same at N = 100.
     """
 
     def __init__(self, info: RunInfo):
@@ -202,18 +204,13 @@ class RunFigures:
         self.figs.append(("controls.png", fig, 0.94))
         self.detail = detail
         for _, f, top in self.figs:
-            f.set_dpi(DPI)  # drawn at the dpi it is saved at: what warm() lays out is what save() reuses
+            f.set_dpi(DPI)  # laid out at the dpi it is saved at
             _layout(f, top)
             for ax in f.axes:
                 ax.set_xlim(0.0, self.duration)
-        if detail:  # one line per agent: the legends are known now (laid out by warm(), not at the end)
+        if detail:  # one line per agent: the legends are known now
             for ax, n in self.legends:
                 _legend(ax, n)
-
-    def warm(self) -> None:
-        """Draw every figure once on placeholder data (while there is time: before the run ends)."""
-        for _, fig, _ in self.figs:
-            fig.canvas.draw()
 
     def fill(self, env, metrics: dict) -> bool:
         """Put the run in: its :class:`arms.metrics.Envelopes` and metrics; False if there is nothing to draw."""

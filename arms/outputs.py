@@ -495,10 +495,9 @@ def _serve(inp, out) -> None:
                 rec.flush(msg[1])
             elif op == "end":
                 rec.end_run(msg[1], msg[2])
-            elif op == "prepare":  # laid out and drawn once now, while the loop runs
+            elif op == "prepare":  # laid out now, while the loop runs (not drawn: see RunFigures)
                 info = msg[1]
                 prepared[info.key] = RunFigures(info)
-                prepared[info.key].warm()
             elif op == "figures":
                 folder, res = Path(msg[1]), msg[2]
                 figs = prepared.pop(res.info.key, None)
