@@ -101,13 +101,15 @@ def test_local_dask_cluster_gives_the_serial_table(serial_table, tmp_path):
 DASK_LOCAL = ["--host", "127.0.0.1", "--dashboard-address", "127.0.0.1:0"]  # every port on this machine only
 
 
-def _dask_cluster(nthreads: int = 1, nworkers: int = 2):
-    """A `dask scheduler` (its default configuration) and a `dask worker` on 127.0.0.1: (address, scheduler, worker)."""
+def _dask_cluster(nthreads: int = 1, nworkers: int = 2, scheduler_config: dict | None = None):
+    """A `dask scheduler` (its default configuration, or that with ``scheduler_config``, e.g.
+    ``{"WORKER_SATURATION": "inf"}``) and a `dask worker` on 127.0.0.1: (address, scheduler, worker)."""
     dask_cli = shutil.which("dask", path=str(Path(sys.executable).parent))
     port = free_port()
     addr = f"tcp://127.0.0.1:{port}"
     env = {k: v for k, v in os.environ.items() if not k.startswith("DASK_")}
-    sched = Child([dask_cli, "scheduler", *DASK_LOCAL, "--port", str(port)], env=env)
+    config = {f"DASK_DISTRIBUTED__SCHEDULER__{k}": v for k, v in (scheduler_config or {}).items()}
+    sched = Child([dask_cli, "scheduler", *DASK_LOCAL, "--port", str(port)], env=env | config)
     deadline = time.time() + 60
     while not port_open("127.0.0.1", port) and time.time() < deadline:
         time.sleep(0.2)
@@ -143,86 +145,150 @@ def _per_worker(client) -> int:
     return max((len(keys) for keys in client.processing().values()), default=0)
 
 
-def test_a_remote_worker_killed_in_its_first_case_fails_that_case_only_and_the_scheduler_keeps_its_setting(tmp_path):
-    """On a scheduler of default configuration (allowed-failures 3, worker saturation 1.1), a worker is
-    killed the moment it is handed its first case: Dask hands small groups of tasks to workers two at a
-    time, so the sweep must keep every case but the running one off the workers; exactly that case
-    fails, not retried, and the scheduler's own values are back afterwards."""
+def _kill_in_first_case(addr: str, out: Path, cases: int) -> tuple[list[dict], int, tuple]:
+    """A sweep of ``cases`` on the cluster at ``addr``; one worker killed the moment it is handed its
+    first case, and the scheduler sampled until the sweep ends: (rows, the most cases seen processing
+    on one worker, the scheduler's (allowed_failures, worker saturation) afterwards)."""
     from distributed import Client
 
-    addr, sched, worker = _dask_cluster()
+    with Client(addr, timeout=20) as c:
+        c.wait_for_workers(2, timeout=60)
+        pids = c.run(os.getpid)
+        p = _start_long_sweep(out, cases=cases, duration=50.0, engine=("--scheduler", addr))
+        deadline = time.time() + 120
+        while not (busy := [w for w, keys in c.processing().items() if keys]) and time.time() < deadline:
+            assert p.poll() is None, p.communicate()
+            time.sleep(0.01)
+        assert busy, "no case reached a worker"
+        os.kill(pids[busy[0]], signal.SIGKILL)  # a worker in its first case
+        seen = 0
+        while p.poll() is None:  # the rest of the campaign, through the worker's restart
+            seen = max(seen, _per_worker(c))
+            time.sleep(0.05)
+        _, err = p.communicate(timeout=300)
+        assert p.returncode == 1, err
+        settings = c.run_on_scheduler(
+            lambda dask_scheduler: (dask_scheduler.allowed_failures, dask_scheduler.WORKER_SATURATION)
+        )
+    return _rows(out), seen, settings
+
+
+@pytest.mark.parametrize(
+    "config, cases",
+    [({}, 12), ({"WORKER_SATURATION": "inf"}, 12), ({}, 4)],
+    ids=["queued", "scheduler-without-queue", "small-campaign"],
+)
+def test_a_remote_worker_killed_in_its_first_case_fails_that_case_only(config, cases, tmp_path):
+    """A worker killed the moment it is handed its first case, on a scheduler of default configuration
+    (allowed-failures 3, worker saturation 1.1) with a campaign it queues and one too small to queue,
+    and on one started without queueing: Dask hands small groups to workers two at a time, and without
+    queueing a graph's tasks to one worker, so the sweep must keep every case but the running one off
+    the workers.  Exactly that case fails, not retried; the scheduler's own values are back afterwards."""
+    addr, sched, worker = _dask_cluster(scheduler_config=config)
     try:
-        with Client(addr, timeout=20) as c:
-            c.wait_for_workers(2, timeout=60)
-            pids = c.run(os.getpid)
-            out = tmp_path / "rk"
-            p = _start_long_sweep(out, cases=12, duration=50.0, engine=("--scheduler", addr))
-            deadline = time.time() + 120
-            while not (busy := [w for w, keys in c.processing().items() if keys]) and time.time() < deadline:
-                assert p.poll() is None, p.communicate()
-                time.sleep(0.01)
-            assert busy, "no case reached a worker"
-            os.kill(pids[busy[0]], signal.SIGKILL)  # a worker in its first case
-            seen = 0
-            while p.poll() is None:  # the rest of the campaign: never two cases on a worker
-                seen = max(seen, _per_worker(c))
-                time.sleep(0.05)
-            _, err = p.communicate(timeout=300)
-            assert p.returncode == 1, err
-            assert seen == 1
-            rows = _rows(out)
-            assert sorted(int(r["seed"]) for r in rows) == list(range(12))
-            failed = [r for r in rows if r["success"] != "True"]
-            assert len(failed) == 1 and "not retried" in failed[0]["message"], [
-                (r["seed"], r["message"]) for r in failed
-            ]
-            settings = c.run_on_scheduler(
-                lambda dask_scheduler: (dask_scheduler.allowed_failures, dask_scheduler.WORKER_SATURATION)
-            )
-            assert settings == (3, 1.1)  # distributed's defaults
+        rows, seen, settings = _kill_in_first_case(addr, tmp_path / "rk", cases)
+        assert seen == 1
+        assert sorted(int(r["seed"]) for r in rows) == list(range(cases))
+        failed = [r for r in rows if r["success"] != "True"]
+        assert len(failed) == 1 and "not retried" in failed[0]["message"], [(r["seed"], r["message"]) for r in failed]
+        assert settings == (3, float(config.get("WORKER_SATURATION", 1.1)))  # distributed's defaults, or the given
     finally:
         worker.stop()
         sched.stop()
 
 
-@pytest.mark.parametrize("queues", [True, False], ids=["scheduler-queues", "no-queue"])
-def test_a_case_never_waits_on_a_worker_behind_another(queues, tmp_path):
-    """Small campaigns (which Dask hands to the workers at once) and large ones (queued on its scheduler
-    from the first batch on), on a scheduler that queues and on one that does not: at every sample, at
-    most one case processing per worker, and the table the serial engine gives."""
+LONGER = ["simulation.duration=4"]
+
+
+def test_a_worker_joining_a_campaign_on_a_scheduler_without_queue_gets_its_own_case(tmp_path):
+    """On a scheduler started without queueing (worker saturation inf), Dask sends a graph's tasks of
+    one group to one worker once the group is larger than twice the threads.  A campaign that starts
+    on one worker (its group soon that large) and is joined by a second: when both are free, each gets
+    one case, never both cases one of them."""
+    from distributed import Client
+
+    addr, sched, first = _dask_cluster(nworkers=1, scheduler_config={"WORKER_SATURATION": "inf"})
+    second = None
+    try:
+        with Client(addr, timeout=20) as c:
+            c.wait_for_workers(1, timeout=60)
+            out = tmp_path / "joined"
+            p = _start_long_sweep(out, cases=10, duration=25.0, engine=("--scheduler", addr))
+            _wait_rows(out, 3, p)  # more than 2 × 1 thread's worth of cases submitted: the group is root-ish
+            dask_cli = shutil.which("dask", path=str(Path(sys.executable).parent))
+            env = {k: v for k, v in os.environ.items() if not k.startswith("DASK_")}
+            second = Child([dask_cli, "worker", addr, *DASK_LOCAL, "--nthreads", "1", "--nworkers", "1"], env=env)
+            seen = 0
+            while p.poll() is None:
+                seen = max(seen, _per_worker(c))
+                time.sleep(0.02)
+            _, err = p.communicate(timeout=300)
+            assert p.returncode == 0, err
+        rows = _rows(out)
+        assert sorted(int(r["seed"]) for r in rows) == list(range(10)) and all(r["success"] == "True" for r in rows)
+        assert len({r["worker"] for r in rows}) == 2  # the worker that joined took cases
+        assert seen == 1
+    finally:
+        if second is not None:
+            second.stop()
+        first.stop()
+        sched.stop()
+
+
+def test_a_case_never_waits_on_a_worker_behind_another(tmp_path):
+    """A campaign too small for Dask to queue, and one it queues while two more workers join: at every
+    sample, at most one case processing per worker; the table the serial engine gives."""
     import threading
 
     from arms.campaigns import sweep
     from arms.campaigns.engine import DaskEngine
 
     engine = DaskEngine(jobs=2)
-    engine.queues = queues  # as on a running scheduler started with worker saturation inf
-    seen, stop = [], threading.Event()
+    seen, stop, grow = [], threading.Event(), threading.Event()
 
     def watch():
         while not stop.is_set():
-            seen.append(_per_worker(engine.client))
+            now = _per_worker(engine.client)
+            seen.append(now)
+            if grow.is_set() and now:
+                grow.clear()
+                engine.cluster.scale(4)  # more threads than half the cases in the cluster
             time.sleep(0.01)
 
     watcher = threading.Thread(target=watch)
     watcher.start()
     try:
-        for n in (4, 12):  # fewer than 2 × threads + 2, and more
-            rows, _ = sweep(
-                "example2", range(n), ["simulation.duration=1"], out=tmp_path / f"n{n}", engine=engine, progress=False
-            )
-            assert sorted(int(r["seed"]) for r in rows) == list(range(n)) and all(r["success"] == "True" for r in rows)
+        rows, _ = sweep("example2", range(4), SHORT[1:], out=tmp_path / "small", engine=engine, progress=False)
+        assert sorted(int(r["seed"]) for r in rows) == list(range(4)) and all(r["success"] == "True" for r in rows)
+        grow.set()  # cases of ~0.3 s, so that the workers that join (~2 s to start) come in the middle
+        rows, _ = sweep("example2", range(24), LONGER, out=tmp_path / "grows", engine=engine, progress=False)
+        assert sorted(int(r["seed"]) for r in rows) == list(range(24)) and all(r["success"] == "True" for r in rows)
+        assert len({r["worker"] for r in rows}) == 4  # the workers that joined took cases
     finally:
         stop.set()
         watcher.join()
         engine.close()
     assert max(seen) == 1 and seen.count(1) > 20, (max(seen), len(seen))
-    ref, _ = sweep(
-        "example2", range(12), ["simulation.duration=1"], out=tmp_path / "serial", serial=True, progress=False
-    )
+    ref, _ = sweep("example2", range(24), LONGER, out=tmp_path / "serial", serial=True, progress=False)
     assert sorted((r["key"], r["rms_tracking_error_settled"]) for r in rows) == sorted(
         (r["key"], r["rms_tracking_error_settled"]) for r in ref
     )
+
+
+def test_every_case_is_in_one_dask_group():
+    """Dask queues by task group, the first part of a key: a case whose key is a hex word of letters
+    only must still be in the group of the others."""
+    from dask.utils import key_split
+
+    from arms.campaigns.engine import task_key
+
+    class C:
+        key = "abcdefabcdefabcd"
+
+    assert key_split(task_key(C())) == "case"
+    C.key = "0123456789abcdef"
+    assert key_split(task_key(C())) == "case"
+    assert key_split(f"case-{'abcdefabcdefabcd'}") != "case"  # what a string key did
 
 
 def test_a_cluster_of_threaded_workers_is_refused(tmp_path, capsys):
@@ -502,3 +568,37 @@ def test_a_programming_error_in_a_case_raises_and_is_not_a_failed_case(monkeypat
 
     row = run_case(dataclasses.replace(bad, raw=raw))
     assert row["success"] is False and "controller.eps" in row["message"], row["message"]
+
+
+def test_the_row_of_a_finished_future_says_why_there_is_no_result():
+    """Each way a case's future can end: its own row; a worker that died (not retried); the case's code
+    raising; the cluster dropping it (cancelled or lost), which must not abort the campaign."""
+    from distributed import KilledWorker
+
+    from arms.campaigns.cases import build_cases
+    from arms.campaigns.engine import DaskEngine
+
+    _, (case,) = build_cases("example2", range(1), ["simulation.duration=0.1"], [None], [], "analytic")
+
+    class Done:
+        def __init__(self, status, result=None, exc=None):
+            self.status, self._result, self._exc = status, result, exc
+
+        def result(self):
+            return self._result
+
+        def exception(self):
+            if self.status != "error":
+                raise AssertionError("only an erred future has an exception")
+            return self._exc
+
+    own = {"key": case.key, "success": True}
+    assert DaskEngine._row(Done("finished", result=own), case) is own
+    died = DaskEngine._row(Done("error", exc=KilledWorker("t", "w", 0)), case)
+    assert died["success"] is False and "died while running this case (not retried)" in died["message"]
+    raised = DaskEngine._row(Done("error", exc=ValueError("bad\nsecond line")), case)
+    assert raised["message"] == "case raised: ValueError: bad"
+    for status in ("cancelled", "lost"):
+        lost = DaskEngine._row(Done(status), case)
+        assert lost["success"] is False and lost["message"] == f"case lost: the cluster dropped it ({status})"
+        assert lost["key"] == case.key and lost["seed"] == case.seed

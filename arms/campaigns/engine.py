@@ -19,11 +19,17 @@ back at the end).  A running cluster's workers must run one thread each.
 No case waits on a worker behind the running one, since it would fail with it if that worker died
 (Dask counts every case handed to a worker as processing there).  Dask queues tasks on the scheduler,
 handing one to each worker as it frees (worker saturation 1), only for a group of more than twice
-the cluster's threads; a smaller group it hands to the workers at once, several per worker.  So a
-campaign of more cases than that keeps ``QUEUE_DEPTH`` cases per worker in the cluster, sent in one
-batch at first so that the group is large from its first case; a smaller one, or one on a scheduler
-that does not queue, keeps one case per worker and sends the next when one ends
-(:meth:`DaskEngine.run`).  Either way a campaign of 10⁵ cases never holds 10⁵ payloads at once.
+the cluster's threads; a smaller group it hands to the workers at once, several per worker, and a
+scheduler that does not queue (saturation inf) sends each graph's tasks of one group to one worker.
+So (:meth:`DaskEngine.run`), with the running workers' threads read at every submission:
+
+- a campaign of more cases than twice the threads, on a scheduler that queues, keeps
+  ``QUEUE_DEPTH`` cases per thread in the cluster, every top-up one graph (the first one makes the
+  group large from its first case); every case's key is in the group ``case`` (:func:`task_key`);
+- a smaller one, or one on a scheduler that does not queue, keeps one case per thread, one graph
+  per case, and sends the next when one ends.
+
+Either way a campaign of 10⁵ cases never holds 10⁵ payloads at once.
 """
 
 from __future__ import annotations
@@ -38,7 +44,7 @@ from collections.abc import Callable
 from .cases import Case
 from .table import METRIC_COLUMNS
 
-__all__ = ["run_case", "run_cases", "Engine", "SerialEngine", "DaskEngine", "make_engine"]
+__all__ = ["run_case", "run_cases", "task_key", "Engine", "SerialEngine", "DaskEngine", "make_engine"]
 
 
 def run_case(case: Case) -> dict:
@@ -128,6 +134,18 @@ def _warm() -> int:
     return os.getpid()
 
 
+def task_key(case: Case) -> tuple[str, str]:
+    """The Dask key of a case's task.  A tuple: Dask groups tasks by a key's first part, so every case
+    is in the group ``case`` (a string key such as ``case-abcdefabcdefabcd`` would be a group of its
+    own: Dask's key parser keeps a hex word made of letters only)."""
+    return ("case", case.key)
+
+
+def _running_threads(dask_scheduler=None) -> int:
+    """On the scheduler: the threads of its running workers."""
+    return sum(ws.nthreads for ws in dask_scheduler.running)
+
+
 def _scheduler_settings(values: dict, dask_scheduler=None) -> dict:
     """On the scheduler: set ``allowed_failures`` (how often a task may be on a worker that dies before
     it is failed) and ``WORKER_SATURATION`` (tasks per thread sent to a worker); the old values.  A
@@ -202,19 +220,12 @@ class DaskEngine(Engine):
         self.client.run(_warm)
         self.start_s = time.perf_counter() - t0
 
-    SLOTS_EVERY_S = 1.0
     QUEUE_DEPTH = 4
-    _slots, _slots_t = 1, -float("inf")
 
-    def slots(self, refresh: bool = False) -> int:
-        """The worker threads the scheduler has (at least one, which waits for a worker if none is left).
-        Asked of the scheduler at most every ``SLOTS_EVERY_S`` (workers that join are used from then
-        on), or at once with ``refresh``."""
-        now = time.monotonic()
-        if refresh or now - self._slots_t >= self.SLOTS_EVERY_S:
-            self._slots = max(1, sum(self.client.nthreads().values()))
-            self._slots_t = now
-        return self._slots
+    def slots(self) -> int:
+        """The threads of the scheduler's running workers (paused, closing and retiring ones left out;
+        at least one, which waits for a worker if none is left), asked of the scheduler now."""
+        return max(1, self.client.run_on_scheduler(_running_threads))
 
     def run(self, cases, on_row) -> None:
         """Run ``cases`` (a sequence), handing each row to ``on_row`` as it ends; never more than one case
@@ -227,38 +238,50 @@ class DaskEngine(Engine):
         futures = {}
         ac = as_completed()
         # queued on the scheduler: a group of more than twice the threads, from its first batch on
-        queued = self.queues and len(cases) > 2 * self.slots(refresh=True) + 1
+        queued = self.queues and len(cases) > 2 * self.slots() + 1
 
-        def fill(refresh: bool = False) -> None:
-            slots = self.slots(refresh)
-            depth = self.QUEUE_DEPTH * slots + 2 if queued else slots
-            batch = list(itertools.islice(pending, max(0, depth - len(futures))))
-            if batch:  # one graph: Dask judges the group with the whole batch in it
-                keys = [f"case-{case.key}" for case in batch]
-                for fut, case in zip(
-                    self.client.map(run_case, batch, key=keys, pure=False, retries=0), batch, strict=True
-                ):
-                    futures[fut] = case
-                    ac.add(fut)
+        def fill() -> None:
+            slots = self.slots()  # read at every fill: workers join and leave
+            if queued:  # topped up to more than twice the threads, in one graph: Dask queues the whole group
+                batch = list(itertools.islice(pending, max(0, self.QUEUE_DEPTH * slots + 2 - len(futures))))
+                new = self.client.map(run_case, batch, key=[task_key(c) for c in batch], pure=False, retries=0)
+            else:  # one graph per case: Dask groups a graph's tasks onto one worker when it does not queue
+                batch = list(itertools.islice(pending, max(0, slots - len(futures))))
+                new = [self.client.submit(run_case, c, key=task_key(c), pure=False, retries=0) for c in batch]
+            for fut, case in zip(new, batch, strict=True):
+                futures[fut] = case
+                ac.add(fut)
 
         fill()
         try:
             for fut in ac:
                 case = futures.pop(fut)
-                died = fut.status != "finished" and type(fut.exception()).__name__ == "KilledWorker"
-                fill(refresh=died)  # the next case first: unqueued, its worker is idle until it arrives
-                if fut.status == "finished":
-                    row = fut.result()
-                elif died:
-                    row = failed_row(case, "worker failed: its process died while running this case (not retried)")
-                else:  # run_case makes a row of every failure of the case itself: this is the case's code
-                    exc = fut.exception()
-                    row = failed_row(case, f"case raised: {type(exc).__name__}: {exc}".splitlines()[0])
+                error = None
+                try:  # the next case first (unqueued, its worker is idle until it arrives), but the row kept
+                    fill()
+                except Exception as exc:  # noqa: BLE001 - the cluster is gone: this row is still written
+                    error = exc
+                row = self._row(fut, case)
                 fut.release()
                 on_row(row)
+                if error is not None:
+                    raise error
         finally:
             for fut in list(futures):
                 fut.cancel()
+
+    @staticmethod
+    def _row(fut, case: Case) -> dict:
+        """The row of a finished future: the case's own, or a failed one saying why there is none."""
+        if fut.status == "finished":
+            return fut.result()
+        if fut.status != "error":  # cancelled or lost by the cluster, not by the case
+            return failed_row(case, f"case lost: the cluster dropped it ({fut.status})")
+        exc = fut.exception()
+        if type(exc).__name__ == "KilledWorker":
+            return failed_row(case, "worker failed: its process died while running this case (not retried)")
+        # run_case makes a row of every failure of the case itself: this is the case's code
+        return failed_row(case, f"case raised: {type(exc).__name__}: {exc}".splitlines()[0])
 
     def close(self) -> None:
         if self.cluster is None and getattr(self, "_restore", None):
