@@ -196,8 +196,10 @@ def _tree_rss(pid: int) -> int:
     return total
 
 
-def command(args: list[str], out: Path, trace: Path | None = None) -> dict:
-    """Run ``arms ARGS --out OUT`` as a user would; its wall time, peak memory, outputs' size, metrics."""
+def command(args: list[str], out: Path, trace: Path | None = None, memory: bool = False) -> dict:
+    """Run ``arms ARGS --out OUT`` as a user would; its wall time, outputs' size, metrics and, with
+    ``memory``, its processes' peak memory.  Watching the memory reads /proc every 20 ms, which on two
+    cores slowed a 12-arm command by ~0.1 s (6 alternating pairs): the timed runs do not watch it."""
     env = dict(os.environ)
     if trace is not None:
         env["ARMS_OUTPUTS_TRACE"] = str(trace)
@@ -207,14 +209,15 @@ def command(args: list[str], out: Path, trace: Path | None = None) -> dict:
     t = time.perf_counter()
     p = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, env=env, text=True)
     peak = 0
-    while p.poll() is None:
+    while memory and p.poll() is None:
         peak = max(peak, _tree_rss(p.pid))
         time.sleep(0.02)
+    _, err = p.communicate()
     wall = time.perf_counter() - t
     if trace is not None:
         with open(trace, "a") as fh:
             fh.write(f"{time.time():.4f} shell end\n")
-    assert p.returncode == 0, p.stderr.read()
+    assert p.returncode == 0, err
     m = json.loads((out / "metrics.json").read_text())
     size = sum(f.stat().st_size for f in out.rglob("*") if f.is_file())
     return {"wall": wall, "loop": m["wall_time_s"], "peak": peak, "size": size, "metrics": m}
@@ -404,7 +407,7 @@ def main() -> None:
     )
 
     # 2. the whole command ----------------------------------------------------------------------------
-    cmd_runs = {}
+    cmd_runs, memory_runs = {}, {}
     cmd_sets = {
         12: [],
         100: ["--set", f'graph.file="{graphs[100]}"'],
@@ -422,7 +425,10 @@ def main() -> None:
                 cmd_runs.setdefault((n, rec), []).append(
                     command(["run", "example2", *cmd_sets[n], *extra], out, traced)
                 )
-        note(f"command N = {n}, with and without recording, {args.reps} pairs: done")
+        # the memory, in a run of its own (watching it costs the command time)
+        extra = ["--duration", f"{duration:g}"]
+        memory_runs[n] = command(["run", "example2", *cmd_sets[n], *extra], tmp / f"mem{n}", memory=True)
+        note(f"command N = {n}, with and without recording, {args.reps} pairs, and one for its memory: done")
     say()
     say("## The whole command")
     say()
@@ -432,7 +438,8 @@ def main() -> None:
         "Beyond its loop, the command imports Python's numerical stack, builds the run, writes its files and "
         "waits for its output process (Rerun and matplotlib, started first, beside the loop). The "
         "target compares that time with bare `mj_step` (timers on, as the earlier figure did) over the same steps. "
-        f"Medians of {args.reps} runs at each N."
+        f"Medians of {args.reps} runs at each N; the peak memory is that of one more run at each N, whose "
+        "processes' memory is read every 20 ms (reading it slows the command, so the timed runs do not)."
     )
     say()
     say(
@@ -444,7 +451,7 @@ def main() -> None:
         runs = cmd_runs[(n, True)]
         wall = statistics.median(r["wall"] for r in runs)
         loop = statistics.median(r["loop"] for r in runs)
-        peak = max(r["peak"] for r in runs)
+        peak = memory_runs[n]["peak"]
         size = statistics.median(r["size"] for r in runs)
         steps = int(round(duration / dt))
         bare_run = med[("bare", n)] * steps if ("bare", n) in med else bare_mj_step(n, steps, timers=True) * steps
