@@ -213,8 +213,10 @@ def test_a_worker_joining_a_campaign_on_a_scheduler_without_queue_gets_its_own_c
         with Client(addr, timeout=20) as c:
             c.wait_for_workers(1, timeout=60)
             out = tmp_path / "joined"
-            p = _start_long_sweep(out, cases=10, duration=25.0, engine=("--scheduler", addr))
-            _wait_rows(out, 3, p)  # more than 2 × 1 thread's worth of cases submitted: the group is root-ish
+            p = _start_long_sweep(out, cases=16, duration=25.0, engine=("--scheduler", addr))
+            _wait_rows(
+                out, 3, p
+            )  # more than 2 × 1 thread's worth of cases submitted: the group is root-ish; ~6 s of cases left
             dask_cli = shutil.which("dask", path=str(Path(sys.executable).parent))
             env = {k: v for k, v in os.environ.items() if not k.startswith("DASK_")}
             second = Child([dask_cli, "worker", addr, *DASK_LOCAL, "--nthreads", "1", "--nworkers", "1"], env=env)
@@ -225,7 +227,7 @@ def test_a_worker_joining_a_campaign_on_a_scheduler_without_queue_gets_its_own_c
             _, err = p.communicate(timeout=300)
             assert p.returncode == 0, err
         rows = _rows(out)
-        assert sorted(int(r["seed"]) for r in rows) == list(range(10)) and all(r["success"] == "True" for r in rows)
+        assert sorted(int(r["seed"]) for r in rows) == list(range(16)) and all(r["success"] == "True" for r in rows)
         assert len({r["worker"] for r in rows}) == 2  # the worker that joined took cases
         assert seen == 1
     finally:
@@ -237,7 +239,8 @@ def test_a_worker_joining_a_campaign_on_a_scheduler_without_queue_gets_its_own_c
 
 def test_a_case_never_waits_on_a_worker_behind_another(tmp_path):
     """A campaign too small for Dask to queue, and one it queues while two more workers join: at every
-    sample, at most one case processing per worker; the table the serial engine gives."""
+    sample, at most one case processing per worker (the local cluster's table against the serial one
+    is test_local_dask_cluster_gives_the_serial_table)."""
     import threading
 
     from arms.campaigns import sweep
@@ -260,19 +263,15 @@ def test_a_case_never_waits_on_a_worker_behind_another(tmp_path):
     try:
         rows, _ = sweep("example2", range(4), SHORT[1:], out=tmp_path / "small", engine=engine, progress=False)
         assert sorted(int(r["seed"]) for r in rows) == list(range(4)) and all(r["success"] == "True" for r in rows)
-        grow.set()  # cases of ~0.3 s, so that the workers that join (~2 s to start) come in the middle
-        rows, _ = sweep("example2", range(24), LONGER, out=tmp_path / "grows", engine=engine, progress=False)
-        assert sorted(int(r["seed"]) for r in rows) == list(range(24)) and all(r["success"] == "True" for r in rows)
+        grow.set()  # 48 cases of ~0.3 s: the workers that join (~2 s to start) come in the middle
+        rows, _ = sweep("example2", range(48), LONGER, out=tmp_path / "grows", engine=engine, progress=False)
+        assert sorted(int(r["seed"]) for r in rows) == list(range(48)) and all(r["success"] == "True" for r in rows)
         assert len({r["worker"] for r in rows}) == 4  # the workers that joined took cases
     finally:
         stop.set()
         watcher.join()
         engine.close()
     assert max(seen) == 1 and seen.count(1) > 20, (max(seen), len(seen))
-    ref, _ = sweep("example2", range(24), LONGER, out=tmp_path / "serial", serial=True, progress=False)
-    assert sorted((r["key"], r["rms_tracking_error_settled"]) for r in rows) == sorted(
-        (r["key"], r["rms_tracking_error_settled"]) for r in ref
-    )
 
 
 def test_every_case_is_in_one_dask_group():
