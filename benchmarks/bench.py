@@ -417,17 +417,14 @@ def main() -> None:
     duration = 2.0 if args.quick else 20.0
     trace = tmp / "trace.txt"
     for n in cmd_ns:  # with and without the recording in turn, so that the machine's drift hits both alike
+        run = ["run", "example2", *cmd_sets[n], "--duration", f"{duration:g}"]
         for r in range(args.reps):
             for rec in (True, False):
-                extra = ["--duration", f"{duration:g}"] + ([] if rec else ["--no-rrd"])
-                out = tmp / f"cmd{n}-{int(rec)}-{r}"
                 traced = trace if (n == 12 and rec and r == args.reps - 1) else None
-                cmd_runs.setdefault((n, rec), []).append(
-                    command(["run", "example2", *cmd_sets[n], *extra], out, traced)
-                )
+                args_rec = run if rec else [*run, "--no-rrd"]
+                cmd_runs.setdefault((n, rec), []).append(command(args_rec, tmp / f"cmd{n}-{int(rec)}-{r}", traced))
         # the memory, in a run of its own (watching it costs the command time)
-        extra = ["--duration", f"{duration:g}"]
-        memory_runs[n] = command(["run", "example2", *cmd_sets[n], *extra], tmp / f"mem{n}", memory=True)
+        memory_runs[n] = command(run, tmp / f"mem{n}", memory=True)
         note(f"command N = {n}, with and without recording, {args.reps} pairs, and one for its memory: done")
     say()
     say("## The whole command")

@@ -104,19 +104,29 @@ DASK_LOCAL = ["--host", "127.0.0.1", "--dashboard-address", "127.0.0.1:0"]  # ev
 def _dask_cluster(nthreads: int = 1, nworkers: int = 2, scheduler_config: dict | None = None):
     """A `dask scheduler` (its default configuration, or that with ``scheduler_config``, e.g.
     ``{"WORKER_SATURATION": "inf"}``) and a `dask worker` on 127.0.0.1: (address, scheduler, worker)."""
-    dask_cli = shutil.which("dask", path=str(Path(sys.executable).parent))
     port = free_port()
     addr = f"tcp://127.0.0.1:{port}"
-    env = {k: v for k, v in os.environ.items() if not k.startswith("DASK_")}
     config = {f"DASK_DISTRIBUTED__SCHEDULER__{k}": v for k, v in (scheduler_config or {}).items()}
-    sched = Child([dask_cli, "scheduler", *DASK_LOCAL, "--port", str(port)], env=env | config)
+    sched = Child([_dask_cli(), "scheduler", *DASK_LOCAL, "--port", str(port)], env=_dask_env() | config)
     deadline = time.time() + 60
     while not port_open("127.0.0.1", port) and time.time() < deadline:
         time.sleep(0.2)
-    worker = Child(
-        [dask_cli, "worker", addr, *DASK_LOCAL, "--nthreads", str(nthreads), "--nworkers", str(nworkers)], env=env
-    )
-    return addr, sched, worker
+    return addr, sched, _dask_worker(addr, nthreads, nworkers)
+
+
+def _dask_cli() -> str:
+    return shutil.which("dask", path=str(Path(sys.executable).parent))
+
+
+def _dask_env() -> dict:
+    """This environment without its Dask settings (the cluster runs on its defaults)."""
+    return {k: v for k, v in os.environ.items() if not k.startswith("DASK_")}
+
+
+def _dask_worker(addr: str, nthreads: int = 1, nworkers: int = 1) -> Child:
+    """A `dask worker` process (``nworkers`` workers of ``nthreads`` threads) joining the scheduler at ``addr``."""
+    cmd = [_dask_cli(), "worker", addr, *DASK_LOCAL, "--nthreads", str(nthreads), "--nworkers", str(nworkers)]
+    return Child(cmd, env=_dask_env())
 
 
 def _listening(pids: set[int]) -> list[str]:
@@ -145,6 +155,15 @@ def _per_worker(client) -> int:
     return max((len(keys) for keys in client.processing().values()), default=0)
 
 
+def _most_per_worker_until_done(client, proc, every: float) -> int:
+    """Sample :func:`_per_worker` every ``every`` seconds until ``proc`` ends: the most seen."""
+    seen = 0
+    while proc.poll() is None:
+        seen = max(seen, _per_worker(client))
+        time.sleep(every)
+    return seen
+
+
 def _kill_in_first_case(addr: str, out: Path, cases: int) -> tuple[list[dict], int, tuple]:
     """A sweep of ``cases`` on the cluster at ``addr``; one worker killed the moment it is handed its
     first case, and the scheduler sampled until the sweep ends: (rows, the most cases seen processing
@@ -161,10 +180,7 @@ def _kill_in_first_case(addr: str, out: Path, cases: int) -> tuple[list[dict], i
             time.sleep(0.01)
         assert busy, "no case reached a worker"
         os.kill(pids[busy[0]], signal.SIGKILL)  # a worker in its first case
-        seen = 0
-        while p.poll() is None:  # the rest of the campaign, through the worker's restart
-            seen = max(seen, _per_worker(c))
-            time.sleep(0.05)
+        seen = _most_per_worker_until_done(c, p, 0.05)  # the rest of the campaign, through the worker's restart
         _, err = p.communicate(timeout=300)
         assert p.returncode == 1, err
         settings = c.run_on_scheduler(
@@ -214,16 +230,10 @@ def test_a_worker_joining_a_campaign_on_a_scheduler_without_queue_gets_its_own_c
             c.wait_for_workers(1, timeout=60)
             out = tmp_path / "joined"
             p = _start_long_sweep(out, cases=16, duration=25.0, engine=("--scheduler", addr))
-            _wait_rows(
-                out, 3, p
-            )  # more than 2 × 1 thread's worth of cases submitted: the group is root-ish; ~6 s of cases left
-            dask_cli = shutil.which("dask", path=str(Path(sys.executable).parent))
-            env = {k: v for k, v in os.environ.items() if not k.startswith("DASK_")}
-            second = Child([dask_cli, "worker", addr, *DASK_LOCAL, "--nthreads", "1", "--nworkers", "1"], env=env)
-            seen = 0
-            while p.poll() is None:
-                seen = max(seen, _per_worker(c))
-                time.sleep(0.02)
+            # more than 2 × 1 thread's worth of cases submitted: the group is root-ish; ~6 s of cases left
+            _wait_rows(out, 3, p)
+            second = _dask_worker(addr)
+            seen = _most_per_worker_until_done(c, p, 0.02)
             _, err = p.communicate(timeout=300)
             assert p.returncode == 0, err
         rows = _rows(out)

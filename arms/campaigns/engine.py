@@ -216,7 +216,7 @@ class DaskEngine(Engine):
             )
         # whether the scheduler queues tasks (a finite worker saturation; one it was started without is left so)
         self.queues = self.cluster is not None or "WORKER_SATURATION" in self._restore
-        self.workers = max(1, len(self.client.scheduler_info(n_workers=-1).get("workers", {})) or jobs)
+        self.workers = self.slots()  # one thread per worker
         self.client.run(_warm)
         self.start_s = time.perf_counter() - t0
 
@@ -242,11 +242,11 @@ class DaskEngine(Engine):
 
         def fill() -> None:
             slots = self.slots()  # read at every fill: workers join and leave
+            depth = self.QUEUE_DEPTH * slots + 2 if queued else slots
+            batch = list(itertools.islice(pending, max(0, depth - len(futures))))
             if queued:  # topped up to more than twice the threads, in one graph: Dask queues the whole group
-                batch = list(itertools.islice(pending, max(0, self.QUEUE_DEPTH * slots + 2 - len(futures))))
                 new = self.client.map(run_case, batch, key=[task_key(c) for c in batch], pure=False, retries=0)
             else:  # one graph per case: Dask groups a graph's tasks onto one worker when it does not queue
-                batch = list(itertools.islice(pending, max(0, slots - len(futures))))
                 new = [self.client.submit(run_case, c, key=task_key(c), pure=False, retries=0) for c in batch]
             for fut, case in zip(new, batch, strict=True):
                 futures[fut] = case
