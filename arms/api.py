@@ -12,13 +12,20 @@ worked session.
 from __future__ import annotations
 
 import json
+import subprocess
+import time
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
+from urllib.parse import urlparse
 
 import numpy as np
 
+from . import __version__
+from .metrics import ColumnEnvelopes
+from .processes import port_open
 from .scenario import Scenario, ScenarioError, load_scenario
+from .simulate import RunInterrupted, simulate
 
 __all__ = ["load", "run", "compare", "validate", "write_run", "finish_command", "Validation"]
 
@@ -54,9 +61,6 @@ def write_json(path: Path, data: dict) -> None:
 
 def provenance() -> dict:
     """The project's version and, in a git checkout, its commit."""
-    import subprocess
-
-    from . import __version__
 
     out = {"version": __version__}
     here = Path(__file__).resolve().parent.parent
@@ -111,7 +115,6 @@ def finish_command(outputs, started: float, results: list, folders: list) -> Non
     """End of a command: wait for its output process, then put the command's own time into each run's
     metrics.json (``command_wall_time_s``: from the command's start until its outputs are complete)
     and the figure and recording paths into the results."""
-    import time
 
     reply = outputs.close() if outputs is not None else {"paths": {}}
     total = time.perf_counter() - started
@@ -147,9 +150,6 @@ def _recorder(scn, path, roots, *, connect=None, offsets=None, outputs=None):
 def viewer_url(connect: str | None = None, spawn: bool = False, bind: str = "127.0.0.1") -> tuple[str | None, Any]:
     """The gRPC URL to stream to: ``connect`` (checked to be listening), or a viewer started now
     (``spawn``; it stays open for the user).  Returns (url, the spawned viewer or None)."""
-    from urllib.parse import urlparse
-
-    from .processes import port_open
 
     if spawn:
         from .recording import spawn_viewer
@@ -189,7 +189,6 @@ def run(
     figures are made in that process, beside the loop; close it to wait for them.  Keyword
     overrides are as for :func:`load`.
     """
-    from .simulate import simulate
 
     scn = load(scenario, **overrides) if overrides or not isinstance(scenario, Scenario) else scenario
     kind = scn.check_plant(plant)
@@ -198,7 +197,6 @@ def run(
     if outputs is not None and out is not None and figures:  # first: the output process lays them out
         outputs.prepare_figures(scn, kind)  # while the command builds its run, then imports Rerun
     rec = _recorder(scn, path, [""], connect=connect, outputs=outputs) if want else None
-    from .simulate import RunInterrupted
 
     try:
         res = simulate(scn, kind, progress=progress, recorder=rec)
@@ -234,7 +232,6 @@ def compare(
     the loop over every sample both runs reached, at full precision, whatever is stored (the
     analytic run's y and u_d are kept at full rate for it: N·K·16 bytes).
     """
-    from .simulate import RunInterrupted, simulate
 
     scn = load(scenario, **overrides) if overrides or not isinstance(scenario, Scenario) else scenario
     scn.check_plant("mujoco")
@@ -313,14 +310,8 @@ class _Difference:
     :class:`_FullRate`, and the envelope of max_i |y_i − y_i,ref| over time (for the figure)."""
 
     def __init__(self, ref: _FullRate, scn: Scenario):
-        from .metrics import Envelopes
-
-        class _Gap(Envelopes):
-            def _parts(self, c):
-                return {"dy": c["dy"][:, None]}
-
         self.ref, self.y, self.u_d, self.samples = ref, 0.0, 0.0, 0
-        self.envelope = _Gap(ref.y.shape[0], scn.simulation.dt, None, scn.order)
+        self.envelope = ColumnEnvelopes(ref.y.shape[0], scn.simulation.dt, None, scn.order)
 
     def update(self, k0: int, view: dict) -> None:
         n = min(view["y"].shape[0], self.ref.samples - k0)
@@ -330,7 +321,7 @@ class _Difference:
         self.y = max(self.y, float(np.max(dy)))
         self.u_d = max(self.u_d, float(np.max(np.abs(view["u_d"][:n] - self.ref.u_d[k0 : k0 + n]))))
         self.samples = k0 + n
-        self.envelope.update(k0, {"time": view["time"][:n], "dy": dy})
+        self.envelope.update(k0, {"dy": dy})
 
 
 @dataclass

@@ -11,10 +11,25 @@ import time
 
 STARTED = time.perf_counter()  # the command's clock (command_wall_time_s) starts when it is imported
 
-import argparse  # noqa: E402
-import os  # noqa: E402
-import sys  # noqa: E402
-from pathlib import Path  # noqa: E402
+import argparse
+import json
+import math
+import os
+import sys
+from pathlib import Path
+
+from arms.core.errors import ScenarioError
+from arms.core.registry import RegistryError
+
+from . import __version__
+from .api import compare, finish_command, load, run, validate, viewer_url
+from .campaigns import parse_grid, parse_seeds, parse_topology, sweep
+from .campaigns.league import league
+from .design.analyze import analyze, table
+from .design.tune import TuneSpec, tune
+from .outputs import OutputError, OutputProcess
+from .processes import ViewerError, install_signal_handlers, scope, stop_all
+from .simulate import RunInterrupted
 
 EXIT_OK, EXIT_FAILED, EXIT_USAGE, EXIT_DIVERGED, EXIT_INTERRUPTED = 0, 1, 2, 3, 130
 LOCALHOST = "127.0.0.1"
@@ -117,7 +132,6 @@ def _engine_args(p: argparse.ArgumentParser, fresh: str, outputs: str) -> None:
 
 def _check_engine(args) -> None:
     """The checks of the options of :func:`_engine_args` (exit 2 on a violation)."""
-    from .scenario import ScenarioError
 
     if args.jobs < 1:
         raise ScenarioError(f"--jobs {args.jobs}: must be >= 1")
@@ -126,7 +140,6 @@ def _check_engine(args) -> None:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    from . import __version__
 
     ap = _Parser(prog="arms", description="Distributed adaptive NN consensus tracking testbed")
     ap.add_argument("--version", action="version", version=f"arms {__version__}")
@@ -188,7 +201,6 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def _load(args):
-    from .api import load
 
     full = ["simulation.store_every=1", "simulation.store_dtype=float64"] if getattr(args, "full_rate", False) else []
     return load(args.scenario, *full, *args.overrides, duration=args.duration, dt=args.dt, seed=args.seed)
@@ -218,15 +230,12 @@ def _summary(res) -> str:
 
 def _check_out(out: Path) -> Path:
     if out.exists() and not out.is_dir():
-        from .scenario import ScenarioError
-
         raise ScenarioError(f"--out {str(out)!r} is a file: give a folder (it is created if missing)")
     return out
 
 
 def _live(args) -> str | None:
     """The viewer to stream to (--connect URL, or one --spawn starts now), or None."""
-    from .api import viewer_url
 
     url, child = viewer_url(args.connect, args.spawn, args.bind)
     if child is not None:
@@ -240,14 +249,11 @@ def _outputs(args):
     """The output process of this command (recording and figures beside the loop), started by main()."""
     out = getattr(args, "outputs", None)
     if out is None:
-        from .outputs import OutputProcess
-
         out = args.outputs = OutputProcess.start()
     return out
 
 
 def cmd_run(args) -> int:
-    from .api import finish_command, run
 
     outputs = _outputs(args)
     scn = _load(args)
@@ -273,7 +279,6 @@ def cmd_run(args) -> int:
 
 
 def cmd_compare(args) -> int:
-    from .api import compare, finish_command
 
     outputs = _outputs(args)
     scn = _load(args)
@@ -291,7 +296,6 @@ def cmd_compare(args) -> int:
 
 
 def cmd_validate(args) -> int:
-    from .api import finish_command, validate
 
     outputs = _outputs(args)
     scn = _load(args)
@@ -317,7 +321,7 @@ def cmd_validate(args) -> int:
 
 
 def cmd_figures(args) -> int:
-    from .figures import hysteresis_figures
+    from .hysteresis_figures import hysteresis_figures
 
     args.out.mkdir(parents=True, exist_ok=True)
     for p in hysteresis_figures(args.out):
@@ -326,7 +330,6 @@ def cmd_figures(args) -> int:
 
 
 def cmd_sweep(args) -> int:
-    from .campaigns import parse_grid, parse_seeds, parse_topology, sweep
 
     seeds = parse_seeds(args.seeds)
     topologies = [parse_topology(t) for t in (args.topology or [None])]
@@ -362,8 +365,6 @@ def cmd_sweep(args) -> int:
 
 
 def cmd_league(args) -> int:
-    from .campaigns import parse_grid, parse_seeds, parse_topology
-    from .campaigns.league import league
 
     _check_engine(args)
     _check_out(args.out)
@@ -388,10 +389,6 @@ def cmd_league(args) -> int:
 
 
 def cmd_analyze(args) -> int:
-    import json
-
-    from .api import load
-    from .design.analyze import analyze, table
 
     report = analyze(load(args.scenario, *args.overrides))
     print(json.dumps(report, indent=2) if args.json else table(report))
@@ -399,11 +396,6 @@ def cmd_analyze(args) -> int:
 
 
 def cmd_tune(args) -> int:
-    import math
-
-    from .campaigns import parse_seeds, parse_topology
-    from .design.tune import TuneSpec, tune
-    from .scenario import ScenarioError
 
     _check_engine(args)
     if args.graph is not None and not args.graph.is_file():
@@ -492,14 +484,12 @@ def main(argv: list[str] | None = None) -> int:
     if args.command is None:
         parser.print_help(sys.stderr)
         return EXIT_USAGE
-    from .processes import install_signal_handlers, scope
 
     install_signal_handlers()
     try:
         with scope():  # whatever the command started ends with it
             if args.command in ("run", "compare", "validate"):
                 # the output process first: it imports Rerun and matplotlib while this one imports the physics
-                from .outputs import OutputProcess
 
                 args.outputs = OutputProcess.start()
             try:
@@ -517,7 +507,6 @@ def main(argv: list[str] | None = None) -> int:
 def _finish_interrupted(args, exc: BaseException) -> None:
     """After an interruption: let the output process finish what it was given (the recording up to
     the interruption, the figures of the run so far), briefly; a second interruption ends it at once."""
-    from .simulate import RunInterrupted
 
     outputs = getattr(args, "outputs", None)
     if outputs is None:
@@ -534,11 +523,6 @@ def _finish_interrupted(args, exc: BaseException) -> None:
 
 def _failure(exc: Exception) -> int:
     """The exit status (and one line on standard error) of an error the user can act on; else re-raise."""
-    from controllers.abi import RegistryError
-
-    from .outputs import OutputError
-    from .processes import ViewerError
-    from .scenario import ScenarioError
 
     if isinstance(exc, (ScenarioError, RegistryError, ViewerError)):
         print(f"arms: error: {exc}", file=sys.stderr)
@@ -559,7 +543,6 @@ def entry() -> None:
     the interpreter's teardown of numba, LLVM, MuJoCo and the rest, ~0.1–0.2 s the user would
     otherwise wait for, so the process ends without it (``os._exit``).
     """
-    from .processes import stop_all
 
     try:
         code = main()

@@ -2,8 +2,8 @@
 
 Every axis names its quantity and unit (from the plant model: rad and N·m for the arms; the
 numerical MAS of Example 1 is dimensionless), every figure with several curves has a legend,
-and long signals are drawn as a min/max envelope of at most ``MAX_POINTS`` points per curve
-(every extreme kept, so chattering stays visible) rather than every sample.  Up to
+and long signals are drawn as the min/max envelope the loop takes (:mod:`arms.envelopes`: every
+extreme kept, so chattering stays visible) rather than every sample.  Up to
 ``DETAIL_AGENTS`` agents get a line each; a larger network is drawn as the band between the
 lowest and highest agent at each time, its median, and the worst agent (the largest settled
 RMS tracking error), so that a 1000-agent figure costs what a 12-agent one does.
@@ -24,35 +24,17 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 from matplotlib.ticker import FuncFormatter, MaxNLocator  # noqa: E402
 
-from .metrics import Envelopes  # noqa: E402
-from .outputs import RunInfo  # noqa: E402
+from .description import RunInfo  # noqa: E402
 
-__all__ = ["RunFigures", "run_figures", "hysteresis_figures", "comparison_figures", "envelope"]
+__all__ = ["RunFigures", "run_figures", "comparison_figures", "save", "log_nonzero"]
 
-MAX_POINTS = 1500  # drawn per curve
 DETAIL_AGENTS = 24  # up to this many agents, one line each; beyond, a band, the median and the worst
 DPI = 110
 PNG = {"compress_level": 1}  # zlib level: a few hundred kB per figure, written in milliseconds
 
 
-def envelope(t: np.ndarray, y: np.ndarray, max_points: int = MAX_POINTS) -> tuple[np.ndarray, np.ndarray]:
-    """(t, y) reduced to at most ``max_points`` rows, keeping each bucket's min and max (y: (K,) or (K, m))."""
-    K = t.size
-    if K <= max_points:
-        return t, y
-    buckets = max_points // 2
-    edges = np.linspace(0, K, buckets + 1).astype(int)
-    y2 = y.reshape(K, -1)
-    lo = np.minimum.reduceat(y2, edges[:-1], axis=0)
-    hi = np.maximum.reduceat(y2, edges[:-1], axis=0)
-    tt = np.repeat(0.5 * (t[edges[:-1]] + t[np.minimum(edges[1:], K) - 1]), 2)
-    yy = np.empty((2 * buckets, y2.shape[1]))
-    yy[0::2], yy[1::2] = lo, hi
-    return tt, yy.reshape(2 * buckets, *y.shape[1:])
-
-
 def _info(result) -> RunInfo:
-    """The :class:`arms.outputs.RunInfo` of a run result (sent along, or made from its scenario)."""
+    """The :class:`arms.description.RunInfo` of a run result (sent along, or made from its scenario)."""
     info = getattr(result, "info", None)
     return info if info is not None else RunInfo.of(result.scenario, result.plant)
 
@@ -72,7 +54,7 @@ def _symlog(ax, linthresh: float = 10.0) -> None:
     ax.yaxis.set_major_formatter(FuncFormatter(lambda v, _pos: f"{v:g}"))
 
 
-def _log_nonzero(ax, t, y, label: str, what: str, *style, **kw) -> None:
+def log_nonzero(ax, t, y, label: str, what: str, *style, **kw) -> None:
     """``y`` over ``t`` on a log axis: its exact zeros are not drawn (no floor), their count is written."""
     nz = y > 0
     ax.semilogy(t[nz], y[nz], *style, label=label, **kw)
@@ -101,7 +83,7 @@ def _layout(fig, top: float = 0.94, left: float = 0.9, bottom: float = 0.55) -> 
         ax.minorticks_off()
 
 
-def _save(fig, path: Path, top: float = 0.94, left: float = 0.9, bottom: float = 0.55) -> Path:
+def save(fig, path: Path, top: float = 0.94, left: float = 0.9, bottom: float = 0.55) -> Path:
     _layout(fig, top, left, bottom)
     fig.savefig(path, dpi=DPI, pil_kwargs=PNG)
     plt.close(fig)
@@ -129,7 +111,7 @@ class _Panel:
             self.worst = ax.plot([], [], color="tab:red", lw=lw, label=f"{prefix}? (worst agent)")[0]
 
     def fill(self, env, name: str, worst: int) -> None:
-        """Draw signal ``name`` of the :class:`arms.metrics.Envelopes` (each bucket's min and max)."""
+        """Draw signal ``name`` of the :class:`arms.envelopes.Envelopes` (each bucket's min and max)."""
         if self.detail:
             tt, dd = env.line(name)
             for i, line in enumerate(self.lines):
@@ -213,7 +195,7 @@ class RunFigures:
                 _legend(ax, n)
 
     def fill(self, env, metrics: dict) -> bool:
-        """Put the run in: its :class:`arms.metrics.Envelopes` and metrics; False if there is nothing to draw."""
+        """Put the run in: its :class:`arms.envelopes.Envelopes` and metrics; False if there is nothing to draw."""
         if env is None or env.reached == 0:
             return False
         t = env.time
@@ -287,102 +269,33 @@ class RunFigures:
         self.figs = []
 
 
-def _envelopes(result):
-    """The run's envelopes (taken in the loop, at every sample), or those of its stored signals."""
-    env = getattr(result, "envelopes", None)
-    if env is None:
-        info = _info(result)
-        env = Envelopes.from_signals(result.signals, info.estimate, info.order)
-    return env
-
-
 def run_figures(result, out: Path) -> list[Path]:
     """The figures of a run (:class:`RunFigures`) into ``out``."""
     figs = RunFigures(_info(result))
-    if not figs.fill(_envelopes(result), result.metrics):
+    if not figs.fill(result.envelopes, result.metrics):
         figs.close()
         return []
     return figs.save(out)
 
 
-def hysteresis_figures(out: Path, p=None, samples: int = 4000) -> list[Path]:
-    """Fig. 1 (the loop u vs v), Fig. 2 (the inverse v vs u_d), Fig. 3 (H(H^I(u_d)) = u_d);
-    ``p`` a :class:`controllers.hysteresis.BoucWenParams` (default: the paper's)."""
-    from controllers.hysteresis import BoucWenParams, bouc_wen_step, initial_state, inverse_step
-
-    p = p or BoucWenParams()
-    out = Path(out)
-    prm = f"ρ1 = {p.rho1}, ρ2 = {p.rho2}, β = {p.beta}, χ = {p.chi}, m = {p.m}"
-    t = np.linspace(0.0, 4.0 * np.pi, samples)
-    v = (0.5 + 0.25 * t) * np.sin(2.0 * t)  # growing amplitude: nested loops
-    st = initial_state(1)
-    u = np.empty_like(v)
-    for k, vk in enumerate(v):
-        st, uk = bouc_wen_step(p, st, np.array([vk]))
-        u[k] = uk[0]
-    paths = []
-    fig, ax = plt.subplots(figsize=(5.5, 4.5))
-    ax.plot(v, u, lw=1.0, label="u = H(v)")
-    ax.plot(v, p.rho1 * v, "k:", lw=0.8, label="ρ1·v (linear part)")
-    ax.set_xlabel("actuator input v")
-    ax.set_ylabel("actuator output u = H(v)")
-    ax.set_title(f"Fig. 1  Bouc–Wen hysteresis\n{prm}", fontsize=8)
-    ax.legend(fontsize=8)
-    paths.append(_save(fig, out / "fig1_hysteresis.png", top=0.9))
-
-    ud = 3.0 * np.sin(t) + 1.5 * np.sin(3.3 * t)
-    inv, act = initial_state(1), initial_state(1)
-    vv, uu = np.empty_like(ud), np.empty_like(ud)
-    for k, x in enumerate(ud):
-        inv, vk = inverse_step(p, inv, np.array([x]))
-        act, uk = bouc_wen_step(p, act, vk)
-        vv[k], uu[k] = vk[0], uk[0]
-    fig, ax = plt.subplots(figsize=(5.5, 4.5))
-    ax.plot(ud, vv, lw=1.0, label="v = H^I(u_d)")
-    ax.plot(ud, ud / p.rho1, "k:", lw=0.8, label="u_d/ρ1 (no hysteresis)")
-    ax.set_xlabel("designed control u_d")
-    ax.set_ylabel("actuator input v = H^I(u_d)")
-    ax.set_title(f"Fig. 2  Right inverse of the Bouc–Wen hysteresis\n{prm}", fontsize=8)
-    ax.legend(fontsize=8)
-    paths.append(_save(fig, out / "fig2_inverse.png", top=0.9))
-
-    fig, axes = plt.subplots(2, 1, figsize=(7.5, 5.5), sharex=True)
-    axes[0].plot(t, ud, lw=2.5, alpha=0.5, label="u_d")
-    axes[0].plot(t, uu, "k--", lw=1.0, label="u = H(H^I(u_d))")
-    axes[0].plot(t, vv, lw=0.8, label="v = H^I(u_d)")
-    axes[0].legend(fontsize=8)
-    axes[0].set_ylabel("signal")
-    axes[0].set_title(f"Fig. 3  Control signal through the inverse and the hysteresis\n{prm}", fontsize=8)
-    err = np.abs(uu - ud)
-    _log_nonzero(axes[1], t, err, "|H(H^I(u_d)) − u_d| (non-zero samples)", "samples", ".", ms=2)
-    axes[1].set_ylabel("|H(H^I(u_d)) − u_d|")
-    axes[1].set_xlabel("t (path parameter)")
-    axes[1].legend(fontsize=8, loc="upper right")
-    paths.append(_save(fig, out / "fig3_inverse_identity.png", top=0.92))
-    return paths
-
-
 def comparison_figures(res_a, res_b, out: Path, difference=None) -> list[Path]:
     """Overlay tracking error and control of two runs (the analytic plant and MuJoCo), and their
     difference: ``difference`` is the envelope of max_i |y_i(a) − y_i(b)| taken at every sample
-    (:func:`arms.compare`); without it, the stored rows give it."""
+    (:func:`arms.compare`); without it (no common sample), that panel is empty."""
     out = Path(out)
     info = _info(res_a)
     uy, _, uu = _units(info)
     fig, axes = plt.subplots(3, 1, figsize=(9, 8.5), sharex=True)
     for res, style, lw in ((res_a, "-", 1.4), (res_b, "--", 0.9)):
-        env = _envelopes(res)
+        env = res.envelopes
         if env.reached == 0:
             continue
         axes[0].plot(*env.line("rms_e", agent=0), style, lw=lw, label=f"{res.plant} plant")
         axes[1].plot(*env.line("u", agent=0), style, lw=lw, label=f"{res.plant} plant, agent 1")
+    label = f"max over agents of |y_i({res_a.plant}) − y_i({res_b.plant})|"
     if difference is not None and difference.reached:
         tt, dd = difference.line("dy", agent=0)
-    else:
-        n = min(res_a.time.size, res_b.time.size)
-        tt, dd = envelope(res_a.time[:n], np.abs(res_a.signals["y"][:n] - res_b.signals["y"][:n]).max(axis=1))
-    label = f"max over agents of |y_i({res_a.plant}) − y_i({res_b.plant})|"
-    _log_nonzero(axes[2], tt, dd, label, "points", lw=0.9)
+        log_nonzero(axes[2], tt, dd, label, "points", lw=0.9)
     axes[0].set_ylabel(f"RMS over agents of y_i − y0{uy}")
     axes[0].set_yscale("log")
     axes[0].legend(fontsize=8)
@@ -392,5 +305,6 @@ def comparison_figures(res_a, res_b, out: Path, difference=None) -> list[Path]:
     axes[1].legend(fontsize=8)
     axes[2].set_ylabel(f"plant difference{uy}")
     axes[2].set_xlabel("t [s]")
-    axes[2].legend(fontsize=8)
-    return [_save(fig, out / "comparison.png")]
+    if axes[2].lines:
+        axes[2].legend(fontsize=8)
+    return [save(fig, out / "comparison.png")]

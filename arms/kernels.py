@@ -3,9 +3,9 @@
 The main thread hands each chunk to the metrics and the figures' envelopes while the loop's
 worker thread runs the next one; on two cores (often two hyperthreads of one core) what the main
 thread does per sample slows the loop.  A kernel here takes a chunk in one pass, without the
-temporary arrays and the dozens of numpy calls the same statistics cost in numpy.  Kept apart
-from :mod:`arms.metrics` so that a process drawing figures (which reads the envelopes) never
-imports numba.
+temporary arrays and the dozens of numpy calls the same statistics cost in numpy.  They are the
+only implementation of these statistics: under ``NUMBA_DISABLE_JIT=1`` the same source runs as
+plain Python.  The tests check them against numpy on the chunks of a run.
 """
 
 from __future__ import annotations
@@ -14,9 +14,17 @@ import math
 
 import numpy as np
 
-from controllers._jit import law
+from arms.core.jit import law
+from arms.core.layout import columns
 
-__all__ = ["envelope_chunk", "metrics_chunk"]
+__all__ = ["envelope_chunk", "metrics_chunk", "bucket_extremes", "ACC"]
+
+# the running values of metrics_chunk, in its ``acc`` array
+ACC = columns(
+    "MetricsAcc", "finite", "n_win", "max_win", "obs_win", "max_u_win", "max_applied_win", "max_ud", "max_u",
+    "max_inv", "max_x", "has_last",
+)  # fmt: skip
+_MAXIMA = (ACC.max_win, ACC.obs_win, ACC.max_u_win, ACC.max_applied_win, ACC.max_ud, ACC.max_u, ACC.max_inv, ACC.max_x)
 
 
 @law(inline="always")
@@ -74,6 +82,21 @@ def envelope_chunk(k0, b0, edges, y, y0, u, v, x, est, n_obs, lo, hi, lo1, hi1):
     return b
 
 
+@law(nogil=True)
+def bucket_extremes(k0, b0, edges, a, lo, hi):
+    """The min and max per bucket of the rows of ``a`` (rows, C) from sample k0 (bucket b0 first),
+    into ``lo``/``hi`` (B, C) in place; returns the last bucket touched."""
+    rows, C = a.shape
+    b = b0
+    for j in range(rows):
+        while edges[b + 1] <= k0 + j:
+            b += 1
+        for c in range(C):
+            lo[b, c] = _lower(lo[b, c], a[j, c])
+            hi[b, c] = _upper(hi[b, c], a[j, c])
+    return b
+
+
 @law(inline="always")
 def _finite2(a):
     for j in range(a.shape[0]):
@@ -87,14 +110,14 @@ def _finite2(a):
 def metrics_chunk(time, y, y0, x, ud, u, v, theta, applied, est, n_est, t0, t1, acc, sq_tot, sq_win, tv, last_ud):
     """One chunk into the running metrics of :class:`arms.metrics.MetricsAccumulator`, in place.
 
-    ``acc`` = [finite, n_win, max_win, obs_win, max_u_win, max_applied_win, max_ud, max_u, max_inv,
-    max_x, has_last]; each maximum is taken over the chunk first and kept only if larger (a NaN in
+    ``acc`` holds the running values (columns :data:`ACC`); each maximum is taken over the chunk first
+    and kept only if larger (a NaN in
     the chunk leaves it as it was, as Python's ``max(old, nan)`` does; ``finite`` records it); the
     sums over the chunk's rows are added once per chunk, in row order (as numpy's axis-0 sums).
     """
     rows, N = y.shape
     n = x.shape[2]
-    finite = acc[0] == 1.0
+    finite = acc[ACC.finite] == 1.0
     if finite:
         for j in range(rows):
             if not (math.isfinite(time[j]) and math.isfinite(y0[j])):
@@ -111,7 +134,7 @@ def metrics_chunk(time, y, y0, x, ud, u, v, theta, applied, est, n_est, t0, t1, 
                             finite = False
                         if c < n_est and not math.isfinite(est[j, i, c]):
                             finite = False
-    acc[0] = 1.0 if finite else 0.0
+    acc[ACC.finite] = 1.0 if finite else 0.0
     m_win = m_obs = m_uw = m_aw = m_ud = m_u = m_inv = m_x = -math.inf
     any_win = False
     n_win = 0
@@ -144,17 +167,17 @@ def metrics_chunk(time, y, y0, x, ud, u, v, theta, applied, est, n_est, t0, t1, 
                 part_tv[i] += abs(ud[j, i] - ud[j - 1, i])
     for i in range(N):
         sq_tot[i] += part_tot[i]
-        if acc[10] == 1.0:
+        if acc[ACC.has_last] == 1.0:
             tv[i] += abs(ud[0, i] - last_ud[i])
         tv[i] += part_tv[i]
         last_ud[i] = ud[rows - 1, i]
-    acc[10] = 1.0
+    acc[ACC.has_last] = 1.0
     if any_win:
         for i in range(N):
             sq_win[i] += part_win[i]
-        acc[1] += n_win
+        acc[ACC.n_win] += n_win
     # a maximum nothing was taken of (no window row, no estimate) is still −inf: it changes nothing
     chunk_max = (m_win, m_obs, m_uw, m_aw, m_ud, m_u, m_inv, m_x)
-    for k in range(8):
-        if chunk_max[k] > acc[2 + k]:
-            acc[2 + k] = chunk_max[k]
+    for k in range(len(_MAXIMA)):
+        if chunk_max[k] > acc[_MAXIMA[k]]:
+            acc[_MAXIMA[k]] = chunk_max[k]

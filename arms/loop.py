@@ -4,7 +4,7 @@ Per control sample t_k = k·dt, for all agents at once:
 
 1. measure the state x (paper coordinates); y_i = x_{i,1}, plus sensor noise if set;
 2. every agent broadcasts its message; the network model delivers what each receiver gets;
-3. the controller steps and gives u_d (:mod:`controllers.abi`);
+3. the controller steps and gives u_d (:mod:`arms.core.abi`);
 4. the controller-side inverse gives v = H^I(u_d) (6)–(7) (or (7) by Euler, or v = u_d/ρ1);
 5. the plant-side Bouc–Wen element gives u = H(v) (3)–(5), the actuator torque;
 6. the plant advances to t_{k+1} with u held: RK4 of an analytic right-hand side, or the
@@ -23,9 +23,11 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
-from controllers._jit import law, unowned
-from controllers.abi import failure_code
-from controllers.hysteresis import NEWTON_MAX_ITER, bouc_wen_output, inverse_euler, inverse_newton, theta_flow
+from arms.core.abi import LEAD, failure_code
+from arms.core.contracts import ANALYTIC
+from arms.core.jit import law, unowned
+from arms.core.layout import columns
+from controllers.hysteresis import INV_EULER, INV_EXACT, INV_NONE, NEWTON_MAX_ITER, bouc_wen_sample, inverse_sample
 
 from .plants.analytic import rk4
 
@@ -39,13 +41,19 @@ __all__ = [
     "sample",
     "run_chunk",
     "LOOP_SIGNALS",
+    "BOUNDS",
+    "FLAGS",
+    "INV_EXACT",
+    "INV_EULER",
+    "INV_NONE",
 ]
 
 # signal indices of the loop's own failure codes; a controller's state signals come after CTRL0
 LOOP_SIGNALS = ("u_d", "v", "u", "x", "inverse")
-SIG_UD, SIG_V, SIG_U, SIG_X, SIG_INV = range(5)
+SIG = columns("LoopSignal", *LOOP_SIGNALS)
 CTRL0 = 8
-INV_EXACT, INV_EULER, INV_NONE = 0, 1, 2
+BOUNDS = columns("Bounds", "max_abs_state", "max_abs_control", "max_abs_weight")  # Work.bounds, as in [bounds]
+FLAGS = columns("Flags", "engine_warning", "spare")  # Work.flags: [engine_warning] an engine warning is pending
 
 
 class Controller(NamedTuple):
@@ -68,8 +76,8 @@ class Actuator(NamedTuple):
     each state (θ, v); ud_prev for the Euler inverse."""
 
     mode: int
-    hc: np.ndarray  # (N, 5) ρ1, ρ2, β, χ, m per agent
-    hp: np.ndarray
+    hc: np.ndarray  # (N, 5) the controller's Bouc–Wen parameters per agent (columns controllers.hysteresis.BW)
+    hp: np.ndarray  # (N, 5) the plant's
     inv_theta: np.ndarray
     inv_v: np.ndarray
     act_theta: np.ndarray
@@ -86,11 +94,11 @@ class Work(NamedTuple):
     age: np.ndarray  # (N, K)
     w: np.ndarray  # (N, K)
     b: np.ndarray  # (N,)
-    lead: np.ndarray  # (N, 3)
-    lead_sent: np.ndarray  # (2,)
+    lead: np.ndarray  # (N, 3) the leader's message at each receiver (columns arms.core.abi.LEAD)
+    lead_sent: np.ndarray  # (2,) what the leader sends: (y0, ẏ0)
     applied: np.ndarray  # (N,)
-    flags: np.ndarray  # int64 (2,): [0] engine warning pending from the last advance
-    bounds: np.ndarray  # (3,) max |x|, max |u|, max |weight|
+    flags: np.ndarray  # int64 (FLAGS)
+    bounds: np.ndarray  # (BOUNDS)
 
 
 class Chunk(NamedTuple):
@@ -117,28 +125,18 @@ def actuate(a, u_d, v_out, u_out, th_out):
     Returns 0, or the failure code of the first agent whose Newton iteration did not converge.
     """
     code = 0
-    hc, hp = a.hc, a.hp
     for i in range(u_d.size):
-        if a.mode == INV_EXACT:
-            th1, v, it = inverse_newton(
-                a.inv_theta[i], a.inv_v[i], u_d[i], hc[i, 0], hc[i, 1], hc[i, 2], hc[i, 3], hc[i, 4]
-            )
-            if it > NEWTON_MAX_ITER and code == 0:
-                code = failure_code(i, SIG_INV)
-        elif a.mode == INV_EULER:
-            th1, v = inverse_euler(
-                a.inv_theta[i], a.inv_v[i], u_d[i], a.ud_prev[i], hc[i, 0], hc[i, 1], hc[i, 2], hc[i, 3], hc[i, 4]
-            )
-        else:  # no inverse: v = u_d/ρ1
-            th1, v = 0.0, u_d[i] / hc[i, 0]
+        th1, v, it = inverse_sample(a.mode, a.hc, i, a.inv_theta[i], a.inv_v[i], u_d[i], a.ud_prev[i])
+        if it > NEWTON_MAX_ITER and code == 0:
+            code = failure_code(i, SIG.inverse)
         a.inv_theta[i] = th1
         a.inv_v[i] = v
         a.ud_prev[i] = u_d[i]
-        th = theta_flow(a.act_theta[i], v - a.act_v[i], hp[i, 2], hp[i, 3], hp[i, 4])
+        th, u = bouc_wen_sample(a.hp, i, a.act_theta[i], a.act_v[i], v)
         a.act_theta[i] = th
         a.act_v[i] = v
         v_out[i] = v
-        u_out[i] = bouc_wen_output(v, th, hp[i, 0], hp[i, 1])
+        u_out[i] = u
         th_out[i] = th
     return code
 
@@ -151,8 +149,8 @@ def sample(ctrl, net, act, work, ch, j, k, t):
     are checked agent by agent in the order u_d, v, u, the controller's state, x.
     """
     ctrl.broadcast(ctrl.P, ctrl.IP, ctrl.S, work.meas, work.sent)
-    work.lead_sent[0] = ch.y0[j]
-    work.lead_sent[1] = ch.y0dot[j]
+    work.lead_sent[LEAD.y0] = ch.y0[j]
+    work.lead_sent[LEAD.y0dot] = ch.y0dot[j]
     net.deliver(
         net.NP,
         net.INP,
@@ -178,24 +176,24 @@ def sample(ctrl, net, act, work, ch, j, k, t):
     # the first agent with a value beyond its bound: u_d, v, u, then the controller's, then x
     N = u_d.size
     ctrl_agent = code_c // 64 - 1 if code_c != 0 else N
-    bmax_x, bmax_u = work.bounds[0], work.bounds[1]
+    bmax_x, bmax_u = work.bounds[BOUNDS.max_abs_state], work.bounds[BOUNDS.max_abs_control]
     x = ch.x[j]
     for i in range(N):
         if i > ctrl_agent:
             break
         if not abs(u_d[i]) <= bmax_u:
-            return failure_code(i, SIG_UD)
+            return failure_code(i, SIG.u_d)
         if not abs(ch.v[j, i]) <= bmax_u:
-            return failure_code(i, SIG_V)
+            return failure_code(i, SIG.v)
         if not abs(ch.u[j, i]) <= bmax_u:
-            return failure_code(i, SIG_U)
+            return failure_code(i, SIG.u)
         if code_a != 0 and code_a // 64 - 1 == i:
             return code_a
         if i == ctrl_agent:
             return code_c
         for c in range(x.shape[1]):
             if not abs(x[i, c]) <= bmax_x:
-                return failure_code(i, SIG_X)
+                return failure_code(i, SIG.x)
     return 0
 
 
@@ -209,9 +207,9 @@ def initialise(ctrl, work, nbr_index, y0, y0dot, width):
             for c in range(work.sent.shape[1]):
                 work.recv[i, s, c] = work.sent[nbr_index[i, s], c]
             work.age[i, s] = 0.0
-        work.lead[i, 0] = y0
-        work.lead[i, 1] = y0dot
-        work.lead[i, 2] = 0.0
+        work.lead[i, LEAD.y0] = y0
+        work.lead[i, LEAD.y0dot] = y0dot
+        work.lead[i, LEAD.age] = 0.0
     u_d = np.zeros(N)
     rec = np.zeros((N, max(width, 1)))
     ctrl.step(ctrl.P, ctrl.IP, ctrl.S, 0.0, work.meas, work.recv, work.age, work.w, work.b, work.lead, u_d, rec, 1)
@@ -239,7 +237,7 @@ def run_chunk(ctrl, net, act, plant, work, ch, k0, rows, dt, noise, noisy):
         k = k0 + j
         t = k * dt
         x = ch.x[j]
-        if plant.mode == 0:
+        if plant.mode == ANALYTIC:
             x[:, :] = plant.x
         else:
             plant.measure(plant.PP, plant.IPP, plant.PS, t, x)
@@ -252,15 +250,15 @@ def run_chunk(ctrl, net, act, plant, work, ch, k0, rows, dt, noise, noisy):
         code = sample(ctrl, net, act, work, ch, j, k, t)
         if code != 0:
             return j + 1, code, 0
-        if work.flags[0] != 0:  # the engine warned on the previous step
-            return j + 1, 0, work.flags[0]
+        if work.flags[FLAGS.engine_warning] != 0:  # the engine warned on the previous step
+            return j + 1, 0, work.flags[FLAGS.engine_warning]
         u = ch.u[j]
-        if plant.mode == 0:
-            rk4(plant.rhs, plant.PP, t, plant.x, u, dt / plant.substeps, plant.substeps, plant.work)
+        if plant.mode == ANALYTIC:
+            rk4(plant.rhs, plant.PP, plant.IPP, t, plant.x, u, dt / plant.substeps, plant.substeps, plant.work)
             for i in range(N):
                 ch.applied[j, i] = u[i]
         else:
-            work.flags[0] = plant.advance(plant.PP, plant.IPP, plant.PS, u, t, dt, work.applied)
+            work.flags[FLAGS.engine_warning] = plant.advance(plant.PP, plant.IPP, plant.PS, u, t, dt, work.applied)
             for i in range(N):
                 ch.applied[j, i] = work.applied[i]
     return rows, 0, 0

@@ -2,142 +2,113 @@
 
 from __future__ import annotations
 
+import platform
 import sys
+from importlib.metadata import version
 
 import numpy as np
 
-__all__ = ["MetricsAccumulator", "Envelopes", "compute_metrics"]
+from . import __version__
+from .envelopes import ENVELOPE_BUCKETS, Envelopes, signal_names
+from .kernels import ACC, bucket_extremes, envelope_chunk, metrics_chunk
 
-ENVELOPE_BUCKETS = 750  # per run: the figures draw the min and the max of each, 1500 points per curve
+__all__ = ["MetricsAccumulator", "LoopEnvelopes", "ColumnEnvelopes", "compute_metrics"]
 
 
 class MetricsAccumulator:
     """Running metrics over chunks of signals, at full rate (independent of what is stored).
 
     ``estimate`` names the controller's recorded estimate of x (for the observer error), or None.
+    Each chunk goes through one compiled pass (:func:`arms.kernels.metrics_chunk`) for the signals
+    it reads; the finiteness of the others, ‖Ŵ‖'s maximum and the network's statistics are taken
+    here.
     """
-
-    def __init__(self, window: tuple[float, float], n_agents: int, estimate: str | None = "xhat"):
-        self.t0, self.t1 = window
-        self.estimate = estimate
-        z = np.zeros(n_agents)
-        self.sq_win, self.n_win, self.max_win = z.copy(), 0, 0.0
-        self.sq_tot, self.n_tot = z.copy(), 0
-        self.obs_win = 0.0
-        self.max_ud = self.max_u = self.max_inv = self.max_x = self.max_w = 0.0
-        self.max_u_win = self.max_applied_win = 0.0
-        self.tv = z.copy()
-        self.last_ud = None
-        self.sent = self.arrived = 0.0
-        self.age_sum, self.age_n, self.age_max = 0.0, 0, 0.0
-        self.finite = True
 
     KERNEL = ("time", "y", "y0", "x", "u_d", "u", "v", "theta", "applied")  # what metrics_chunk reads
     FIELDS = ("max_win", "obs_win", "max_u_win", "max_applied_win", "max_ud", "max_u", "max_inv", "max_x")
 
+    def __init__(self, window: tuple[float, float], n_agents: int, estimate: str | None = "xhat"):
+        self.t0, self.t1 = window
+        self.estimate = estimate
+        self.sq_win, self.n_win = np.zeros(n_agents), 0
+        self.sq_tot, self.n_tot = np.zeros(n_agents), 0
+        self.tv = np.zeros(n_agents)
+        self.last_ud = np.zeros(n_agents)
+        self.acc = np.zeros(len(ACC))  # the kernel's running values (columns ACC)
+        self.acc[ACC.finite] = 1.0
+        for f in self.FIELDS:
+            self.acc[getattr(ACC, f)] = 0.0
+        self.max_w = 0.0
+        self.sent = self.arrived = 0.0
+        self.age_sum, self.age_n, self.age_max = 0.0, 0, 0.0
+
+    def __getattr__(self, name: str):
+        if name in MetricsAccumulator.FIELDS:  # the maxima the kernel keeps
+            return float(self.acc[getattr(ACC, name)])
+        raise AttributeError(name)
+
+    @property
+    def finite(self) -> bool:
+        """Every signal of every sample so far was finite (what validate checks), not only what is stored."""
+        return bool(self.acc[ACC.finite] == 1.0)
+
     def update(self, c: dict) -> None:
-        if c["time"].size == 0:
-            return
-        if self._compiled(c):
-            self._update_compiled(c)
-            return
-        if self.finite:  # every signal of every sample (what validate checks), not only what is stored
-            self.finite = all(bool(np.isfinite(a).all()) for a in c.values())
-        err = c["y"] - c["y0"][:, None]
-        win = (c["time"] >= self.t0) & (c["time"] <= self.t1)
-        self.sq_tot += np.sum(err**2, axis=0)
-        self.n_tot += err.shape[0]
-        if win.any():
-            e = err[win]
-            self.sq_win += np.sum(e**2, axis=0)
-            self.n_win += e.shape[0]
-            self.max_win = max(self.max_win, float(np.max(np.abs(e))))
-            if self.estimate is not None:
-                self.obs_win = max(self.obs_win, float(np.max(np.abs(c["x"][win] - c[self.estimate][win]))))
-            self.max_u_win = max(self.max_u_win, float(np.max(np.abs(c["u"][win]))))
-            self.max_applied_win = max(self.max_applied_win, float(np.max(np.abs(c["applied"][win]))))
-        ud = c["u_d"]
-        self.max_ud = max(self.max_ud, float(np.max(np.abs(ud))))
-        self.max_u = max(self.max_u, float(np.max(np.abs(c["u"]))))
-        self.max_inv = max(self.max_inv, float(np.max(np.abs(c["u"] - ud))))
-        self.max_x = max(self.max_x, float(np.max(np.abs(c["x"]))))
-        self._update_weights_and_network(c)
-        if self.last_ud is not None:
-            self.tv += np.abs(ud[0] - self.last_ud)
-        self.tv += np.sum(np.abs(np.diff(ud, axis=0)), axis=0)
-        self.last_ud = ud[-1].copy()
-        self._numpy = True
-
-    def _update_weights_and_network(self, c: dict) -> None:
-        """‖Ŵ‖'s maximum and the network's statistics (both paths of :meth:`update`)."""
-        if "W_norm" in c:
-            self.max_w = max(self.max_w, float(np.max(c["W_norm"])))
-        net = c.get("net")
-        if net is not None and net.shape[1] >= 4:
-            self.sent += float(net[:, 0].sum())
-            self.arrived += float(net[:, 1].sum())
-            self.age_sum += float(net[:, 2].sum())
-            self.age_n += net.shape[0]
-            self.age_max = max(self.age_max, float(net[:, 3].max()))
-
-    def _compiled(self, c: dict) -> bool:
-        """Whether this chunk goes to :func:`arms.kernels.metrics_chunk` (compiled code available,
-        float64 signals, and not begun by the numpy path)."""
-        if getattr(self, "_numpy", False) or "numba" not in sys.modules:
-            return False
-        from controllers._jit import JIT_DISABLED
-
-        if JIT_DISABLED or not all(n in c and c[n].dtype == np.float64 for n in self.KERNEL):
-            return False
-        est = c.get(self.estimate) if self.estimate is not None else None
-        return est is None or (est.dtype == np.float64 and est.ndim == 3 and est.shape == c["x"].shape)
-
-    def _update_compiled(self, c: dict) -> None:
-        """:meth:`update` in one pass for the signals of :data:`KERNEL` (the same sums, in the same
-        order, and the same maxima); the other signals' finiteness and ‖Ŵ‖ in numpy."""
-        from .kernels import metrics_chunk
-
-        acc = getattr(self, "_acc", None)
-        if acc is None:
-            acc = self._acc = np.array([1.0, 0, *(getattr(self, f) for f in self.FIELDS), 0.0])
-            self._last = np.zeros(self.tv.size)
-        x = c["x"]
-        est = c.get(self.estimate) if self.estimate is not None else None
-        acc[0] = 1.0 if self.finite else 0.0
-        metrics_chunk(
-            c["time"], c["y"], c["y0"], x, c["u_d"], c["u"], c["v"], c["theta"], c["applied"],
-            x if est is None else est, 0 if est is None else est.shape[2], self.t0, self.t1,
-            acc, self.sq_tot, self.sq_win, self.tv, self._last,
-        )  # fmt: skip
         rows = c["time"].size
+        if rows == 0:
+            return
+        x = np.ascontiguousarray(c["x"], dtype=np.float64)
+        est = c.get(self.estimate) if self.estimate is not None else None
+        n_est = 0 if est is None else est.shape[2]
+        est = x if est is None else np.ascontiguousarray(est, dtype=np.float64)
+        f64 = {n: np.ascontiguousarray(c[n], dtype=np.float64) for n in self.KERNEL if n != "x"}
+        metrics_chunk(
+            f64["time"], f64["y"], f64["y0"], x, f64["u_d"], f64["u"], f64["v"], f64["theta"], f64["applied"],
+            est, n_est, self.t0, self.t1, self.acc, self.sq_tot, self.sq_win, self.tv, self.last_ud,
+        )  # fmt: skip
         self.n_tot += rows
-        self.n_win = int(acc[1])
-        for k, f in enumerate(self.FIELDS):
-            setattr(self, f, float(acc[2 + k]))
-        self.finite = bool(acc[0] == 1.0)
+        self.n_win = int(self.acc[ACC.n_win])
         if self.finite:
             skip = {*self.KERNEL, self.estimate}
-            self.finite = all(bool(np.isfinite(a).all()) for n, a in c.items() if n not in skip)
-        self._update_weights_and_network(c)
-        self.last_ud = self._last
+            if not all(bool(np.isfinite(a).all()) for n, a in c.items() if n not in skip):
+                self.acc[ACC.finite] = 0.0
+        if "W_norm" in c:
+            self.max_w = max(self.max_w, float(np.max(c["W_norm"])))
+        if "net_sent" in c:  # a network model with statistics (arms.network.STATS)
+            self.sent += float(c["net_sent"].sum())
+            self.arrived += float(c["net_arrived"].sum())
+            self.age_sum += float(c["net_mean_age"].sum())
+            self.age_n += c["net_mean_age"].shape[0]
+            self.age_max = max(self.age_max, float(c["net_max_age"].max()))
 
 
-class Envelopes:
-    """The min and max of each drawn signal over ``buckets`` equal spans of a run, at every sample.
+class LoopEnvelopes(Envelopes):
+    """:class:`arms.envelopes.Envelopes` taken chunk by chunk as the loop runs, in one compiled pass
+    per chunk (:func:`arms.kernels.envelope_chunk`)."""
 
-    The figures draw these (``lo``/``hi`` per bucket, per agent), not the stored rows: every
-    extreme of the loop is in them whatever is stored, and they cost buckets × N per signal.
-    Signals: ``y``, ``e`` (y_i − y0), ``u``, ``v``, ``obs1``.. (x_{i,k} − x̂_{i,k}, with an
-    observer), ``y0`` and ``rms_e`` (the RMS of e over agents).
-    """
-
-    def __init__(self, n_samples: int, dt: float, estimate: str | None, order: int, buckets: int = ENVELOPE_BUCKETS):
-        self.K, self.dt, self.estimate, self.order = int(n_samples), float(dt), estimate, int(order)
-        B = max(1, min(int(buckets), self.K))
-        self.edges = np.linspace(0, self.K, B + 1).astype(np.int64)
-        self.lo: dict[str, np.ndarray] = {}
-        self.hi: dict[str, np.ndarray] = {}
-        self.reached = 0  # buckets touched so far
+    def update(self, k0: int, c: dict) -> None:
+        rows = c["time"].size
+        if rows == 0:
+            return
+        est = c.get(self.estimate) if self.estimate is not None else None
+        n_obs = 0 if est is None else est.shape[2]
+        x = np.ascontiguousarray(c["x"], dtype=np.float64)
+        if not self.lo:
+            B, N = self.edges.size - 1, c["y"].shape[1]
+            per, over = signal_names(n_obs)
+            self._lo, self._hi = np.full((len(per), B, N), np.inf), np.full((len(per), B, N), -np.inf)
+            self._lo1, self._hi1 = np.full((len(over), B, 1), np.inf), np.full((len(over), B, 1), -np.inf)
+            for s, name in enumerate(per):
+                self.lo[name], self.hi[name] = self._lo[s], self._hi[s]
+            for s, name in enumerate(over):
+                self.lo[name], self.hi[name] = self._lo1[s], self._hi1[s]
+        b0 = int(np.searchsorted(self.edges, k0, side="right")) - 1
+        f64 = {n: np.ascontiguousarray(c[n], dtype=np.float64) for n in ("y", "y0", "u", "v")}
+        b1 = envelope_chunk(
+            k0, b0, self.edges, f64["y"], f64["y0"], f64["u"], f64["v"], x,
+            x if est is None else np.ascontiguousarray(est, dtype=np.float64), n_obs,
+            self._lo, self._hi, self._lo1[:, :, 0], self._hi1[:, :, 0],
+        )  # fmt: skip
+        self.reached = max(self.reached, int(b1) + 1)
 
     @classmethod
     def from_signals(cls, signals: dict, estimate: str | None, order: int, buckets: int = ENVELOPE_BUCKETS):
@@ -148,132 +119,29 @@ class Envelopes:
         env.update(0, signals)
         return env
 
-    def _parts(self, c: dict) -> dict[str, np.ndarray]:
-        y, y0 = c["y"], c["y0"]
-        e = y - y0[:, None]
-        out = {
-            "y": y,
-            "e": e,
-            "u": c["u"],
-            "v": c["v"],
-            "y0": y0[:, None],
-            "rms_e": np.sqrt(np.mean(e**2, axis=1))[:, None],
-        }
-        if self.estimate is not None and self.estimate in c:
-            obs = c["x"] - c[self.estimate]
-            for k in range(obs.shape[2]):
-                out[f"obs{k + 1}"] = obs[:, :, k]
-        return out
 
-    PER_AGENT = ("y", "e", "u", "v")  # then obs1.., per agent; then the two over agents:
-    OVER_AGENTS = ("y0", "rms_e")
+class ColumnEnvelopes(Envelopes):
+    """Envelopes of given columns (``update(k0, time, {name: (rows,) or (rows, C)})``), e.g. the
+    gap between two plants of ``arms compare``; one compiled pass per column block
+    (:func:`arms.kernels.bucket_extremes`)."""
 
-    def update(self, k0: int, c: dict) -> None:
-        rows = c["time"].size
-        if rows == 0:
-            return
-        edges = self.edges
-        b0 = int(np.searchsorted(edges, k0, side="right")) - 1
-        if self._compiled(c):
-            self._update_compiled(k0, b0, c)
-            return
-        b1 = int(np.searchsorted(edges, k0 + rows - 1, side="right")) - 1
-        starts = np.maximum(edges[b0 : b1 + 1], k0) - k0
-        B = edges.size - 1
-        for name, arr in self._parts(c).items():
-            lo = np.minimum.reduceat(arr, starts, axis=0)
-            hi = np.maximum.reduceat(arr, starts, axis=0)
+    def update(self, k0: int, columns: dict[str, np.ndarray]) -> None:
+        rows = 0
+        for name, a in columns.items():
+            a = np.ascontiguousarray(a, dtype=np.float64).reshape(a.shape[0], -1)
+            rows = a.shape[0]
+            if rows == 0:
+                return
             if name not in self.lo:
-                self.lo[name] = np.full((B, arr.shape[1]), np.inf)
-                self.hi[name] = np.full((B, arr.shape[1]), -np.inf)
-            np.minimum(self.lo[name][b0 : b1 + 1], lo, out=self.lo[name][b0 : b1 + 1])
-            np.maximum(self.hi[name][b0 : b1 + 1], hi, out=self.hi[name][b0 : b1 + 1])
-        self.reached = max(self.reached, b1 + 1)
-
-    def _compiled(self, c: dict) -> bool:
-        """Whether this chunk goes to the compiled kernel: the standard signals (not a subclass's
-        own ``_parts``), float64, compiled code available."""
-        if type(self)._parts is not Envelopes._parts or "numba" not in sys.modules:
-            return False
-        if self.lo and not hasattr(self, "_lo"):  # begun by the numpy path: stay on it
-            return False
-        from controllers._jit import JIT_DISABLED
-
-        return not JIT_DISABLED and all(c[n].dtype == np.float64 for n in ("y", "y0", "u", "v", "x"))
-
-    def _update_compiled(self, k0: int, b0: int, c: dict) -> None:
-        """:meth:`update` in one pass (:func:`arms.kernels.envelope_chunk`): the same buckets, minima
-        and maxima (the RMS over agents summed in order, not pairwise: equal to ~1e-16)."""
-        from .kernels import envelope_chunk
-
-        est = c.get(self.estimate) if self.estimate is not None else None
-        n_obs = 0 if est is None else est.shape[2]
-        if not self.lo:
-            B, N = self.edges.size - 1, c["y"].shape[1]
-            names = [*self.PER_AGENT, *(f"obs{k + 1}" for k in range(n_obs))]
-            self._lo, self._hi = np.full((len(names), B, N), np.inf), np.full((len(names), B, N), -np.inf)
-            self._lo1, self._hi1 = np.full((2, B, 1), np.inf), np.full((2, B, 1), -np.inf)
-            for s, name in enumerate(names):
-                self.lo[name], self.hi[name] = self._lo[s], self._hi[s]
-            for s, name in enumerate(self.OVER_AGENTS):
-                self.lo[name], self.hi[name] = self._lo1[s], self._hi1[s]
-        x = c["x"]
-        b1 = envelope_chunk(
-            k0,
-            b0,
-            self.edges,
-            c["y"],
-            c["y0"],
-            c["u"],
-            c["v"],
-            x,
-            x if est is None else est,
-            n_obs,
-            self._lo,
-            self._hi,
-            self._lo1[:, :, 0],
-            self._hi1[:, :, 0],
-        )
-        self.reached = max(self.reached, int(b1) + 1)
-
-    @property
-    def time(self) -> np.ndarray:
-        """(B,) the middle of each bucket reached [s]."""
-        e = self.edges[: self.reached + 1]
-        return 0.5 * (e[:-1] + np.minimum(e[1:], self.K) - 1) * self.dt
-
-    def get(self, name: str) -> tuple[np.ndarray, np.ndarray]:
-        """(lo, hi), each (B, N) (or (B, 1)), over the buckets reached."""
-        return self.lo[name][: self.reached], self.hi[name][: self.reached]
-
-    def line(self, name: str, agent: int | None = None) -> tuple[np.ndarray, np.ndarray]:
-        """(t, values) to draw: each bucket's min then its max, (2B,) or (2B, N)."""
-        lo, hi = self.get(name)
-        if agent is not None:
-            lo, hi = lo[:, agent], hi[:, agent]
-        yy = np.empty((2 * lo.shape[0], *lo.shape[1:]))
-        yy[0::2], yy[1::2] = lo, hi
-        return np.repeat(self.time, 2), yy
-
-    def compact(self) -> Envelopes:
-        """A copy holding the buckets reached only, in float32 (what is sent to the output process)."""
-        out = Envelopes.__new__(Envelopes)
-        out.K, out.dt, out.estimate, out.order = self.K, self.dt, self.estimate, self.order
-        out.edges = self.edges[: self.reached + 1].copy()
-        out.reached = self.reached
-        out.lo = {k: v[: self.reached].astype(np.float32) for k, v in self.lo.items()}
-        out.hi = {k: v[: self.reached].astype(np.float32) for k, v in self.hi.items()}
-        return out
+                B = self.edges.size - 1
+                self.lo[name], self.hi[name] = np.full((B, a.shape[1]), np.inf), np.full((B, a.shape[1]), -np.inf)
+            b0 = int(np.searchsorted(self.edges, k0, side="right")) - 1
+            b1 = bucket_extremes(k0, b0, self.edges, a, self.lo[name], self.hi[name])
+            self.reached = max(self.reached, int(b1) + 1)
 
 
 def compute_metrics(scn, prep, acc: MetricsAccumulator, steps: int, wall: float, failure) -> dict:
     """The metrics of ``metrics.json`` (see docs/cli.md)."""
-    import platform
-
-    import mujoco
-
-    from . import __version__
-
     dt, T = scn.simulation.dt, scn.simulation.duration
     nan = float("nan")
     sim_time = steps * dt
@@ -307,19 +175,19 @@ def compute_metrics(scn, prep, acc: MetricsAccumulator, steps: int, wall: float,
         "max_W_norm": acc.max_w if have else nan,
         "all_signals_finite": acc.finite,
     }
-    ideal = acc.age_n == 0  # the ideal network records no statistics: every message, at once
+    model = prep.network.model
+    ideal = model == "ideal"  # every message, at once: nothing to count
+    counted = acc.age_n > 0  # the model writes the statistics arms.network.STATS
     out["network"] = {
-        "model": "ideal" if ideal else scn.network.model,
-        "delivered_fraction": 1.0 if ideal else (acc.arrived / acc.sent if acc.sent else float("nan")),
-        "mean_message_age_s": 0.0 if ideal else acc.age_sum / acc.age_n,
-        "max_message_age_s": 0.0 if ideal else acc.age_max,
-        "messages_sent": None if ideal else acc.sent,
+        "model": model,
+        "delivered_fraction": 1.0 if ideal else (acc.arrived / acc.sent if acc.sent else nan) if counted else None,
+        "mean_message_age_s": 0.0 if ideal else acc.age_sum / acc.age_n if counted else None,
+        "max_message_age_s": 0.0 if ideal else acc.age_max if counted else None,
+        "messages_sent": acc.sent if counted else None,
     }
     if prep.network.info.get("schedule"):
         out["network"]["schedule"] = prep.network.info["schedule"]
-    extra = getattr(prep.built.kind, "metrics", None)
-    if extra is not None:
-        out.update(extra(scn.controller))
+    out.update(prep.built.kind.metrics(scn.controller))
     out.update(
         {
             "engine_warnings": prep.plant.warnings(),
@@ -332,7 +200,7 @@ def compute_metrics(scn, prep, acc: MetricsAccumulator, steps: int, wall: float,
                 "arms": __version__,
                 "python": platform.python_version(),
                 "numpy": np.__version__,
-                "mujoco": mujoco.__version__,
+                "mujoco": version("mujoco"),
             },
             "argv": sys.argv[1:],
         }

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import sys
 
+from tqdm import tqdm
+
 __all__ = ["progress_bar"]
 
 
@@ -22,7 +24,6 @@ class _Bar:
     """``update(done)`` with the absolute count (tqdm counts increments)."""
 
     def __init__(self, total: int, label: str, unit: str, delay: float):
-        from tqdm import tqdm
 
         self._bar = tqdm(
             total=total,

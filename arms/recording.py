@@ -24,15 +24,19 @@ bounded on long runs).
 
 from __future__ import annotations
 
+import importlib.util
 import json
+import os
+import time
 from pathlib import Path
+from urllib.parse import quote
 
 import numpy as np
 import rerun as rr
 import rerun.blueprint as rrb
 
-from .outputs import SCALAR_SIGNALS, RecordingFeed, _pad, describe_arms, describe_run
-from .processes import ViewerError
+from .description import SCALAR_SIGNALS, RecordingFeed, describe_arms, describe_run, pad
+from .processes import Child, ViewerError, check_port_free, free_port, port_open
 
 __all__ = ["RunRecorder", "read_recording", "screenshot", "view", "serve_web", "spawn_viewer", "ViewerError"]
 
@@ -108,7 +112,7 @@ def blueprint(
     per_arm = []
     shown = min(n_agents, detail, MAX_ARM_VIEWS)  # beyond that a grid is unreadable (and slow to build)
     for i in range(shown):
-        nn = _pad(i, n_agents)
+        nn = pad(i, n_agents)
         contents = []
         for r in roots:
             contents += [f"/{r}arms/{nn}/y", f"/{r}leader/y0", f"/{r}tracking_error/{nn}"]
@@ -189,7 +193,7 @@ class RunRecorder:
 
     # -- static parts --------------------------------------------------------------------
     def begin_run(self, root: str, scn, graph, plant_kind: str, network: dict | None = None) -> None:
-        """Log the static parts of a run (:func:`arms.outputs.describe_run`)."""
+        """Log the static parts of a run (:func:`arms.description.describe_run`)."""
         desc = describe_run(scn, graph, plant_kind, network, offset=self._offsets.get(root, 0.0), detail=self.detail)
         self.begin_described(root, desc)
 
@@ -213,7 +217,7 @@ class RunRecorder:
         self._log_graph(root, desc["graph"], N)
         rec.log(f"{root}leader/y0", rr.SeriesLines(colors=[[235, 235, 235]], widths=[1.5], names=["y0"]), static=True)
         for i in range(detail):  # the arms with their own entities
-            nn = _pad(i, N)
+            nn = pad(i, N)
             rec.log(f"{root}tracking_error/{nn}", rr.SeriesLines(names=[f"e{i + 1}"]), static=True)
             if desc["estimate"] is not None:
                 rec.log(
@@ -273,7 +277,7 @@ class RunRecorder:
         """Static visual geoms of the MJCF model for the detail arms; the bases of the others as points."""
         rec = self.rec
         for i in range(detail):
-            bpath = f"{root}world/arm{_pad(i, N)}/base"
+            bpath = f"{root}world/arm{pad(i, N)}/base"
             rec.log(
                 bpath,
                 rr.Transform3D(translation=arms["base_pos"][i], quaternion=_xyzw(arms["base_quat"][i])),
@@ -345,7 +349,7 @@ class RunRecorder:
         est = st["estimate"]
         obs = c["x"] - c[est] if est is not None else None
         for i in range(detail):
-            nn = _pad(i, N)
+            nn = pad(i, N)
             base = f"{root}arms/{nn}"
             send(f"{root}tracking_error/{nn}", indexes=idx, columns=rr.Scalars.columns(scalars=err[:, i]))
             for name in SCALAR_SIGNALS:
@@ -361,14 +365,14 @@ class RunRecorder:
             send(f"{root}all_arms/tracking_error", indexes=idx, columns=rr.Scalars.columns(scalars=err))
             for name in SCALAR_SIGNALS:
                 send(f"{root}all_arms/{name}", indexes=idx, columns=rr.Scalars.columns(scalars=c[name]))
-        if "net" in c and st.get("links"):
+        if "net_link_age" in c and st.get("links"):
             self._send_links(root, st, c, idx)
         arms = st["arms"]
         if arms is not None:
             q = c["y"]
             cols = _error_colours(err, 0.05)
             for i in range(detail):
-                path = f"{root}world/arm{_pad(i, N)}/base/link"
+                path = f"{root}world/arm{pad(i, N)}/base/link"
                 quats = _axis_angle_xyzw(arms["axes"][i], q[:, i], arms["link_quat"][i])
                 trans = np.repeat(arms["link_pos"][i][None, :], q.shape[0], axis=0)
                 send(path, indexes=idx, columns=rr.Transform3D.columns(translation=trans, quaternion=quats))
@@ -391,21 +395,24 @@ class RunRecorder:
         """Per link: its message age over time and the packets sent and arrived on it since the previous
         logged sample; the delivered share of all links; and the graph's edges whenever the set of links
         that are up changes (the graph view shows those up at the time cursor)."""
-        net = c["net"]
         L = len(st["links"])
         send = self.rec.send_columns
-        sent = np.maximum(net[:, 0], 1.0)
-        send(f"{root}network/delivered_per_sample", indexes=idx, columns=rr.Scalars.columns(scalars=net[:, 1] / sent))
-        counts = net[:, 4 + 2 * L : 4 + 4 * L]  # packets sent, then arrived, so far (per link)
+        sent = np.maximum(c["net_sent"], 1.0)
+        send(
+            f"{root}network/delivered_per_sample",
+            indexes=idx,
+            columns=rr.Scalars.columns(scalars=c["net_arrived"] / sent),
+        )
+        counts = np.hstack([c["net_link_sent"], c["net_link_arrived"]])  # packets sent, then arrived, so far (per link)
         before = st["counted"] if st["counted"] is not None else np.zeros(2 * L)
         per_row = np.diff(np.vstack([before[None, :], counts]), axis=0)
         st["counted"] = counts[-1].copy()
         for ln, (a, b) in enumerate(st["links"]):
             base = f"{root}network/links/{a}_to_{b}"
-            send(f"{base}/age", indexes=idx, columns=rr.Scalars.columns(scalars=net[:, 4 + ln]))
+            send(f"{base}/age", indexes=idx, columns=rr.Scalars.columns(scalars=c["net_link_age"][:, ln]))
             packets = np.stack([per_row[:, ln], per_row[:, L + ln]], axis=1)
             send(f"{base}/packets", indexes=idx, columns=rr.Scalars.columns(scalars=packets))
-        up = net[:, 4 + L : 4 + 2 * L] > 0.0
+        up = c["net_link_weight"] > 0.0
         for r in range(up.shape[0]):
             if st["up"] is None or not np.array_equal(up[r], st["up"]):
                 st["up"] = up[r].copy()
@@ -500,7 +507,6 @@ def read_recording(path: str | Path) -> dict[str, dict]:
 def rerun_binary() -> str:
     """The real viewer binary of rerun-sdk (``rerun_cli/rerun``), not its Python wrapper: ending the
     wrapper would leave the binary running."""
-    import importlib.util
 
     spec = importlib.util.find_spec("rerun_cli")
     if spec and spec.origin:
@@ -527,9 +533,6 @@ def grpc_url(host: str, port: int) -> str:
 
 
 def _wait_for_viewer(child, port: int, timeout: float, host: str) -> None:
-    import time
-
-    from .processes import port_open
 
     deadline = time.time() + timeout
     while not port_open(host, port):
@@ -554,7 +557,6 @@ def spawn_viewer(
     Returns (child, gRPC URL).  ``detach=True`` (``arms run --spawn``) leaves it open after the
     command, for the user; otherwise it ends with the command.
     """
-    from .processes import Child, free_port
 
     port = port or free_port(bind)
     cmd = [rerun_binary(), "--bind", bind, "--port", str(port), "--hide-welcome-screen", *(extra or [])]
@@ -571,7 +573,6 @@ def spawn_viewer(
 
 def view(path: str | Path, *, bind: str = "127.0.0.1") -> int:
     """Open the recording in the native Rerun viewer and wait until the user closes it."""
-    from .processes import Child, free_port
 
     path = check_recording(path)
     port = free_port(bind)
@@ -598,10 +599,6 @@ def serve_web(
 
     ``on_ready(url)`` is called with the page's URL once the server listens.
     """
-    import time
-    from urllib.parse import quote
-
-    from .processes import Child, check_port_free, free_port
 
     path = check_recording(path)
     web_port = check_port_free(bind, web_port, "--web-port") if web_port else free_port(bind)
@@ -644,8 +641,6 @@ def screenshot(
     ``apt-get install mesa-vulkan-drivers libvulkan1``) and ends with this call, whatever
     happens; the time cursor is put at ``time_s`` (default: the end of the recording).
     """
-    import os
-    import time
 
     from rerun.experimental import ViewerClient
 

@@ -1,7 +1,7 @@
 """Scenarios: typed, frozen, validated once on load.
 
 A scenario is a TOML file of sections (``[plant]``, ``[arm]``, ``[controller]``, ...), each a
-frozen :class:`controllers.section.Section` (a ``msgspec.Struct``) defined next to the code it
+frozen :class:`arms.core.section.Section` (a ``msgspec.Struct``) defined next to the code it
 parameterises: the hysteresis in :mod:`controllers.hysteresis`, a controller's gains in its
 module, a plant model's parameters in its plant module; the sections of the run itself are
 below.  :func:`load_scenario` reads the file, applies ``--set`` overrides, fills what the file
@@ -24,22 +24,26 @@ import difflib
 import functools
 import re
 import tomllib
+import typing
 from pathlib import Path
-from typing import Annotated, Any, ClassVar, Literal
+from typing import Annotated, Any, ClassVar, Literal, Union
 
 import msgspec
+import msgspec.inspect as mi
 import numpy as np
+import tomli_w
 
+from arms.core.errors import ScenarioError
+from arms.core.registry import RegistryError
+from arms.core.section import FieldError, Section, doc, flatten_keys
 from controllers import CONTROLLERS
-from controllers.abi import RegistryError
 from controllers.graph import Graph, GraphError
 from controllers.hysteresis import BoucWenParams
-from controllers.section import FieldError, Section, doc
 
-from .network import NetworkSection
+from .network import NETWORKS, StandardNetwork
 from .paths import asset_dir
 from .plants import PLANTS
-from .plants.mujoco_arms import MujocoOptions
+from .plants.options import MujocoOptions
 
 __all__ = [
     "Scenario",
@@ -50,10 +54,6 @@ __all__ = [
     "json_schema",
     "known_keys",
 ]
-
-
-class ScenarioError(ValueError):
-    """A scenario or override that cannot be run; the message is one line."""
 
 
 # ---------------------------------------------------------------------------------------------
@@ -193,7 +193,6 @@ SECTIONS: dict[str, type] = {
     "recording": Recording,
     "mujoco": MujocoOptions,
     "reality": Reality,
-    "network": NetworkSection,
     "bounds": Bounds,
     "validate": Validate,
 }
@@ -223,7 +222,8 @@ class Scenario(msgspec.Struct, frozen=True, kw_only=True, dict=True):
     recording: Recording = Recording()
     mujoco: MujocoOptions = MujocoOptions()
     reality: Reality = Reality()
-    network: NetworkSection = NetworkSection()
+    network: Any = StandardNetwork()  # the network model's own section (``[network]``, ``model`` selects it)
+    network_ref: str = "standard"  # the network.model as given: a registered name or package.module:Model
     bounds: Bounds = Bounds()
     validate: Validate = Validate()
     source: str = ""
@@ -299,19 +299,20 @@ class Scenario(msgspec.Struct, frozen=True, kw_only=True, dict=True):
             )
         return kind
 
-    def build_network(self, graph: Graph, message_size: int, chunk_rows: int = 2000):
-        from .network import NETWORKS
+    @property
+    def network_model(self):
+        return NETWORKS.get(self.network_ref)
 
-        return NETWORKS.get(self.network.model)(
-            graph, message_size, section=self.network, scn=self, chunk_rows=chunk_rows
-        )
+    def build_network(self, graph: Graph, message_size: int, chunk_rows: int = 2000):
+        """The network of a run of this scenario over ``graph`` (its model's ``build``)."""
+        built = self.network_model.build(graph, message_size, self.network, self, chunk_rows)
+        built.model = built.model or self.network_ref
+        return built
 
     # -- rules across sections --------------------------------------------------------------
     def check(self) -> None:
-        from .network import NETWORKS
-
         model = _lookup(PLANTS, self.plant.model, "plant.model")
-        _lookup(NETWORKS, self.network.model, "network.model")
+        _lookup(NETWORKS, self.network_ref, "network.model")
         if self.plant.default and self.plant.default not in model.kinds:
             raise ScenarioError(
                 f"plant.default = {self.plant.default!r}: plant.model = {model.name!r} runs on {', '.join(model.kinds)}"
@@ -323,19 +324,19 @@ class Scenario(msgspec.Struct, frozen=True, kw_only=True, dict=True):
                 f"controller.rho = {ctrl.rho}: needs {model.order} entries for n = {model.order} ({model.name})"
             )
         sim = self.simulation
-        tmin = getattr(ctrl, "min_time_constant", None)
-        if tmin is not None and sim.dt > tmin():
+        tmin = ctrl.min_time_constant()  # (ControllerSection: None if the laws have none)
+        if tmin is not None and sim.dt > tmin:
             raise ScenarioError(
-                f"simulation.dt = {sim.dt}: must not exceed the smallest filter constant controller.tau = {tmin()}"
+                f"simulation.dt = {sim.dt}: must not exceed the smallest filter constant controller.tau = {tmin}"
             )
         if sim.dt > sim.duration:
             raise ScenarioError(f"simulation.dt = {sim.dt}: larger than simulation.duration = {sim.duration}")
         if sim.settle_start >= sim.duration:
             raise ScenarioError(f"simulation.settle_start = {sim.settle_start}: must be < duration = {sim.duration}")
-        net = self.network
-        steps = net.period / sim.dt
-        if net.period and abs(steps - round(steps)) > 1e-9 * max(1.0, steps):
-            raise ScenarioError(f"network.period = {net.period}: must be a multiple of simulation.dt = {sim.dt}")
+        period = getattr(self.network, "period", 0.0)  # a model with a broadcast period (the standard one)
+        steps = period / sim.dt
+        if period and abs(steps - round(steps)) > 1e-9 * max(1.0, steps):
+            raise ScenarioError(f"network.period = {period}: must be a multiple of simulation.dt = {sim.dt}")
 
     def as_dict(self) -> dict:
         """The scenario as the nested tables of a TOML file that loads back to the same scenario."""
@@ -349,12 +350,12 @@ class Scenario(msgspec.Struct, frozen=True, kw_only=True, dict=True):
         out["graph"] = {"file": self.graph_path or self.graph_spec.file}
         out["hysteresis"] = msgspec.to_builtins(self.hysteresis)
         out["controller"] = {**msgspec.to_builtins(self.controller), "kind": self.controller_ref}
-        for key in ("initial", "simulation", "recording", "mujoco", "reality", "network", "bounds", "validate"):
+        out["network"] = {**msgspec.to_builtins(self.network), "model": self.network_ref}
+        for key in ("initial", "simulation", "recording", "mujoco", "reality", "bounds", "validate"):
             out[key] = msgspec.to_builtins(getattr(self, key))
         return _drop_none(out)
 
     def to_toml(self, header: str = "") -> str:
-        import tomli_w
 
         lines = "".join(f"# {line}\n" for line in header.splitlines())
         return lines + tomli_w.dumps(self.as_dict())
@@ -426,17 +427,6 @@ def _drop_none(d: dict) -> dict:
     return {k: (_drop_none(v) if isinstance(v, dict) else v) for k, v in d.items() if v is not None}
 
 
-def _flatten(d: dict, prefix: str = "") -> dict[str, Any]:
-    out = {}
-    for k, v in d.items():
-        key = f"{prefix}{k}"
-        if isinstance(v, dict):
-            out.update(_flatten(v, key + "."))
-        else:
-            out[key] = v
-    return out
-
-
 def _set_path(d: dict, key: str, value: Any) -> None:
     parts = key.split(".")
     for p in parts[:-1]:
@@ -465,13 +455,11 @@ def _struct_keys(tp, prefix: str) -> list[str]:
 @functools.cache
 def _hints(tp) -> dict:
     """A Section type's resolved annotations (resolving them is most of the cost of listing keys)."""
-    import typing
 
     return typing.get_type_hints(tp, include_extras=True)
 
 
 def _section_type(tp, name: str):
-    import typing
 
     h = _hints(tp).get(name)
     if typing.get_origin(h) is Annotated:
@@ -481,9 +469,10 @@ def _section_type(tp, name: str):
     return None
 
 
-def known_keys(model: str = "robot_arm", kind: str = "paper") -> list[str]:
-    """Every dotted key a scenario of plant model ``model`` and controller ``kind`` may set."""
-    return list(known_keys_for(PLANTS.get(model), CONTROLLERS.get(kind)))
+def known_keys(model: str = "robot_arm", kind: str = "paper", network: str = "standard") -> list[str]:
+    """Every dotted key a scenario of plant model ``model``, controller ``kind`` and network model
+    ``network`` may set."""
+    return list(known_keys_for(PLANTS.get(model), CONTROLLERS.get(kind), NETWORKS.get(network)))
 
 
 def _unknown(key: str, keys: list[str]) -> ScenarioError:
@@ -642,8 +631,15 @@ def build_scenario(
     if not isinstance(kind_name, str):
         raise ScenarioError(f"controller.kind = {kind_name!r}: expected a string")
     kind = _lookup(CONTROLLERS, kind_name, "controller.kind")
-    keys = known_keys_for(model, kind)
-    for key in _flatten(raw):
+    net_raw = raw.get("network", {})
+    if not isinstance(net_raw, dict):
+        raise ScenarioError(f"network = {net_raw!r}: expected a table")
+    net_name = net_raw.get("model", "standard")
+    if not isinstance(net_name, str):
+        raise ScenarioError(f"network.model = {net_name!r}: expected a string")
+    net_model = _lookup(NETWORKS, net_name, "network.model")
+    keys = known_keys_for(model, kind, net_model)
+    for key in flatten_keys(raw):
         if key not in keys:
             raise _unknown(key, keys)
     # defaults that follow the plant model: its example's gains and validation limits
@@ -672,6 +668,7 @@ def build_scenario(
             f"({model.name})"
         )
     controller = _convert("controller", ctrl_raw, kind.Params)
+    network = _convert("network", {**net_raw, "model": net_model.Params.__struct_config__.tag}, net_model.Params)
     graph_path = ""
     gfile = sections["graph"].file
     if graph is not None:
@@ -696,7 +693,8 @@ def build_scenario(
             recording=sections["recording"],
             mujoco=sections["mujoco"],
             reality=sections["reality"],
-            network=sections["network"],
+            network=network,
+            network_ref=net_name,
             bounds=sections["bounds"],
             validate=sections["validate"],
             source=source,
@@ -722,18 +720,19 @@ def build_scenario(
     return scn
 
 
-_KEYS_CACHE: dict[tuple[str, str], list[str]] = {}
+_KEYS_CACHE: dict[tuple[str, str, str], list[str]] = {}
 
 
-def known_keys_for(model, kind) -> list[str]:
-    key = (model.name, getattr(kind, "name", str(kind)))
+def known_keys_for(model, kind, network) -> list[str]:
+    key = (model.name, kind.name, network.name)
     if key not in _KEYS_CACHE:
-        keys = [*TOP_KEYS, "controller.kind"]
+        keys = [*TOP_KEYS, "controller.kind", "network.model"]
         for sec, tp in SECTIONS.items():
             keys += _struct_keys(tp, f"{sec}.")
         if model.section and model.params is not None:
             keys += _struct_keys(model.params, f"{model.section}.")
         keys += _struct_keys(kind.Params, "controller.")
+        keys += _struct_keys(network.Params, "network.")
         _KEYS_CACHE[key] = keys
     return _KEYS_CACHE[key]
 
@@ -742,7 +741,6 @@ def known_keys_for(model, kind) -> list[str]:
 # Documentation generated from the types
 # ---------------------------------------------------------------------------------------------
 def _rows(tp, prefix: str) -> list[tuple[str, str, str, str, str]]:
-    import msgspec.inspect as mi
 
     rows = []
     info = mi.type_info(tp)
@@ -780,7 +778,6 @@ def _rows(tp, prefix: str) -> list[tuple[str, str, str, str, str]]:
 
 
 def _type_name(t) -> str:
-    import msgspec.inspect as mi
 
     if isinstance(t, mi.FloatType):
         return "float"
@@ -805,10 +802,12 @@ def schema_markdown() -> str:
         pm = PLANTS.get(name)
         if pm.section and pm.params is not None:
             groups.insert(1, (pm.section, pm.params))
+    for name in NETWORKS.builtin_names():
+        groups.append((f'network (model = "{name}")', NETWORKS.get(name).Params))
     for name in CONTROLLERS.builtin_names():
         groups.append((f'controller (kind = "{name}")', CONTROLLERS.get(name).Params))
     for title, tp in groups:
-        prefix = "controller." if title.startswith("controller") else f"{title}."
+        prefix = title.split(" ")[0] + "."
         out += [
             f"### `[{title}]`",
             "",
@@ -831,9 +830,10 @@ def json_schema() -> dict:
         if pm.section and pm.params is not None:
             fields[pm.section] = pm.params
     ctrl_types = tuple(CONTROLLERS.get(n).Params for n in CONTROLLERS.builtin_names())
-    from typing import Union
 
     fields["controller"] = Union[ctrl_types] if len(ctrl_types) > 1 else ctrl_types[0]  # noqa: UP007
+    net_types = tuple(NETWORKS.get(n).Params for n in NETWORKS.builtin_names())
+    fields["network"] = Union[net_types] if len(net_types) > 1 else net_types[0]  # noqa: UP007
     unset = msgspec.UnsetType
     File = msgspec.defstruct(
         "ScenarioFile",

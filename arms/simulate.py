@@ -19,22 +19,28 @@ that fails) end a run as "diverged"; a programming error raises.
 
 from __future__ import annotations
 
+import math
 import queue
 import signal
+import sys
 import threading
 import time
-from contextlib import contextmanager
+import zipfile
+from contextlib import contextmanager, nullcontext
 from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
+from threadpoolctl import threadpool_limits
 
-from controllers._jit import JIT_DISABLED
-from controllers.abi import decode_failure
-from controllers.built import ControllerSetup
+from arms.core.abi import decode_failure
+from arms.core.contracts import ControllerSetup
+from arms.core.errors import ScenarioError
+from arms.core.jit import JIT_DISABLED, compiled
 from controllers.hysteresis import NumericalError
 
 from .loop import (
+    BOUNDS,
     CTRL0,
     INV_EULER,
     INV_EXACT,
@@ -49,7 +55,8 @@ from .loop import (
     run_chunk,
     sample,
 )
-from .metrics import Envelopes, MetricsAccumulator, compute_metrics
+from .metrics import LoopEnvelopes, MetricsAccumulator, compute_metrics
+from .progress import progress_bar
 from .scenario import Scenario
 
 __all__ = ["RunResult", "Failure", "RunInterrupted", "simulate", "prepare", "make_plant", "save_npz"]
@@ -97,7 +104,7 @@ class RunResult:
     metrics: dict
     failure: Failure | None = None
     paths: dict[str, Any] = field(default_factory=dict)
-    envelopes: Any = None  # arms.metrics.Envelopes: what the figures draw, taken at every sample
+    envelopes: Any = None  # arms.envelopes.Envelopes: what the figures draw, taken at every sample
 
     @property
     def success(self) -> bool:
@@ -122,7 +129,6 @@ class RunResult:
 def save_npz(path, arrays: dict[str, np.ndarray]) -> None:
     """Like ``np.savez`` but deterministic: same arrays, same bytes (zip entries carry a fixed date
     instead of the current time).  Readable by ``np.load``."""
-    import zipfile
 
     with zipfile.ZipFile(path, "w", compression=zipfile.ZIP_STORED, allowZip64=True) as zf:
         for name, arr in arrays.items():
@@ -145,7 +151,7 @@ class Prepared:
     scn: Scenario
     kind: str
     plant: Any
-    built: Any  # controllers.built.BuiltController
+    built: Any  # arms.core.contracts.BuiltController
     network: Any  # arms.network.BuiltNetwork
     ctrl: Controller
     net: Network
@@ -161,10 +167,6 @@ class Prepared:
     @property
     def n_agents(self) -> int:
         return self.work.meas.shape[0]
-
-
-def _fn(entry):
-    return entry if JIT_DISABLED else entry.compiled
 
 
 CHUNK_BYTES = 1 << 20  # the chunk buffers a sample loop writes into, per buffer (see chunk_rows)
@@ -193,7 +195,6 @@ def prepare(scn: Scenario, plant_kind: str | None = None, chunk_steps: int = 200
     dt, T = sim.dt, sim.duration
     K = int(round(T / dt))
     Y0, Y0D = scn.leader_signal(np.arange(K) * dt)
-    bounds = (scn.bounds.max_abs_state, scn.bounds.max_abs_control, scn.bounds.max_abs_weight)
 
     plant = scn.plant_model.make(kind, scn, N)
     rng = np.random.default_rng(sim.seed)
@@ -203,8 +204,7 @@ def prepare(scn: Scenario, plant_kind: str | None = None, chunk_steps: int = 200
 
     ckind = scn.controller_kind
     rows = chunk_rows(N, n, K, chunk_steps)
-    sizer = getattr(ckind, "message_size_for", None)  # a message whose length follows the order n
-    msize = sizer(n) if sizer is not None else ckind.message_size
+    msize = ckind.message_size(n)
     network = scn.build_network(graph, msize, chunk_rows=rows)
     setup = ControllerSetup(
         n_agents=N,
@@ -212,7 +212,7 @@ def prepare(scn: Scenario, plant_kind: str | None = None, chunk_steps: int = 200
         dt=dt,
         nbr_count=network.nbr_count,
         n_slots=network.nbr_index.shape[1],
-        bounds=bounds,
+        bounds=scn.bounds,
         initial=scn.initial,
         rng=rng,
         y_initial=y_init,
@@ -223,8 +223,8 @@ def prepare(scn: Scenario, plant_kind: str | None = None, chunk_steps: int = 200
             f"controller {ckind.name!r} declared messages of {msize} values but built {built.message_size}"
         )
     bcast, stp = ckind.entries()
-    ctrl = Controller(_fn(bcast), _fn(stp), built.P, built.IP, built.S)
-    net = Network(network.compiled_deliver, network.NP, network.INP, network.NS)
+    ctrl = Controller(compiled(bcast), compiled(stp), built.P, built.IP, built.S)
+    net = Network(compiled(network.deliver), network.NP, network.INP, network.NS)
 
     hc = scn.hysteresis.table(N)
     hp = scn.plant_hysteresis(kind).table(N)
@@ -241,7 +241,7 @@ def prepare(scn: Scenario, plant_kind: str | None = None, chunk_steps: int = 200
         np.zeros(2),
         np.zeros(N),
         np.zeros(2, np.int64),
-        np.asarray(bounds, float),
+        np.array([getattr(scn.bounds, name) for name in BOUNDS._fields]),
     )
     # the first messages (t0) reach every receiver; the controller initialises on them (ᾱ(0) = α(0))
     plant.state(work.meas)
@@ -288,6 +288,7 @@ class Chunks:
             np.zeros((C, S)),
         )
         self.signals = prep.built.signals
+        self.stats = prep.network.stats
 
     def view(self, rows: int) -> dict[str, np.ndarray]:
         """The first ``rows`` rows as named signals (views)."""
@@ -304,8 +305,11 @@ class Chunks:
             "theta": ch.theta[:rows],
             "applied": ch.applied[:rows],
         }
-        if ch.net.shape[1] >= 4:  # a network model with statistics: sent, arrived, mean and max age, per link
-            out["net"] = ch.net[:rows]
+        col = 0
+        for name, shape in self.stats.items():  # the network model's statistics, "net_" + their names
+            width = math.prod(shape)
+            out[f"net_{name}"] = ch.net[:rows, col : col + width].reshape((rows, *shape))
+            col += width
         col = 0
         for name, width in self.signals.items():
             block = ch.rec[:rows, :, col : col + width]
@@ -375,25 +379,21 @@ class StepwiseBackend:
                 return j + 1, int(code), 0
             w = plant.warnings()
             if w:
-                return j + 1, 0, 1 + _warning_index(w)
+                return j + 1, 0, 1 + _warning_index(plant, w)
             plant.step(ch.u[j].copy(), t, dt)
             ch.applied[j] = plant.applied_input()
         return rows, 0, 0
 
 
-def _warning_index(w: dict) -> int:
-    from .plants.mujoco_arms import WARNING_NAMES
-
+def _warning_index(plant, w: dict) -> int:
     name = next(iter(w))
-    return next((i for i, nm in WARNING_NAMES.items() if nm == name), 0)
+    return next((i for i, nm in getattr(plant, "warning_names", {}).items() if nm == name), 0)
 
 
 def choose_backend(prep: Prepared, chunks: Chunks):
     want = prep.scn.simulation.backend
     compiled_ok = (not JIT_DISABLED) and hasattr(prep.plant, "compiled") and prep.plant.compiled() is not None
     if want == "compiled" and not compiled_ok:
-        from .scenario import ScenarioError
-
         raise ScenarioError("simulation.backend = 'compiled': this plant has no compiled form here")
     if compiled_ok and want != "stepwise":
         return CompiledBackend(prep, chunks)
@@ -474,16 +474,12 @@ def single_threaded_blas():
     from it (measured, N = 12, 5 s runs: 16.8–17.7 µs a step on one BLAS thread against
     18.1–22.5 µs on two).
     """
-    from threadpoolctl import threadpool_limits
 
     with threadpool_limits(limits=1, user_api="blas"):
         yield
 
 
 def _simulate(scn, plant_kind, progress, recorder, root, chunk_steps, sinks) -> RunResult:
-    from contextlib import nullcontext
-
-    from .progress import progress_bar
 
     prep = prepare(scn, plant_kind, chunk_steps)
     buffers = (Chunks(prep), Chunks(prep))
@@ -492,7 +488,7 @@ def _simulate(scn, plant_kind, progress, recorder, root, chunk_steps, sinks) -> 
     dt = scn.simulation.dt
     acc = MetricsAccumulator(scn.settle_window, N, estimate=prep.built.kind.estimate)
     store = Storage(K, scn.simulation.stride, scn.simulation.store_dtype)
-    env = Envelopes(K, dt, prep.built.kind.estimate, scn.order)
+    env = LoopEnvelopes(K, dt, prep.built.kind.estimate, scn.order)
     rec_time = rec_setup = 0.0
     if recorder is not None:
         t_rec = time.perf_counter()
@@ -662,7 +658,6 @@ def quick_handover():
     Between two chunks the loop's worker thread needs the interpreter for a moment; while this
     thread hands a chunk to the sinks, it would otherwise wait up to Python's 5 ms for it.
     """
-    import sys
 
     before = sys.getswitchinterval()
     if before > SWITCH_INTERVAL:
@@ -712,12 +707,12 @@ class RunInterrupted(KeyboardInterrupt):
 def _code_failure(prep: Prepared, chunks: Chunks, code: int, row: int) -> Failure:
     agent, sig = decode_failure(int(code))
     ch = chunks.ch
-    bounds = prep.work.bounds
+    bounds = prep.scn.bounds
     t = float(ch.time[row])
     if sig >= CTRL0:
         name = prep.built.kind.state_signals[sig - CTRL0]
         arr = np.ravel(prep.built.state[name][agent])
-        bound = bounds[0] if name == "xhat" else bounds[2]
+        bound = bounds.max_abs_state if name == "xhat" else bounds.max_abs_weight
     elif sig == LOOP_SIGNALS.index("inverse"):
         return Failure(
             t, "v", agent + 1, float(ch.v[row, agent]), "the Bouc–Wen inverse's Newton iteration did not converge"
@@ -725,7 +720,7 @@ def _code_failure(prep: Prepared, chunks: Chunks, code: int, row: int) -> Failur
     else:
         name = LOOP_SIGNALS[sig]
         arr = np.ravel({"u_d": ch.u_d, "v": ch.v, "u": ch.u, "x": ch.x}[name][row, agent])
-        bound = bounds[0] if name == "x" else bounds[1]
+        bound = bounds.max_abs_state if name == "x" else bounds.max_abs_control
     bad = ~(np.abs(arr) <= bound)
     val = float(arr[np.argmax(bad)])
     reason = "non-finite" if not np.isfinite(val) else f"|value| > bound {bound:g}"
@@ -737,9 +732,7 @@ def _warning_failure(prep: Prepared, warn, t: float) -> Failure:
         name = next(iter(warn))
         count = float(warn[name])
     else:
-        from .plants.mujoco_arms import WARNING_NAMES
-
-        name = WARNING_NAMES.get(int(warn) - 1, str(int(warn) - 1))
+        name = getattr(prep.plant, "warning_names", {}).get(int(warn) - 1, str(int(warn) - 1))
         count = float(prep.plant.warnings().get(name, 1))
     return Failure(t, f"mujoco warning {name}", None, count, "physics engine warning")
 

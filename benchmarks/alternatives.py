@@ -20,9 +20,9 @@ import time
 import numpy as np
 from scipy.integrate import solve_ivp
 
+from arms.core.abi import call_broadcast, call_deliver
 from arms.plants.analytic import eval_rhs
 from arms.simulate import prepare
-from controllers.abi import call_broadcast, call_deliver
 from controllers.paper import rates
 
 
@@ -34,7 +34,6 @@ def solve_ivp_closed_loop(scn, rtol: float, atol: float | None = None) -> dict:
     T, dt = scn.simulation.duration, scn.simulation.dt
     w = np.ascontiguousarray(net.weights, float)
     b = np.array(net.pinning, float)
-    table = built.extra["rates_table"]
     nS = built.S.size
     lead = np.zeros((N, 3))
     u_d = np.zeros(N)
@@ -54,9 +53,9 @@ def solve_ivp_closed_loop(scn, rtol: float, atol: float | None = None) -> dict:
         call_deliver(
             deliver.deliver, deliver.NP, deliver.INP, deliver.NS, 0, t, sent, lead_sent, recv, age, w, b, lead, stats
         )
-        dS = np.zeros(nS)  # (the scratch tail of S has no rate)
-        rates(built.P, built.IP, S, table, meas, recv, w, b, lead, u_d, dS)
-        dx = eval_rhs(plant.rhs, plant.PP, t, x, u_d)  # the plant's equation, with u = u_d (Lemma 1)
+        dS = np.zeros(nS)  # (the scratch fields of S have no rate)
+        rates(built.P, built.IP, S, meas, recv, w, b, lead, u_d, dS)
+        dx = eval_rhs(plant.rhs, plant.PP, plant.IPP, t, x, u_d)  # the plant's equation, with u = u_d (Lemma 1)
         return np.concatenate([dx.ravel(), dS])
 
     Z0 = np.concatenate([plant.state().ravel(), built.S])

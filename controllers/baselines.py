@@ -43,13 +43,16 @@ from typing import Annotated
 
 import msgspec
 import numpy as np
+from scipy.linalg import solve_continuous_are
 
-from ._jit import entry, law
-from .abi import BROADCAST, STEP, failure_code
-from .built import BuiltController
+from arms.core.abi import BROADCAST, LEAD, STEP, failure_code
+from arms.core.contracts import BuiltController, ControllerKindBase, ControllerSection
+from arms.core.jit import entry, law, shaped
+from arms.core.layout import Field, Layout, Packing, columns, item, part
+from arms.core.section import Dimension, FieldError, doc
+
 from .observer import observer_drive, observer_update, zoh_matrices
 from .rbf import RBFLayout, psi_basis, row_ratio
-from .section import ControllerSection, Dimension, FieldError, doc
 
 __all__ = ["CoopObserverParams", "CoopNNParams", "CoopObserver", "CoopNN", "are_gain", "bandwidth_gain"]
 
@@ -61,8 +64,6 @@ def bandwidth_gain(n: int, omega: float) -> np.ndarray:
 
 def are_gain(n: int, q: float) -> np.ndarray:
     """K = R⁻¹BᵀP of the chain of n integrators, AᵀP + PA + q·I − PBBᵀP = 0 (R = 1)."""
-    from scipy.linalg import solve_continuous_are
-
     a = np.eye(n, k=1)
     b = np.zeros((n, 1))
     b[-1, 0] = 1.0
@@ -101,7 +102,43 @@ class CoopNNParams(_Common, tag="coop-nn"):
             raise FieldError(("psi",), "needs >= 2 nodes")
 
 
-HEAD = 5  # IP: N, n, K, kind (0 linear, 1 NN), p (nodes of φ); then the neighbour counts
+PACKING = Packing(
+    "coop",
+    doc="The two cooperative baselines (``controllers/baselines.py``); ``linear`` tells them apart.",
+    dims=("N", "n", "K", "p"),
+    header=(Field("neural", doc="1: coop-nn (− Ŵ_iᵀφ(y_i) and its law); 0: coop-observer"),),
+    arrays={
+        "P": Layout(
+            Field("c", doc="coupling gain c"),
+            Field("gain", "n", doc="K of the Riccati design (coop-observer) or (λ_1, ..., λ_{n−1}, 1) (coop-nn)"),
+            Field("l_gain", "n", doc="the local observer's gain (poles at −ω)"),
+            Field("ad", "n", "n", doc="A_d of the sampled observer"),
+            Field("bd", "n", "n", doc="B_d of the sampled observer"),
+            Field("lead_tau", doc="τ_l of the dirty derivative of ẏ0 [s]"),
+            Field("dt", doc="sample time [s]"),
+            Field("F", doc="NN adaptation gain (0 for coop-observer)"),
+            Field("kappa", doc="NN leakage (0 for coop-observer)"),
+            Field("centres", "p", doc="centres of φ"),
+            Field("width2", doc="η² of φ"),
+            Field("rbf_kappa", doc="κ of the φ rows (:func:`controllers.rbf.row_ratio`)"),
+            Field("max_state", doc="bound on |x̂| (``bounds.max_abs_state``)"),
+        ),
+        "S": Layout(
+            Field("xhat", "N", "n", doc="x̂_i of the local observer"),
+            Field("lead_filter", "N", doc="the dirty-derivative filter of ẏ0"),
+            Field("W", "N", "p", doc="Ŵ_i (coop-nn)"),
+            default=0.0,
+        ),
+        "rec": Layout(
+            Field("eps", "n", doc="ε_{i,k}, the neighbourhood errors"),
+            Field("xhat", "n", doc="x̂_i"),
+            allocate=False,
+        ),
+    },
+    ints=Layout(Field("counts", "N", doc="link slots in use per agent")),
+)
+H, PF, SF, RF, IF = PACKING.head, PACKING.at("P"), PACKING.at("S"), PACKING.at("rec"), PACKING.at("IP")
+SIG = columns("CoopSignal", "xhat", "W")
 
 
 @law(inline="always")
@@ -121,31 +158,27 @@ def neighbourhood_errors(i, n, cnt, recv, w_i, b_i, x0, xhat_i, eps):
 @entry(BROADCAST)
 def coop_broadcast(P, IP, S, meas, sent):
     """Every agent's message: its estimate x̂_i (n values)."""
-    N, n = IP[0], IP[1]
+    N, n = IP[H.N], IP[H.n]
+    xhat = shaped(part(S, IP, SF.xhat), (N, n))
     for i in range(N):
         for k in range(n):
-            sent[i, k] = S[i * n + k]
+            sent[i, k] = xhat[i, k]
 
 
 @entry(STEP)
 def coop_step(P, IP, S, t, meas, recv, age, w, b, lead, u_d, rec, init):
-    """One sample of every agent of ``coop-observer`` (IP[3] = 0) or ``coop-nn`` (IP[3] = 1)."""
-    N, n, nn_on = IP[0], IP[1], IP[3] == 1
-    p = IP[4]
-    # P: c, lam-coefficients (n−1) or K (n), l (n), A_d (n·n), B_d (n·n), τ_l, dt, F, κ, centres (p), width², κ_rbf
-    c = P[0]
-    gain = P[1 : 1 + n]  # K (linear) or (λ_1..λ_{n−1}, 1) (NN)
-    lg = P[1 + n : 1 + 2 * n]
-    o = 1 + 2 * n
-    ad = P[o : o + n * n].reshape((n, n))
-    bd = P[o + n * n : o + 2 * n * n].reshape((n, n))
-    o2 = o + 2 * n * n
-    tl, dt, fgain, kappa = P[o2], P[o2 + 1], P[o2 + 2], P[o2 + 3]
-    centres = P[o2 + 4 : o2 + 4 + p]
-    width2, krbf = P[o2 + 4 + p], P[o2 + 5 + p]
-    xhat = S[: N * n].reshape((N, n))
-    lf = S[N * n : N * n + N]  # the dirty-derivative filter of ẏ0, per agent
-    W = S[N * n + N : N * n + N + N * p].reshape((N, p))
+    """One sample of every agent of ``coop-observer`` (``neural`` = 0) or ``coop-nn`` (``neural`` = 1)."""
+    N, n, p, nn_on = IP[H.N], IP[H.n], IP[H.p], IP[H.neural] == 1
+    c, gain, lg = item(P, IP, PF.c), part(P, IP, PF.gain), part(P, IP, PF.l_gain)
+    ad, bd = shaped(part(P, IP, PF.ad), (n, n)), shaped(part(P, IP, PF.bd), (n, n))
+    tl, dt = item(P, IP, PF.lead_tau), item(P, IP, PF.dt)
+    fgain, kappa = item(P, IP, PF.F), item(P, IP, PF.kappa)
+    centres, width2, krbf = part(P, IP, PF.centres), item(P, IP, PF.width2), item(P, IP, PF.rbf_kappa)
+    max_state = item(P, IP, PF.max_state)
+    xhat = shaped(part(S, IP, SF.xhat), (N, n))
+    lf = part(S, IP, SF.lead_filter)
+    W = shaped(part(S, IP, SF.W), (N, p))
+    counts = part(IP, IP, IF.counts)
     eps = np.empty(n)
     x0 = np.zeros(n)
     nn = np.zeros(n)
@@ -153,15 +186,15 @@ def coop_step(P, IP, S, t, meas, recv, age, w, b, lead, u_d, rec, init):
     scratch = np.empty(n)
     phi = np.empty(max(p, 1))
     for i in range(N):
-        cnt = IP[HEAD + i]
+        cnt = counts[i]
         if init:
-            lf[i] = lead[i, 1]
+            lf[i] = lead[i, LEAD.y0dot]
             continue
-        x0[0] = lead[i, 0]
+        x0[0] = lead[i, LEAD.y0]
         if n > 1:
-            x0[1] = lead[i, 1]
+            x0[1] = lead[i, LEAD.y0dot]
         if n > 2:
-            x0[2] = (lead[i, 1] - lf[i]) / tl
+            x0[2] = (lead[i, LEAD.y0dot] - lf[i]) / tl
         db = neighbourhood_errors(i, n, cnt, recv, w[i], b[i], x0, xhat[i], eps)
         acc = 0.0
         for k in range(n):
@@ -176,37 +209,34 @@ def coop_step(P, IP, S, t, meas, recv, age, w, b, lead, u_d, rec, init):
             for j in range(p):  # Ŵ' = −F(φ·r·(d + b) + κŴ), forward Euler over dt
                 W[i, j] -= dt * fgain * (phi[j] * acc * db + kappa * W[i, j])
         u_d[i] = ud
+        e_rec, x_rec = part(rec[i], IP, RF.eps), part(rec[i], IP, RF.xhat)
         for k in range(n):
-            rec[i, k] = eps[k]
-            rec[i, n + k] = xhat[i, k]
+            e_rec[k] = eps[k]
+            x_rec[k] = xhat[i, k]
         # the leader filter and the local observer (zero networks)
-        lf[i] += (dt / tl) * (lead[i, 1] - lf[i]) if b[i] > 0.0 else 0.0
+        lf[i] += (dt / tl) * (lead[i, LEAD.y0dot] - lf[i]) if b[i] > 0.0 else 0.0
         observer_drive(nn, lg, meas[i, 0], ud, wv)
         observer_update(ad, bd, xhat[i], wv, scratch)
         bad = False
         for k in range(n):
-            bad |= not abs(xhat[i, k]) <= P[o2 + 6 + p]
+            bad |= not abs(xhat[i, k]) <= max_state
         if bad:
-            return failure_code(i, 0)
+            return failure_code(i, SIG.xhat)
     return 0
 
 
-class _CoopKind:
-    @staticmethod
-    def message_size_for(n: int) -> int:
-        """Each message is the sender's estimate x̂_j: n values."""
-        return n
-
-    state_signals = ("xhat", "W")
+class _CoopKind(ControllerKindBase):
+    state_signals = tuple(SIG._fields)
     estimate = "xhat"
-    defaults_from = None
 
-    @staticmethod
-    def signals(n: int) -> dict[str, int]:
-        return {"eps": n, "xhat": n}
+    def message_size(self, order: int) -> int:
+        """Each message is the sender's estimate x̂_j: n values."""
+        return order
 
-    @staticmethod
-    def entries():
+    def signals(self, order: int) -> dict[str, int]:
+        return {f.name: f.size({"n": order}) for f in PACKING.layouts["rec"].fields}
+
+    def entries(self):
         return coop_broadcast, coop_step
 
     def gains(self, prm, n: int) -> np.ndarray:
@@ -218,42 +248,44 @@ class _CoopKind:
         ad, bd = zoh_matrices(lg, dt)
         is_nn = isinstance(prm, CoopNNParams)
         psi = prm.psi if is_nn else RBFLayout(nodes=2)
-        p = int(psi.nodes) if is_nn else 0
         centres = psi.centres if is_nn else np.zeros(0)
         w2 = float(psi.width**2)
-        P = np.concatenate(
-            [
-                [prm.c],
-                self.gains(prm, n),
-                lg,
-                ad.ravel(),
-                bd.ravel(),
-                [prm.lead_tau, dt, prm.F if is_nn else 0.0, prm.kappa if is_nn else 0.0],
-                centres,
-                [w2, row_ratio(1.0, centres, w2) if is_nn else 1.0],
-                [setup.bounds[0]],
-            ]
-        ).astype(float)
-        IP = np.zeros(HEAD + N, np.int64)
-        IP[:HEAD] = [N, n, max(int(setup.n_slots), 1), int(is_nn), p]
-        IP[HEAD:] = setup.nbr_count
-        S = np.zeros(N * n + N + N * p)
-        state = {"xhat": S[: N * n].reshape(N, n), "lead_filter": S[N * n : N * n + N]}
+        packed = PACKING.build(
+            {"N": N, "n": n, "K": max(int(setup.n_slots), 1), "p": int(psi.nodes) if is_nn else 0},
+            source=prm,
+            header={"neural": is_nn},
+            P={
+                "gain": self.gains(prm, n),
+                "l_gain": lg,
+                "ad": ad,
+                "bd": bd,
+                "dt": dt,
+                "F": prm.F if is_nn else 0.0,
+                "kappa": prm.kappa if is_nn else 0.0,
+                "centres": centres,
+                "width2": w2,
+                "rbf_kappa": row_ratio(1.0, centres, w2) if is_nn else 1.0,
+                "max_state": setup.bounds.max_abs_state,
+            },
+            IP={"counts": setup.nbr_count},
+        )
+        state = packed.views("S")
         if is_nn:
-            state["W"] = S[N * n + N :].reshape(N, p)
-            state["W"][...] = setup.rng.normal(0.0, setup.initial.W_std, size=(N, p))
+            state["W"][...] = setup.rng.normal(0.0, setup.initial.W_std, size=state["W"].shape)
+        else:
+            del state["W"]
         if setup.initial.xhat == "measured":
             state["xhat"][:, 0] = setup.y_initial
-        return BuiltController(self, P, IP, S, state, self.signals(n), message_size=n)
-
-    @staticmethod
-    def metrics(prm) -> dict:
-        return {}
-
-    @staticmethod
-    def tuning_sets(values: dict, order: int) -> list[str]:
-        """Scenario overrides for a point of ``tuning_space``: each dimension is a field of the section."""
-        return [f"controller.{k}={float(v)!r}" for k, v in values.items()]
+        return BuiltController(
+            self,
+            packed["P"],
+            packed["IP"],
+            packed["S"],
+            state,
+            self.signals(n),
+            message_size=n,
+            extra={"packed": packed},
+        )
 
 
 class CoopObserver(_CoopKind):
@@ -265,8 +297,7 @@ class CoopObserver(_CoopKind):
     def gains(self, prm, n):
         return are_gain(n, prm.q)
 
-    @staticmethod
-    def tuning_space(order: int, dt: float) -> list:
+    def tuning_space(self, order: int, dt: float) -> list:
         return [
             Dimension("c", 0.1, 100.0, meaning="coupling gain"),
             Dimension("q", 0.1, 1e4, meaning="Riccati state weight"),
@@ -285,8 +316,7 @@ class CoopNN(_CoopKind):
         lam = np.array([math.comb(n - 1, k) * prm.lam ** (n - 1 - k) for k in range(n)], float)  # (s + λ)^{n−1}
         return lam  # (λ_1, ..., λ_{n−1}, 1): coefficients from s^0 up to s^{n−1}
 
-    @staticmethod
-    def tuning_space(order: int, dt: float) -> list:
+    def tuning_space(self, order: int, dt: float) -> list:
         return [
             Dimension("c", 0.1, 200.0, meaning="sliding gain"),
             Dimension("lam", 0.1, 50.0, meaning="λ"),

@@ -8,6 +8,7 @@ has positive real part.
 
 from __future__ import annotations
 
+import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -139,7 +140,6 @@ class Graph:
 
     @classmethod
     def from_toml(cls, path: str | Path) -> Graph:
-        import tomllib
 
         with open(path, "rb") as fh:
             data = tomllib.load(fh)

@@ -17,7 +17,7 @@ inverse (7) discretised by forward Euler is kept beside it as a negative control
 past its bound on large steps of u_d).
 
 Each law is one function of scalars, compiled with numba and run as plain Python with
-``NUMBA_DISABLE_JIT=1`` (:mod:`controllers._jit`); the array functions at the end apply them
+``NUMBA_DISABLE_JIT=1`` (:mod:`arms.core.jit`); the array functions at the end apply them
 agent by agent.  Parameters may differ per agent: :class:`BoucWenParams` holds one value or one
 per agent for each of ρ1, ρ2, β, χ, m.
 """
@@ -30,8 +30,9 @@ from typing import Annotated, NamedTuple
 import numpy as np
 from numba import objmode
 
-from ._jit import law
-from .section import FieldError, Section, doc
+from arms.core.jit import law
+from arms.core.layout import columns
+from arms.core.section import FieldError, Section, doc
 
 __all__ = [
     "BoucWenParams",
@@ -51,6 +52,7 @@ __all__ = [
 INVERSES = ("exact", "euler", "none")  # the exact discrete inverse, (7) by forward Euler, v = u_d/ρ1
 NEWTON_MAX_ITER = 60
 PARAM_ORDER = ("rho1", "rho2", "beta", "chi", "m")
+BW = columns("BoucWen", *PARAM_ORDER)  # the columns of BoucWenParams.table
 
 
 class NumericalError(RuntimeError):
@@ -101,7 +103,7 @@ class BoucWenParams(Section, frozen=True):
         return float(out) if np.ndim(out) == 0 else out
 
     def table(self, n_agents: int) -> np.ndarray:
-        """(N, 5) rows (ρ1, ρ2, β, χ, m), one per agent, for the compiled loop."""
+        """(N, 5) rows, one per agent, for the compiled loop; the columns are :data:`BW`."""
         cols = []
         for k in PARAM_ORDER:
             v = np.asarray(getattr(self, k), float)
@@ -308,37 +310,46 @@ def inverse_euler(theta1, v_prev, u_d, u_d_prev, rho1, rho2, beta, chi, m):
     return theta1 + dtheta, v_prev + dv
 
 
+# -- one agent's element, from its row of the table (the loop and the array functions below) -----------
+INV_EXACT, INV_EULER, INV_NONE = 0, 1, 2  # the controller-side inverse: exact (6)–(7), (7) by Euler, none
+
+
+@law(inline="always")
+def inverse_sample(mode, table, i, theta1, v_prev, u_d, u_d_prev):
+    """Agent i's controller-side inverse over one sample: (θ1, v, Newton iterations) for ``mode``
+    INV_EXACT (:func:`inverse_newton`), INV_EULER (:func:`inverse_euler`) or INV_NONE (v = u_d/ρ1)."""
+    r1, r2, be, ch, m = table[i, BW.rho1], table[i, BW.rho2], table[i, BW.beta], table[i, BW.chi], table[i, BW.m]
+    if mode == INV_EXACT:
+        return inverse_newton(theta1, v_prev, u_d, r1, r2, be, ch, m)
+    if mode == INV_EULER:
+        th, v = inverse_euler(theta1, v_prev, u_d, u_d_prev, r1, r2, be, ch, m)
+        return th, v, 0
+    return 0.0, u_d / r1, 0
+
+
+@law(inline="always")
+def bouc_wen_sample(table, i, theta, v_prev, v):
+    """Agent i's Bouc–Wen element over one sample: (θ, u = H(v)) from θ at v_prev (4), (3)."""
+    th = theta_flow(theta, v - v_prev, table[i, BW.beta], table[i, BW.chi], table[i, BW.m])
+    return th, bouc_wen_output(v, th, table[i, BW.rho1], table[i, BW.rho2])
+
+
 # -- the same laws over the agent axis -------------------------------------------------------------
 @law
 def _bouc_wen_agents(table, theta, v_prev, v, theta_out, u_out):
     for i in range(v.size):
-        r1, r2, be, ch, m = table[i, 0], table[i, 1], table[i, 2], table[i, 3], table[i, 4]
-        th = theta_flow(theta[i], v[i] - v_prev[i], be, ch, m)
-        theta_out[i] = th
-        u_out[i] = bouc_wen_output(v[i], th, r1, r2)
+        theta_out[i], u_out[i] = bouc_wen_sample(table, i, theta[i], v_prev[i], v[i])
 
 
 @law
-def _inverse_agents(table, theta1, v_prev, u_d, theta_out, v_out):
+def _inverse_agents(mode, table, theta1, v_prev, u_d, u_d_prev, theta_out, v_out):
     worst = 0
     for i in range(u_d.size):
-        th, v, it = inverse_newton(
-            theta1[i], v_prev[i], u_d[i], table[i, 0], table[i, 1], table[i, 2], table[i, 3], table[i, 4]
-        )
+        th, v, it = inverse_sample(mode, table, i, theta1[i], v_prev[i], u_d[i], u_d_prev[i])
         theta_out[i] = th
         v_out[i] = v
         worst = max(worst, it)
     return worst
-
-
-@law
-def _euler_agents(table, theta1, v_prev, u_d, u_d_prev, theta_out, v_out):
-    for i in range(u_d.size):
-        th, v = inverse_euler(
-            theta1[i], v_prev[i], u_d[i], u_d_prev[i], table[i, 0], table[i, 1], table[i, 2], table[i, 3], table[i, 4]
-        )
-        theta_out[i] = th
-        v_out[i] = v
 
 
 def _f64(x, n: int | None = None) -> np.ndarray:
@@ -364,7 +375,8 @@ def inverse_step(p: BoucWenParams, state: HysteresisState, u_d: np.ndarray) -> t
     u_d = _f64(u_d)
     n = u_d.size
     theta, v = np.empty(n), np.empty(n)
-    if _inverse_agents(p.table(n), _f64(state.theta, n), _f64(state.v, n), u_d, theta, v) > NEWTON_MAX_ITER:
+    table, th0, v0 = p.table(n), _f64(state.theta, n), _f64(state.v, n)
+    if _inverse_agents(INV_EXACT, table, th0, v0, u_d, u_d, theta, v) > NEWTON_MAX_ITER:
         raise NumericalError("Bouc–Wen inverse: Newton's method did not converge")
     return HysteresisState(theta, v), v
 
@@ -376,5 +388,5 @@ def inverse_step_euler(
     u_d = _f64(u_d)
     n = u_d.size
     theta, v = np.empty(n), np.empty(n)
-    _euler_agents(p.table(n), _f64(state.theta, n), _f64(state.v, n), u_d, _f64(u_d_prev, n), theta, v)
+    _inverse_agents(INV_EULER, p.table(n), _f64(state.theta, n), _f64(state.v, n), u_d, _f64(u_d_prev, n), theta, v)
     return HysteresisState(theta, v), v

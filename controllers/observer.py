@@ -13,8 +13,9 @@ the continuous right-hand side :func:`observer_rhs` both use it.
 from __future__ import annotations
 
 import numpy as np
+from scipy.linalg import expm, solve_continuous_lyapunov
 
-from ._jit import law
+from arms.core.jit import law
 
 __all__ = [
     "shift_matrix",
@@ -58,7 +59,6 @@ def lyapunov_P(l_gain: np.ndarray, Q: np.ndarray | None = None, form: str = "eq1
     solves A_i·P + P·A_iᵀ = −Q, the equation the paper's printed P matrices actually satisfy
     (see docs/paper-notes.md).
     """
-    from scipy.linalg import solve_continuous_lyapunov
 
     a_i = observer_matrix(l_gain)
     n = a_i.shape[0]
@@ -72,7 +72,6 @@ def lyapunov_P(l_gain: np.ndarray, Q: np.ndarray | None = None, form: str = "eq1
 
 def zoh_matrices(l_gain: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
     """(A_d, B_d) of the exact zero-order-hold discretisation of (15)."""
-    from scipy.linalg import expm
 
     a_i = observer_matrix(l_gain)
     n = a_i.shape[0]

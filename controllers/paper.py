@@ -23,19 +23,22 @@ once, as functions of one agent's scalars (compiled by numba, plain Python with
 from __future__ import annotations
 
 import math
+from collections import namedtuple
 from typing import Annotated, ClassVar, Literal
 
 import msgspec
 import numpy as np
 
-from ._jit import entry, law, shaped, unowned
-from .abi import BROADCAST, STEP, failure_code
-from .built import BuiltController
-from .observer import check_hurwitz, observer_drive, observer_matrix, observer_update, zoh_matrices
-from .rbf import RBFLayout, phi_basis, psi_basis, row_ratio
-from .section import ControllerSection, FieldError, doc
+from arms.core.abi import BROADCAST, LEAD, STEP, failure_code
+from arms.core.contracts import BuiltController, ControllerKindBase, ControllerSection
+from arms.core.jit import entry, law, shaped, unowned
+from arms.core.layout import Field, Layout, Packing, columns, item, part
+from arms.core.section import Dimension, FieldError, doc
 
-__all__ = ["PaperParams", "PaperController", "step", "broadcast"]
+from .observer import check_hurwitz, lyapunov_P, observer_drive, observer_matrix, observer_update, zoh_matrices
+from .rbf import RBFLayout, phi_basis, psi_basis, row_ratio
+
+__all__ = ["PaperParams", "PaperController", "PACKING", "step", "broadcast", "rates"]
 
 W1_LAWS = ("output_error", "zero", "frozen")
 COUPLINGS = ("lyapunov", "paper")
@@ -249,24 +252,10 @@ def _leaky_update(x, a, c, g, basis, bound):
     return math.sqrt(acc), bad
 
 
-@law(inline="always")
-def update_M1(m1, phi, dz, a, c, bound):  # (23)
-    """M̂_{i,1}' = Γ_{i,1}[(d_i + b_i) z_{i,1} Φ_{i,1} − σ_{i,1} M̂_{i,1}], one sample, in place
-    (dz = (d_i + b_i) z_{i,1}); returns (‖M̂_{i,1}‖ before, whether an entry is beyond ``bound``)."""
-    return _leaky_update(m1, a, c, dz, phi, bound)
-
-
 @law
 def update_Delta1(delta1, dz, th1, a, c):  # (24)
     """Δ̂_{i,1}' = η_{i,1}[(d_i + b_i) z_{i,1} tanh(z_{i,1}/ε) − γ_{i,1} Δ̂_{i,1}], one sample."""
     return leaky_step(delta1, a, c, dz, th1)
-
-
-@law(inline="always")
-def update_W(w_k, psi, z_k, a, c, bound):  # (29), (35), (41)
-    """Ŵ_{i,k}' = Γ_{i,k}[z_{i,k} Ψ_{i,k} − σ_{i,k} Ŵ_{i,k}], one sample, in place; returns
-    (‖Ŵ_{i,k}‖ before, whether an entry is beyond ``bound``)."""
-    return _leaky_update(w_k, a, c, z_k, psi, bound)
 
 
 def leaky_factors(gain: float, leak: float, dt: float, method: str) -> tuple[float, float]:
@@ -282,149 +271,193 @@ def leaky_factors(gain: float, leak: float, dt: float, method: str) -> tuple[flo
 
 
 # ---------------------------------------------------------------------------------------------
-# Packing: parameters into P (float64) and IP (int64), state into S (float64)
+# Packing: parameters into P (float64) and IP (int64), state into S (float64), by name
 # ---------------------------------------------------------------------------------------------
-HEADER = 16  # IP[0:16]: sizes and switches; IP[16:16+N]: neighbour counts
+PACKING = Packing(
+    "paper",
+    doc="The paper's controller and its ablations (``controllers/paper.py``).  A field named like a key of "
+    "``[controller]`` holds that key's value.",
+    dims=("N", "n", "p", "p1", "K"),
+    header=(
+        Field("w1_adapts", doc="1: Ŵ_{i,1} follows the output_error law (``w1_law``); 0: it is held"),
+        Field("lyapunov", doc="1: the z_{i,1} coefficient of (41) for n = 2 is (d_i + b_i) (``stepn_coupling``)"),
+        Field("measured_state", doc="1: the laws and messages use the measured x (``state_source``)"),
+        Field("oracle", doc="1: every agent hears the leader with ``oracle_pinning``"),
+        Field("neural_networks", doc="``neural_networks``: 0 holds M̂_{i,1} and every Ŵ_{i,k} at zero"),
+        Field("robust_terms", doc="``robust_terms``: 0 holds Δ̂_{i,1} at zero and δ_{i,k,0} = 0"),
+    ),
+    arrays={
+        "P": Layout(
+            Field("rho", "n", doc="ρ_{i,k}"),
+            Field("tau", "n - 1", doc="τ_{i,k} of the filters [s]"),
+            Field("eps", doc="ε"),
+            Field("l_gain", "n", doc="observer gain l_i"),
+            Field("delta0", "n", doc="δ_{i,k,0} (0 without the robust terms)"),
+            Field("gain", "n", doc="Γ_{i,k} (continuous laws, :func:`rates`)"),
+            Field("sigma", "n", doc="σ_{i,k} (continuous laws)"),
+            Field("eta1", doc="η_{i,1} (continuous laws)"),
+            Field("gamma1", doc="γ_{i,1} (continuous laws)"),
+            Field("w1_gain", doc="gain of Ŵ_{i,1}'s law (continuous laws)"),
+            Field("w1_sigma", doc="leakage of Ŵ_{i,1}'s law (continuous laws)"),
+            Field("ad", "n", "n", doc="A_d of the sampled observer"),
+            Field("bd", "n", "n", doc="B_d of the sampled observer"),
+            Field("a_M1", doc="one sample of M̂_{i,1}' (23): x ← a·x + c·g·basis"),
+            Field("c_M1"),
+            Field("a_Delta1", doc="one sample of Δ̂_{i,1}' (24)"),
+            Field("c_Delta1"),
+            Field("a_W", "n", doc="one sample of Ŵ_{i,k}' (k = 1: the project's law; (29), (35), (41))"),
+            Field("c_W", "n"),
+            Field("a_filter", "n - 1", doc="one sample of the filters (26), (32), (38)"),
+            Field("c_filter", "n - 1"),
+            Field("psi_centres", "p", doc="centres of Ψ"),
+            Field("psi_width2", doc="η² of Ψ"),
+            Field("psi_kappa", doc="κ of the Ψ rows (:func:`controllers.rbf.row_ratio`)"),
+            Field("phi_centres", "p1", doc="centres of Φ_{i,1}"),
+            Field("phi_width2", "N", doc="η² of each agent's Φ_{i,1}"),
+            Field("phi_kappa", "N", doc="κ of each agent's Φ_{i,1} row"),
+            Field("max_state", doc="bound on |x̂| (``bounds.max_abs_state``)"),
+            Field("max_weight", doc="bound on the weights and Δ̂_{i,1} (``bounds.max_abs_weight``)"),
+            Field("observer_input_limit", doc="0: the observer is driven by u_d, as in (12)"),
+            Field("oracle_pinning", doc="0: the graph's b_i"),
+        ),
+        "S": Layout(
+            Field("xhat", "N", "n", doc="x̂_i of the observer (12)"),
+            Field("W", "N", "n", "p", doc="Ŵ_{i,k}"),
+            Field("M1", "N", "p1", doc="M̂_{i,1}"),
+            Field("Delta1", "N", doc="Δ̂_{i,1}"),
+            Field("abar", "N", "n - 1", doc="ᾱ_{i,k}, the filtered virtual controls"),
+            # scratch, overwritten at every sample and never read before written
+            Field("psi", "p", doc="scratch: Ψ(y_i)"),
+            Field("phi", "p1", doc="scratch: Φ_{i,1}(ȳ_i)"),
+            Field("nn", "n", doc="scratch: Ŵ_{i,k}ᵀΨ"),
+            Field("z", "n", doc="scratch: z_{i,k}"),
+            Field("alpha", "n", doc="scratch: α_{i,k}"),
+            Field("abar_dot", "n", doc="scratch: ᾱ_{i,k}'"),
+            Field("drive", "n", doc="scratch: the observer's drive w"),
+            Field("obs", "n", doc="scratch: the observer update's work space"),
+            Field("y_nbr", "max(K, 1)", doc="scratch: the neighbours' outputs"),
+            default=0.0,
+        ),
+        "rec": Layout(
+            Field("z", "n", doc="z_{i,k} (16)"),
+            Field("xhat", "n", doc="x̂_i"),
+            Field("W_norm", "n", doc="‖Ŵ_{i,k}‖"),
+            Field("Delta1", doc="Δ̂_{i,1}"),
+            Field("M1_norm", doc="‖M̂_{i,1}‖"),
+            doc="recorded per agent and sample, before the sample's update",
+            allocate=False,
+        ),
+    },
+    ints=Layout(Field("counts", "N", doc="link slots in use per agent")),
+)
+H, PF, SF, RF, IF = PACKING.head, PACKING.at("P"), PACKING.at("S"), PACKING.at("rec"), PACKING.at("IP")
+STATE = ("xhat", "W", "M1", "Delta1", "abar")  # the state of S (the rest is scratch)
+SIG = columns("PaperSignal", *STATE_SIGNALS)  # failure-code signal indices
+MSG = columns("PaperMessage", "y", "xhat2")  # a message: (y_j, x̂_{j,2})
+
+Gains = namedtuple(
+    "Gains",
+    "rho tau eps l_gain delta0 psi_centres psi_width2 psi_kappa phi_centres phi_width2 phi_kappa",
+)
+State = namedtuple("State", "xhat W M1 Delta1 abar")
+Work = namedtuple("Work", "psi phi nn z alpha abar_dot y_nbr")
 
 
 @law(inline="always")
-def _p_offsets(N, n, p, p1):
-    o_rho = 0
-    o_tau = o_rho + n
-    o_eps = o_tau + n - 1
-    o_l = o_eps + 1
-    o_d0 = o_l + n
-    o_ad = o_d0 + n
-    o_bd = o_ad + n * n
-    o_fac = o_bd + n * n
-    nf = 2 + n + n - 1
-    o_psic = o_fac + 2 * nf
-    o_psiw = o_psic + p
-    o_phic = o_psiw + 1
-    o_phiw = o_phic + p1
-    o_bnd = o_phiw + N
-    o_kap = o_bnd + 2
-    o_olim = o_kap + 1 + N
-    o_orc = o_olim + 1
-    end = o_orc + 1
-    return (
-        o_rho,
-        o_tau,
-        o_eps,
-        o_l,
-        o_d0,
-        o_ad,
-        o_bd,
-        o_fac,
-        o_psic,
-        o_psiw,
-        o_phic,
-        o_phiw,
-        o_bnd,
-        o_kap,
-        o_olim,
-        o_orc,
-        end,
+def _gains(P, IP):
+    """The parameters the laws of one agent read (views of P)."""
+    return Gains(
+        part(P, IP, PF.rho),
+        part(P, IP, PF.tau),
+        item(P, IP, PF.eps),
+        part(P, IP, PF.l_gain),
+        part(P, IP, PF.delta0),
+        part(P, IP, PF.psi_centres),
+        item(P, IP, PF.psi_width2),
+        item(P, IP, PF.psi_kappa),
+        part(P, IP, PF.phi_centres),
+        part(P, IP, PF.phi_width2),
+        part(P, IP, PF.phi_kappa),
     )
 
 
 @law(inline="always")
-def _s_offsets(N, n, p, p1):
-    o_xhat = 0
-    o_w = o_xhat + N * n
-    o_m1 = o_w + N * n * p
-    o_d1 = o_m1 + N * p1
-    o_abar = o_d1 + N
-    end = o_abar + N * (n - 1)
-    return o_xhat, o_w, o_m1, o_d1, o_abar, end
+def _state(S, IP):
+    """The state of every agent (views of S, over the agent axis)."""
+    N, n, p, p1 = IP[H.N], IP[H.n], IP[H.p], IP[H.p1]
+    return State(
+        shaped(part(S, IP, SF.xhat), (N, n)),
+        shaped(part(S, IP, SF.W), (N, n, p)),
+        shaped(part(S, IP, SF.M1), (N, p1)),
+        part(S, IP, SF.Delta1),
+        shaped(part(S, IP, SF.abar), (N, n - 1)),
+    )
 
 
 @law(inline="always")
-def _views(P, IP, S):
-    N, n, p, p1 = IP[0], IP[1], IP[2], IP[3]
-    o = _p_offsets(N, n, p, p1)
-    nf = 2 + n + n - 1
-    pv = (
-        P[o[0] : o[0] + n],  # rho
-        P[o[1] : o[1] + n - 1],  # tau
-        P[o[2]],  # eps
-        P[o[3] : o[3] + n],  # l
-        P[o[4] : o[4] + n],  # delta0
-        shaped(P[o[5] : o[5] + n * n], (n, n)),  # A_d
-        shaped(P[o[6] : o[6] + n * n], (n, n)),  # B_d
-        shaped(P[o[7] : o[7] + 2 * nf], (nf, 2)),  # leaky factors
-        P[o[8] : o[8] + p],  # psi centres
-        P[o[9]],  # psi width²
-        P[o[10] : o[10] + p1],  # phi centres
-        P[o[11] : o[11] + N],  # phi width² per agent
-        P[o[12]],  # bound on x̂
-        P[o[12] + 1],  # bound on weights
-        P[o[13]],  # κ of the Ψ rows
-        P[o[13] + 1 : o[13] + 1 + N],  # κ of each agent's Φ row
-        P[o[14]],  # observer_input_limit (0: the observer is driven by u_d, as in (12))
-        P[o[15]],  # oracle_pinning (0: the graph's b_i)
+def _work(S, IP):
+    """The scratch of one agent's sample (views of S)."""
+    return Work(
+        part(S, IP, SF.psi),
+        part(S, IP, SF.phi),
+        part(S, IP, SF.nn),
+        part(S, IP, SF.z),
+        part(S, IP, SF.alpha),
+        part(S, IP, SF.abar_dot),
+        part(S, IP, SF.y_nbr),
     )
-    s = _s_offsets(N, n, p, p1)
-    sv = (
-        shaped(S[s[0] : s[1]], (N, n)),  # x̂
-        shaped(S[s[1] : s[2]], (N, n, p)),  # Ŵ
-        shaped(S[s[2] : s[3]], (N, p1)),  # M̂_1
-        S[s[3] : s[4]],  # Δ̂_1
-        shaped(S[s[4] : s[5]], (N, n - 1)),  # ᾱ
-    )
-    return pv, sv
 
 
-# recorded per agent and sample: z (n), x̂ (n), ‖Ŵ_k‖ (n), Δ̂_1, ‖M̂_1‖ — before the update
 def signals(n: int) -> dict[str, int]:
-    return {"z": n, "xhat": n, "W_norm": n, "Delta1": 1, "M1_norm": 1}
+    """The recorded signals per agent and sample (layout ``rec``), name -> columns."""
+    return {f.name: f.size({"n": n}) for f in PACKING.layouts["rec"].fields}
 
 
 @entry(BROADCAST)
 def broadcast(P, IP, S, meas, sent):
     """Every agent's message (y_i, x̂_{i,2}) at this sample (before any update)."""
-    N, n = IP[0], IP[1]
-    measured = IP[7] == 1
+    N, n = IP[H.N], IP[H.n]
+    measured = IP[H.measured_state] == 1
+    xhat = shaped(part(S, IP, SF.xhat), (N, n))
     for i in range(N):
-        sent[i, 0] = meas[i, 0]
-        sent[i, 1] = meas[i, 1] if measured else S[i * n + 1]
+        sent[i, MSG.y] = meas[i, 0]
+        sent[i, MSG.xhat2] = meas[i, 1] if measured else xhat[i, 1]
 
 
 @law(inline="always")
 def agent_laws(i, yi, cnt, recv, w_i, b_i, lead_i, pv, xhat_i, W_i, M1_i, D1_i, abar_i, lyapunov, init, work):
     """Agent i at one sample: Ψ, Φ, (16), (23), the filter rates, (29), (35), (41).
 
-    Fills ``work`` = (psi, phi, nn, z, alpha, abar_dot, y_nbr) and returns (u_d, z_{i,1}, d_i + b_i,
-    tanh(z_{i,1}/ε)).  With ``init`` it first sets ᾱ(0) = α(0), filter by filter.
+    Fills ``work`` (:class:`Work`) and returns (u_d, z_{i,1}, d_i + b_i, tanh(z_{i,1}/ε)).  With
+    ``init`` it first sets ᾱ(0) = α(0), filter by filter.
 
     An agent that hears nobody at this sample (d_i + b_i = 0: every one of its links is down, which
     only a switching topology or link failures can cause) has no (23): it takes z_{i,1} = 0 and
     holds its virtual control, α_{i,1} = ᾱ_{i,1}, so its inner loop keeps the velocity it was last
     asked for and its step-1 adaptive laws only leak, until a link comes back.
     """
-    rho, tau, eps, lg, delta0 = pv[0], pv[1], pv[2], pv[3], pv[4]
-    psi_c, psi_w2, phi_c, phi_w2, psi_k, phi_k = pv[8], pv[9], pv[10], pv[11], pv[14], pv[15]
+    rho, tau, eps, lg, delta0 = pv.rho, pv.tau, pv.eps, pv.l_gain, pv.delta0
     psi, phi, nn, z, alpha, abar_dot, y_nbr = work
     n = xhat_i.size
     for k in range(cnt):
-        y_nbr[k] = recv[i, k, 0]
-    psi_basis(yi, psi_c, psi_w2, psi_k, psi)  # Ψ(y_i)
-    phi_basis(yi, y_nbr, cnt, phi_c, phi_w2[i], phi_k[i], phi)  # Φ_{i,1}(ȳ_i)
+        y_nbr[k] = recv[i, k, MSG.y]
+    psi_basis(yi, pv.psi_centres, pv.psi_width2, pv.psi_kappa, psi)  # Ψ(y_i)
+    phi_basis(yi, y_nbr, cnt, pv.phi_centres, pv.phi_width2[i], pv.phi_kappa[i], phi)  # Φ_{i,1}(ȳ_i)
     for k in range(n):
         acc = 0.0
         for j in range(psi.size):
             acc += W_i[k, j] * psi[j]
         nn[k] = acc
-    z1, db = consensus_error(yi, b_i, lead_i[0], w_i, y_nbr, cnt)
+    z1, db = consensus_error(yi, b_i, lead_i[LEAD.y0], w_i, y_nbr, cnt)
     if db > 0.0:
         sx = 0.0
         for k in range(cnt):
-            sx += w_i[k] * recv[i, k, 1]
+            sx += w_i[k] * recv[i, k, MSG.xhat2]
         th1 = math.tanh(z1 / eps)
         mphi = 0.0
         for j in range(phi.size):
             mphi += M1_i[j] * phi[j]
-        alpha[0] = virtual_control_1(z1, db, sx, b_i, lead_i[1], mphi, D1_i, th1, rho[0])
+        alpha[0] = virtual_control_1(z1, db, sx, b_i, lead_i[LEAD.y0dot], mphi, D1_i, th1, rho[0])
     else:  # it hears nobody (every link down): (23) is undefined; it holds its filtered virtual control
         z1, th1 = 0.0, 0.0
         alpha[0] = abar_i[0]
@@ -449,165 +482,175 @@ def agent_laws(i, yi, cnt, recv, w_i, b_i, lead_i, pv, xhat_i, W_i, M1_i, D1_i, 
     return ud, z1, db, th1
 
 
-@law
-def scratch_size(n, p, p1, K):
-    """Length of the scratch tail of S: Ψ, Φ, Ŵᵀ Ψ, z, α, ᾱ', neighbour outputs, observer drive and its work."""
-    return p + p1 + 5 * n + max(K, 1) + 2 * n
+SAMPLED, RATES = 0, 1  # what _sample does with the laws: one sample of each, or their rates
 
 
 @law(inline="always")
-def _scratch(S, IP):
-    """Views of the scratch tail of S (after the state; overwritten at every sample, never read before written)."""
-    N, n, p, p1, K = IP[0], IP[1], IP[2], IP[3], IP[4]
-    o = _s_offsets(N, n, p, p1)[-1]
-    psi = S[o : o + p]
-    o += p
-    phi = S[o : o + p1]
-    o += p1
-    nn = S[o : o + n]
-    z = S[o + n : o + 2 * n]
-    alpha = S[o + 2 * n : o + 3 * n]
-    abar_dot = S[o + 3 * n : o + 4 * n]
-    wv = S[o + 4 * n : o + 5 * n]
-    obs = S[o + 5 * n : o + 6 * n]
-    y_nbr = S[o + 6 * n : o + 6 * n + max(K, 1)]
-    return (psi, phi, nn, z, alpha, abar_dot, y_nbr), wv, obs
+def adaptive_law(mode, x, dx, a, c, gain, leak, g, basis, bound):
+    """One adaptive law x' = gain·(g·basis − leak·x) over a vector: SAMPLED, one sample in place
+    (:func:`leaky_step` per entry; returns (‖x‖ before, whether an entry after it is beyond
+    ``bound`` or NaN)); RATES, its rate into ``dx`` (returns (0, False))."""
+    if mode == SAMPLED:
+        return _leaky_update(x, a, c, g, basis, bound)
+    for j in range(x.size):
+        dx[j] = leaky_rate(x[j], gain, leak, g, basis[j])
+    return 0.0, False
 
 
-@entry(STEP)
-def step(P, IP, S, t, meas, recv, age, w, b, lead, u_d, rec, init):
-    """One sample of every agent's controller: (16)–(41), the adaptive laws and the observer (12)."""
-    # the loop holds every array for the call: no reference counting inside (see controllers._jit.unowned)
-    P, IP, S, meas, recv, w, b, lead, u_d, rec = unowned((P, IP, S, meas, recv, w, b, lead, u_d, rec))
-    N, n, p = IP[0], IP[1], IP[2]
-    w1_update, lyapunov, measured, oracle = IP[5] == 1, IP[6] == 1, IP[7] == 1, IP[8] == 1
-    counts = IP[HEADER : HEADER + N]
-    pv, sv = _views(P, IP, S)
-    lg, ad, bd, fac, max_state, max_weight = pv[3], pv[5], pv[6], pv[7], pv[12], pv[13]
-    xhat, W, M1, D1, abar = sv
-    work, wv, obs = _scratch(S, IP)
-    psi, phi, nn, z, alpha = work[0], work[1], work[2], work[3], work[4]
+@law(inline="always")
+def update_M1(mode, m1, dm1, phi, dz, a, c, gain, leak, bound):  # (23)
+    """M̂_{i,1}' = Γ_{i,1}[(d_i + b_i) z_{i,1} Φ_{i,1} − σ_{i,1} M̂_{i,1}] (dz = (d_i + b_i) z_{i,1}):
+    one sample in place, or its rate (:func:`adaptive_law`)."""
+    return adaptive_law(mode, m1, dm1, a, c, gain, leak, dz, phi, bound)
+
+
+@law(inline="always")
+def update_W(mode, w_k, dw_k, psi, drive, a, c, gain, leak, bound):  # (29), (35), (41)
+    """Ŵ_{i,k}' = Γ_{i,k}[z_{i,k} Ψ_{i,k} − σ_{i,k} Ŵ_{i,k}] (drive z_{i,k}; for Ŵ_{i,1} the project's
+    law drives it by y_i − x̂_{i,1}): one sample in place, or its rate (:func:`adaptive_law`)."""
+    return adaptive_law(mode, w_k, dw_k, a, c, gain, leak, drive, psi, bound)
+
+
+@law(inline="always")
+def _sample(mode, P, IP, S, dS, t, meas, recv, w, b, lead, u_d, rec, init):
+    """Every agent at one sample: the laws (16)–(41), then each adaptive law, the filters and the
+    observer (12) either advanced one sample (``mode = SAMPLED``, the controller's step) or their
+    rates written into ``dS`` (``mode = RATES``, the continuous-time laws).  Each law is written
+    once, here; the two modes differ only in what is done with it."""
+    N, n, p = IP[H.N], IP[H.n], IP[H.p]
+    w1_adapts, lyapunov = IP[H.w1_adapts] == 1, IP[H.lyapunov] == 1
+    measured, oracle = IP[H.measured_state] == 1, IP[H.oracle] == 1
+    nn_on, robust_on = IP[H.neural_networks] == 1, IP[H.robust_terms] == 1
+    counts = part(IP, IP, IF.counts)
+    pv = _gains(P, IP)
+    lg, gain, sigma = pv.l_gain, part(P, IP, PF.gain), part(P, IP, PF.sigma)
+    ad, bd = shaped(part(P, IP, PF.ad), (n, n)), shaped(part(P, IP, PF.bd), (n, n))
+    a_W, c_W = part(P, IP, PF.a_W), part(P, IP, PF.c_W)
+    a_f, c_f = part(P, IP, PF.a_filter), part(P, IP, PF.c_filter)
+    a_M1, c_M1 = item(P, IP, PF.a_M1), item(P, IP, PF.c_M1)
+    a_D1, c_D1 = item(P, IP, PF.a_Delta1), item(P, IP, PF.c_Delta1)
+    max_state, max_weight = item(P, IP, PF.max_state), item(P, IP, PF.max_weight)
+    limit, pin = item(P, IP, PF.observer_input_limit), item(P, IP, PF.oracle_pinning)
+    xhat, W, M1, D1, abar = _state(S, IP)
+    dxhat, dW, dM1, dD1, dabar = _state(dS, IP)
+    work = _work(S, IP)
+    psi, phi, nn, z, alpha, abar_dot = work.psi, work.phi, work.nn, work.z, work.alpha, work.abar_dot
+    wv, obs = part(S, IP, SF.drive), part(S, IP, SF.obs)
     code = 0
     for i in range(N):
         yi = meas[i, 0]
         xh, Wi = xhat[i], W[i]
         xl = meas[i] if measured else xh  # the state the laws use: x̂ (12), or x measured (an ablation)
-        bi = pv[17] if oracle else b[i]  # the oracle hears the leader at every agent
+        bi = pin if oracle else b[i]  # the oracle hears the leader at every agent
         ud, z1, db, th1 = agent_laws(
             i, yi, counts[i], recv, w[i], bi, lead[i], pv, xl, Wi, M1[i], D1[i], abar[i], lyapunov, init, work
         )
         if init:
             continue
         u_d[i] = ud
-        # recorded: the state that computed u_d (the norms are taken inside the updates, before them)
-        for k in range(n):
-            rec[i, k] = z[k]
-            rec[i, n + k] = xh[k]
-        # adaptive laws, one sample each
+        sampled = mode == SAMPLED
+        r = rec[i]  # recorded: the state that computed u_d (the norms are taken inside the updates, before them)
+        w_rec = part(r, IP, RF.W_norm)
+        if sampled:
+            z_rec, x_rec = part(r, IP, RF.z), part(r, IP, RF.xhat)
+            for k in range(n):
+                z_rec[k] = z[k]
+                x_rec[k] = xh[k]
+        # the adaptive laws: (23) M̂_{i,1}, (24) Δ̂_{i,1}, then Ŵ_{i,k}
         dz = db * z1
-        norm_m1, bad_m1 = update_M1(M1[i], phi, dz, fac[0, 0], fac[0, 1], max_weight)
-        rec[i, 3 * n] = D1[i]
-        D1[i] = update_Delta1(D1[i], dz, th1, fac[1, 0], fac[1, 1])
-        rec[i, 3 * n + 1] = norm_m1
+        m_on = 1.0 if nn_on else 0.0
+        norm_m1, bad_m1 = update_M1(mode, M1[i], dM1[i], phi, dz, a_M1, c_M1, m_on * gain[0], sigma[0], max_weight)
+        if sampled:
+            r[IP[RF.Delta1]] = D1[i]
+            D1[i] = update_Delta1(D1[i], dz, th1, a_D1, c_D1)
+            r[IP[RF.M1_norm]] = norm_m1
+        else:
+            d_on = 1.0 if robust_on else 0.0
+            dD1[i] = leaky_rate(D1[i], d_on * item(P, IP, PF.eta1), item(P, IP, PF.gamma1), dz, th1)  # (24)
         bad_w = False
-        for k in range(n):  # Ŵ_{i,k}, k >= 2: update_W; Ŵ_{i,1}: the project's law (gradient on y_i − x̂_{i,1}), or held
-            if k == 0 and not w1_update:
-                acc = 0.0
-                for j in range(p):
-                    acc += Wi[0, j] * Wi[0, j]
-                    bad_w |= not abs(Wi[0, j]) <= max_weight
-                rec[i, 2 * n] = math.sqrt(acc)
-            else:
-                if k == 0:
-                    norm_k, bad_k = _leaky_update(Wi[0], fac[2, 0], fac[2, 1], yi - xh[0], psi, max_weight)
+        for k in range(
+            n
+        ):  # Ŵ_{i,k}, k >= 2: (29), (35), (41); Ŵ_{i,1}: the project's law (gradient on y_i − x̂_{i,1}), or held
+            if k == 0 and not w1_adapts:
+                if sampled:
+                    acc = 0.0
+                    for j in range(p):
+                        acc += Wi[0, j] * Wi[0, j]
+                        bad_w |= not abs(Wi[0, j]) <= max_weight
+                    w_rec[0] = math.sqrt(acc)
                 else:
-                    norm_k, bad_k = update_W(Wi[k], psi, z[k], fac[2 + k, 0], fac[2 + k, 1], max_weight)
-                rec[i, 2 * n + k] = norm_k
+                    for j in range(p):
+                        dW[i, 0, j] = 0.0
+                continue
+            if k == 0:
+                drive, g_k, s_k = yi - xh[0], item(P, IP, PF.w1_gain), item(P, IP, PF.w1_sigma)
+            else:
+                drive, g_k, s_k = z[k], gain[k], sigma[k]
+            norm_k, bad_k = update_W(mode, Wi[k], dW[i, k], psi, drive, a_W[k], c_W[k], m_on * g_k, s_k, max_weight)
+            if sampled:
+                w_rec[k] = norm_k
                 bad_w |= bad_k
-        for k in range(n - 1):  # filters: ᾱ' = (α − ᾱ)/τ
-            abar[i, k] = leaky_step(abar[i, k], fac[2 + n + k, 0], fac[2 + n + k, 1], alpha[k], 1.0)
-        # observer: x̂ ← A_d x̂ + B_d w
-        observer_drive(nn, lg, yi, observer_input(ud, pv[16]), wv)
-        observer_update(ad, bd, xh, wv, obs)
-        if code == 0:  # "not <=" also catches NaN; the order: x̂, Ŵ, M̂_1, Δ̂_1
+        for k in range(n - 1):  # filters (26), (32), (38): ᾱ' = (α − ᾱ)/τ
+            if sampled:
+                abar[i, k] = leaky_step(abar[i, k], a_f[k], c_f[k], alpha[k], 1.0)
+            else:
+                dabar[i, k] = abar_dot[k]
+        # observer (12): x̂ ← A_d x̂ + B_d w, or x̂' = A_i x̂ + w
+        observer_drive(nn, lg, yi, observer_input(ud, limit), wv)
+        if sampled:
+            observer_update(ad, bd, xh, wv, obs)
+        else:
+            for k in range(n):
+                dxhat[i, k] = (xh[k + 1] if k < n - 1 else 0.0) - lg[k] * xh[0] + wv[k]
+        if sampled and code == 0:  # "not <=" also catches NaN; the order: x̂, Ŵ, M̂_1, Δ̂_1
             bad_x = False
             for k in range(n):
                 bad_x |= not abs(xh[k]) <= max_state
             if bad_x:
-                code = failure_code(i, 0)
+                code = failure_code(i, SIG.xhat)
             elif bad_w:
-                code = failure_code(i, 1)
+                code = failure_code(i, SIG.W)
             elif bad_m1:
-                code = failure_code(i, 2)
+                code = failure_code(i, SIG.M1)
             elif not abs(D1[i]) <= max_weight:
-                code = failure_code(i, 3)
+                code = failure_code(i, SIG.Delta1)
     return code
 
 
-@law
-def rates(P, IP, S, rates_table, meas, recv, w, b, lead, u_d, dS):
-    """The continuous-time laws: u_d and dS/dt (layout of S) of every agent, for an ODE solver.
+@entry(STEP)
+def step(P, IP, S, t, meas, recv, age, w, b, lead, u_d, rec, init):
+    """One sample of every agent's controller: (16)–(41), the adaptive laws and the observer (12)."""
+    # the loop holds every array for the call: no reference counting inside (see arms.core.jit.unowned)
+    P, IP, S, meas, recv, w, b, lead, u_d, rec = unowned((P, IP, S, meas, recv, w, b, lead, u_d, rec))
+    return _sample(SAMPLED, P, IP, S, S, t, meas, recv, w, b, lead, u_d, rec, init)
 
-    ``rates_table`` (nf, 2) holds (γ, σ) of each law x' = γ·(g·basis − σ·x) in the order of the
-    leaky factors.  Used by the benchmark's closed loop in ``solve_ivp``.
-    """
-    N, n, p, p1 = IP[0], IP[1], IP[2], IP[3]
-    w1_update, lyapunov, measured, oracle = IP[5] == 1, IP[6] == 1, IP[7] == 1, IP[8] == 1
-    counts = IP[HEADER : HEADER + N]
-    pv, sv = _views(P, IP, S)
-    lg = pv[3]
-    xhat, W, M1, D1, abar = sv
-    o = _s_offsets(N, n, p, p1)
-    dxhat = dS[o[0] : o[1]].reshape((N, n))
-    dW = dS[o[1] : o[2]].reshape((N, n, p))
-    dM1 = dS[o[2] : o[3]].reshape((N, p1))
-    dD1 = dS[o[3] : o[4]]
-    dabar = dS[o[4] : o[5]].reshape((N, n - 1))
-    work, wv, _ = _scratch(S, IP)
-    psi, phi, nn, z, abar_dot = work[0], work[1], work[2], work[3], work[5]
-    for i in range(N):
-        yi = meas[i, 0]
-        xl = meas[i] if measured else xhat[i]
-        bi = pv[17] if oracle else b[i]
-        ud, z1, db, th1 = agent_laws(
-            i, yi, counts[i], recv, w[i], bi, lead[i], pv, xl, W[i], M1[i], D1[i], abar[i], lyapunov, 0, work
-        )
-        u_d[i] = ud
-        g, sg = rates_table[0, 0], rates_table[0, 1]
-        for j in range(p1):  # the laws of update_M1, update_Delta1, update_W in continuous time
-            dM1[i, j] = leaky_rate(M1[i, j], g, sg, db * z1, phi[j])
-        dD1[i] = leaky_rate(D1[i], rates_table[1, 0], rates_table[1, 1], db * z1, th1)
-        for k in range(n):
-            drive = (yi - xhat[i, 0]) if k == 0 else z[k]
-            g, sg = rates_table[2 + k, 0], rates_table[2 + k, 1]
-            for j in range(p):
-                dW[i, k, j] = leaky_rate(W[i, k, j], g, sg, drive, psi[j]) if (k > 0 or w1_update) else 0.0
-        for k in range(n - 1):
-            dabar[i, k] = abar_dot[k]
-        observer_drive(nn, lg, yi, observer_input(ud, pv[16]), wv)
-        for k in range(n):  # x̂' = A_i x̂ + w
-            dxhat[i, k] = (xhat[i, k + 1] if k < n - 1 else 0.0) - lg[k] * xhat[i, 0] + wv[k]
+
+@law
+def rates(P, IP, S, meas, recv, w, b, lead, u_d, dS):
+    """The continuous-time laws: u_d and dS/dt (the state fields of S's layout) of every agent, for an
+    ODE solver (the benchmark's closed loop in ``solve_ivp``).  The same laws as :func:`step`."""
+    _sample(RATES, P, IP, S, dS, 0.0, meas, recv, w, b, lead, u_d, u_d.reshape((u_d.size, 1)), 0)
 
 
 # ---------------------------------------------------------------------------------------------
 # The registered controller kind
 # ---------------------------------------------------------------------------------------------
-class PaperController:
-    """``controller.kind = "paper"``: builds P, IP, S for a run (see :mod:`controllers.abi`)."""
+class PaperController(ControllerKindBase):
+    """``controller.kind = "paper"``: builds P, IP, S for a run (:data:`PACKING`)."""
 
     name = "paper"
     Params = PaperParams
     defaults_from = "paper"  # the plant model's gains for this kind (its ablations share the paper's)
-    message_size = 2  # (y_j, x̂_{j,2})
     state_signals = STATE_SIGNALS
     estimate = "xhat"  # recorded signal holding the estimate of x (observer-error metrics)
 
-    @staticmethod
-    def signals(n: int) -> dict[str, int]:
-        return signals(n)
+    def message_size(self, order: int) -> int:
+        return len(MSG)  # (y_j, x̂_{j,2})
 
-    @staticmethod
-    def tuning_space(order: int, dt: float) -> list:
+    def signals(self, order: int) -> dict[str, int]:
+        return signals(order)
+
+    def tuning_space(self, order: int, dt: float) -> list:
         """The design parameters ``arms tune`` searches, with their ranges (docs/design.md).
 
         One ρ per step k (the same for every agent), the observer as one bandwidth ω (poles of
@@ -615,8 +658,6 @@ class PaperController:
         value each of ε, σ (all σ_{i,k}), Γ (all Γ_{i,k}), η_1 and γ_1: the parameters Remark 4
         names.
         """
-        from .section import Dimension
-
         dims = [Dimension(f"rho{k}", 1.0, 300.0, meaning=f"ρ_{{i,{k}}}") for k in range(1, order + 1)]
         dims += [
             Dimension("observer_bandwidth", 1.0, 80.0, meaning="ω: observer poles at −ω"),
@@ -629,13 +670,10 @@ class PaperController:
         ]
         return dims
 
-    @staticmethod
-    def tuning_sets(values: dict, order: int) -> list[str]:
+    def tuning_sets(self, values: dict, order: int) -> list[str]:
         """Scenario overrides (``--set`` strings) for a point of :meth:`tuning_space`."""
-        from math import comb
-
         w = float(values["observer_bandwidth"])
-        l_gain = [comb(order, k) * w**k for k in range(1, order + 1)]  # (s + ω)^n
+        l_gain = [math.comb(order, k) * w**k for k in range(1, order + 1)]  # (s + ω)^n
         rho = [float(values[f"rho{k}"]) for k in range(1, order + 1)]
         fmt = lambda v: "[" + ", ".join(repr(float(x)) for x in v) + "]"  # noqa: E731
         return [
@@ -649,12 +687,11 @@ class PaperController:
             f"controller.gamma1={float(values['gamma1'])!r}",
         ]
 
-    @staticmethod
-    def entries():
+    def entries(self):
         return broadcast, step
 
     def build(self, prm: PaperParams, setup) -> BuiltController:
-        """Pack ``prm`` for ``setup`` (a :class:`controllers.ControllerSetup`) and draw the initial state."""
+        """Pack ``prm`` for ``setup`` (a :class:`arms.core.contracts.ControllerSetup`) and draw the initial state."""
         N, n, dt = setup.n_agents, prm.order, setup.dt
         if n != setup.order:
             raise FieldError(("rho",), f"has {n} entries but the plant has order n = {setup.order}")
@@ -664,57 +701,52 @@ class PaperController:
             ad, bd = zoh_matrices(lg, dt)
         else:  # forward Euler of (15): x̂ + dt·(A_i x̂ + w)
             ad, bd = np.eye(n) + dt * observer_matrix(lg), dt * np.eye(n)
-        fac = [leaky_factors(prm.gain[0], prm.sigma[0], dt, prm.discretization)]
-        fac.append(leaky_factors(prm.eta1, prm.gamma1, dt, prm.discretization))
-        fac.append(leaky_factors(prm.w1_gain, prm.w1_sigma, dt, prm.discretization))
-        fac += [leaky_factors(prm.gain[k], prm.sigma[k], dt, prm.discretization) for k in range(1, n)]
+        method = prm.discretization
         frozen = (1.0, 0.0)  # x ← 1·x + 0: a law switched off keeps its (zero) state
+        f_M1 = leaky_factors(prm.gain[0], prm.sigma[0], dt, method) if prm.neural_networks else frozen
+        f_D1 = leaky_factors(prm.eta1, prm.gamma1, dt, method) if prm.robust_terms else frozen
+        f_W = [leaky_factors(prm.w1_gain, prm.w1_sigma, dt, method)]
+        f_W += [leaky_factors(prm.gain[k], prm.sigma[k], dt, method) for k in range(1, n)]
         if not prm.neural_networks:  # the no-nn ablation: M̂_1 and every Ŵ_k zero, not adapted
-            fac[0] = frozen
-            fac[2 : 2 + n] = [frozen] * n
-        if not prm.robust_terms:  # the no-robust ablation: Δ̂_1 zero, not adapted (and δ0 = 0 below)
-            fac[1] = frozen
-        delta0 = list(prm.delta0) if prm.robust_terms else [0.0] * n
-        fac += [leaky_factors(1.0 / t, 1.0, dt, prm.discretization) for t in prm.tau]
+            f_W = [frozen] * n
+        f_filter = [leaky_factors(1.0 / t, 1.0, dt, method) for t in prm.tau]
         counts = np.asarray(setup.nbr_count, np.int64)
+        psi_w2 = float(prm.psi.width**2)
         phi_w2 = prm.phi.width2(1.0 + counts)
-        P = np.concatenate(
-            [
-                prm.rho,
-                prm.tau,
-                [prm.eps],
-                lg,
-                delta0,
-                ad.ravel(),
-                bd.ravel(),
-                np.asarray(fac, float).ravel(),
-                prm.psi.centres,
-                [float(prm.psi.width**2)],
-                prm.phi.centres,
-                phi_w2,
-                [setup.bounds[0], setup.bounds[2]],
-                [row_ratio(1.0, prm.psi.centres, float(prm.psi.width**2))],
-                [row_ratio(1.0 + c, prm.phi.centres, w2) for c, w2 in zip(counts, phi_w2, strict=True)],
-                [prm.observer_input_limit],
-                [prm.oracle_pinning],
-            ]
-        ).astype(float)
-        assert P.size == _p_offsets(N, n, p, p1)[-1]
-        IP = np.zeros(HEADER + N, np.int64)
-        IP[:9] = [
-            N,
-            n,
-            p,
-            p1,
-            max(int(setup.n_slots), 1),
-            int(prm.w1_law == "output_error"),
-            int(prm.stepn_coupling == "lyapunov"),
-            int(prm.state_source == "measured"),
-            int(prm.oracle_pinning > 0),
-        ]
-        IP[HEADER:] = counts
-        S = np.zeros(_s_offsets(N, n, p, p1)[-1] + scratch_size(n, p, p1, int(setup.n_slots)))
-        state = self.state_views(S, N, n, p, p1)
+        packed = PACKING.build(
+            {"N": N, "n": n, "p": p, "p1": p1, "K": max(int(setup.n_slots), 1)},
+            source=prm,
+            header={
+                "w1_adapts": prm.w1_law == "output_error",
+                "lyapunov": prm.stepn_coupling == "lyapunov",
+                "measured_state": prm.state_source == "measured",
+                "oracle": prm.oracle_pinning > 0,
+            },
+            P={
+                "delta0": list(prm.delta0) if prm.robust_terms else [0.0] * n,  # the no-robust ablation: δ0 = 0
+                "ad": ad,
+                "bd": bd,
+                "a_M1": f_M1[0],
+                "c_M1": f_M1[1],
+                "a_Delta1": f_D1[0],
+                "c_Delta1": f_D1[1],
+                "a_W": [f[0] for f in f_W],
+                "c_W": [f[1] for f in f_W],
+                "a_filter": [f[0] for f in f_filter],
+                "c_filter": [f[1] for f in f_filter],
+                "psi_centres": prm.psi.centres,
+                "psi_width2": psi_w2,
+                "psi_kappa": row_ratio(1.0, prm.psi.centres, psi_w2),
+                "phi_centres": prm.phi.centres,
+                "phi_width2": phi_w2,
+                "phi_kappa": [row_ratio(1.0 + c, prm.phi.centres, w2) for c, w2 in zip(counts, phi_w2, strict=True)],
+                "max_state": setup.bounds.max_abs_state,
+                "max_weight": setup.bounds.max_abs_weight,
+            },
+            IP={"counts": counts},
+        )
+        views = packed.views("S")
+        state = {name: views[name] for name in STATE}
         # initial conditions (Sect. 4): Ŵ_i(0), M̂_{i,1}(0) ~ N(0, std²), Δ̂_{i,1}(0) = |N(0, std²)|
         init = setup.initial
         state["W"][...] = setup.rng.normal(0.0, init.W_std, size=(N, n, p))
@@ -729,26 +761,17 @@ class PaperController:
             state["Delta1"][...] = 0.0
         if init.xhat == "measured":
             state["xhat"][:, 0] = setup.y_initial
-        gains = [(prm.gain[0], prm.sigma[0]), (prm.eta1, prm.gamma1), (prm.w1_gain, prm.w1_sigma)]
-        gains += [(prm.gain[k], prm.sigma[k]) for k in range(1, n)] + [(1.0 / t, 1.0) for t in prm.tau]
         return BuiltController(
-            self, P, IP, S, state, signals(n), message_size=2, extra={"rates_table": np.asarray(gains, float)}
+            self,
+            packed["P"],
+            packed["IP"],
+            packed["S"],
+            state,
+            signals(n),
+            message_size=len(MSG),
+            extra={"packed": packed},
         )
 
-    @staticmethod
-    def state_views(S: np.ndarray, N: int, n: int, p: int, p1: int) -> dict[str, np.ndarray]:
-        o = _s_offsets(N, n, p, p1)
-        return {
-            "xhat": S[o[0] : o[1]].reshape(N, n),
-            "W": S[o[1] : o[2]].reshape(N, n, p),
-            "M1": S[o[2] : o[3]].reshape(N, p1),
-            "Delta1": S[o[3] : o[4]],
-            "abar": S[o[4] : o[5]].reshape(N, n - 1),
-        }
-
-    @staticmethod
-    def metrics(prm: PaperParams) -> dict:
+    def metrics(self, prm: PaperParams) -> dict:
         """Extra entries of metrics.json: the P of (13) for the run's l and Q."""
-        from .observer import lyapunov_P
-
         return {"lyapunov_P": lyapunov_P(np.asarray(prm.l_gain), np.diag(prm.Q_diag), prm.lyapunov_form).tolist()}

@@ -20,8 +20,8 @@ from typing import Annotated
 import msgspec
 import numpy as np
 
-from ._jit import law
-from .section import FieldError, Section, doc
+from arms.core.jit import law
+from arms.core.section import FieldError, Section, doc
 
 __all__ = ["RBFLayout", "gaussian_basis", "psi_basis", "phi_basis", "row_ratio", "scalar_basis", "neighbour_basis"]
 

@@ -2,24 +2,24 @@
 
 from __future__ import annotations
 
+import os
 from types import SimpleNamespace
 
 import numpy as np
 
+from arms.core.abi import LEAD, call_broadcast, call_step
+from arms.core.contracts import ControllerSetup
+from arms.core.jit import compiled
+from arms.scenario import Bounds
 from controllers import CONTROLLERS
-from controllers._jit import JIT_DISABLED
-from controllers.abi import call_broadcast, call_step
-from controllers.built import ControllerSetup
 
-
-def fn(e):
-    return e if JIT_DISABLED else e.compiled
+BOUNDS = Bounds()  # the scenario's default [bounds]
 
 
 class OneController:
     """A registered controller packed for ``graph`` (ideal messages), stepped one sample at a time."""
 
-    def __init__(self, kind: str, prm, graph, dt: float, order: int, rng=None, bounds=(1e4, 1e8, 1e6)):
+    def __init__(self, kind: str, prm, graph, dt: float, order: int, rng=None, bounds=BOUNDS):
         self.kind = CONTROLLERS.get(kind)
         self.graph = graph
         idx, w = graph.neighbours
@@ -32,7 +32,7 @@ class OneController:
             N, order, dt, self.count, idx.shape[1], bounds, init, rng or np.random.default_rng(0), np.zeros(N)
         )
         self.built = self.kind.build(prm, setup)
-        self.bcast, self.step_fn = (fn(e) for e in self.kind.entries())
+        self.bcast, self.step_fn = (compiled(e) for e in self.kind.entries())
 
     @property
     def state(self) -> dict:
@@ -59,7 +59,7 @@ class OneController:
         recv = np.ascontiguousarray(sent[self.idx])
         N = y.size
         lead = np.zeros((N, 3))
-        lead[:, 0], lead[:, 1] = y0, y0dot
+        lead[:, LEAD.y0], lead[:, LEAD.y0dot] = y0, y0dot
         u_d = np.zeros(N)
         rec = np.zeros((N, max(b.width, 1)))
         call_step(
@@ -84,8 +84,6 @@ class OneController:
 # -- processes ------------------------------------------------------------------------------------
 def processes() -> dict[int, tuple[int, str]]:
     """{pid: (parent pid, command line)} of every process on the machine (from /proc)."""
-    import os
-
     out = {}
     for name in os.listdir("/proc"):
         if not name.isdigit():

@@ -556,7 +556,7 @@ def test_the_random_topology_class_is_pinned():
 def test_a_programming_error_in_a_case_raises_and_is_not_a_failed_case(monkeypatch):
     """Only the scenario's rules make a refused case; a bug (here a TypeError inside the run) raises
     from run_case (serially), and on Dask becomes a row saying so, never 'diverged'."""
-    import arms.simulate
+    import arms.campaigns.engine
     from arms.campaigns.cases import build_cases
     from arms.campaigns.engine import run_case
 
@@ -565,7 +565,7 @@ def test_a_programming_error_in_a_case_raises_and_is_not_a_failed_case(monkeypat
     def broken(*a, **k):
         raise TypeError("a bug")
 
-    monkeypatch.setattr(arms.simulate, "simulate", broken)
+    monkeypatch.setattr(arms.campaigns.engine, "simulate", broken)
     with pytest.raises(TypeError, match="a bug"):
         run_case(case)
     _, (bad,) = build_cases(

@@ -273,7 +273,7 @@ def test_zoh_and_euler_agree_to_first_order():
 
 
 def test_bad_controller_parameters():
-    from controllers.section import FieldError
+    from arms.core.section import FieldError
 
     with pytest.raises(FieldError, match="tau: needs 2 entries"):
         _params(3, tau=[0.01])
@@ -288,10 +288,10 @@ def test_the_continuous_laws_are_the_euler_step_of_the_sampled_ones(scenario):
     # rates() (the right-hand side the benchmark's solve_ivp integrates) and step() are the same
     # laws: with discretization = "euler" one step changes the state by exactly dt·rates, and both
     # give the same u_d
+    from arms.core.abi import call_broadcast, call_step
     from arms.scenario import load_scenario
     from arms.simulate import prepare
-    from controllers.abi import call_broadcast, call_step
-    from controllers.paper import _s_offsets, rates
+    from controllers.paper import STATE, rates
 
     scn = load_scenario(scenario, ["controller.discretization=euler", "simulation.duration=0.01"])
     prep = prepare(scn, "analytic")
@@ -306,16 +306,21 @@ def test_the_continuous_laws_are_the_euler_step_of_the_sampled_ones(scenario):
     recv = np.ascontiguousarray(sent[idx])
     lead = np.zeros((N, 3))
     lead[:, 0], lead[:, 1] = 0.3, -0.2
-    state_end = getattr(_s_offsets, "py_func", _s_offsets)(N, scn.order, int(ctrl.IP[2]), int(ctrl.IP[3]))[-1]
+    packed = built.extra["packed"]
+
+    def state_of(S):  # the state fields of S's layout, by name (not the scratch)
+        views = packed.packing.views("S", S, ctrl.IP)
+        return np.concatenate([views[name].ravel() for name in STATE])
+
     S0 = ctrl.S.copy()
     dS, ud_rates = np.zeros_like(S0), np.zeros(N)
-    rates(ctrl.P, ctrl.IP, S0.copy(), built.extra["rates_table"], meas, recv, w, b, lead, ud_rates, dS)
+    rates(ctrl.P, ctrl.IP, S0.copy(), meas, recv, w, b, lead, ud_rates, dS)
     u_d, rec = np.zeros(N), np.zeros((N, built.width))
     age = np.zeros(idx.shape)
     assert call_step(ctrl.step, ctrl.P, ctrl.IP, ctrl.S, 0.0, meas, recv, age, w, b, lead, u_d, rec, 0) == 0
     np.testing.assert_allclose(u_d, ud_rates, rtol=1e-13, atol=1e-13)
-    change = ctrl.S[:state_end] - S0[:state_end]
-    np.testing.assert_allclose(change, dt * dS[:state_end], rtol=1e-9, atol=1e-13 * np.abs(S0[:state_end]).max())
+    change = state_of(ctrl.S) - state_of(S0)
+    np.testing.assert_allclose(change, dt * state_of(dS), rtol=1e-9, atol=1e-13 * np.abs(state_of(S0)).max())
     assert np.abs(change).max() > 1e-6  # the state did move
 
 
@@ -324,10 +329,9 @@ def test_observer_input_limit_changes_only_the_observer_input(scenario):
     # controller.observer_input_limit = L drives the observer (12) with clip(u_d, -L, L): after one
     # step, x̂ differs from the unlimited step by exactly B_d·e_n·(clip(u_d) − u_d), u_d is unchanged,
     # and so is every other state (weights, filters)
+    from arms.core.abi import call_broadcast, call_step
     from arms.scenario import load_scenario
     from arms.simulate import prepare
-    from controllers.abi import call_broadcast, call_step
-    from controllers.paper import _s_offsets
 
     def one_step(limit):
         scn = load_scenario(scenario, [f"controller.observer_input_limit={limit}", "simulation.duration=0.01"])
@@ -345,18 +349,18 @@ def test_observer_input_limit_changes_only_the_observer_input(scenario):
             call_step(ctrl.step, ctrl.P, ctrl.IP, ctrl.S, 0.0, meas, recv, np.zeros(idx.shape), w, b, lead, u_d, rec, 0)
             == 0
         )
-        offs = getattr(_s_offsets, "py_func", _s_offsets)(N, n, int(ctrl.IP[2]), int(ctrl.IP[3]))
-        return u_d, ctrl.S[: offs[-1]].copy(), offs, built.state["xhat"].shape, scn
+        return u_d, {k: v.copy() for k, v in built.state.items()}, scn
 
-    u0, s0, offs, shape, scn = one_step(0.0)
+    u0, s0, scn = one_step(0.0)
     limit = float(np.median(np.abs(u0)))  # about half the agents are clipped
-    u1, s1, _, _, _ = one_step(limit)
+    u1, s1, _ = one_step(limit)
     np.testing.assert_array_equal(u1, u0)
-    np.testing.assert_array_equal(s1[offs[1] :], s0[offs[1] :])  # Ŵ, M̂_1, Δ̂_1, ᾱ untouched
+    for name in ("W", "M1", "Delta1", "abar"):  # Ŵ, M̂_1, Δ̂_1, ᾱ untouched
+        np.testing.assert_array_equal(s1[name], s0[name])
     from controllers.observer import zoh_matrices
 
     _, bd = zoh_matrices(np.asarray(scn.controller.l_gain, float), scn.simulation.dt)
     clipped = np.clip(u0, -limit, limit)
-    expected = s0[: offs[1]].reshape(shape) + np.outer(clipped - u0, bd[:, -1])
-    np.testing.assert_allclose(s1[: offs[1]].reshape(shape), expected, rtol=1e-12, atol=1e-12)
+    expected = s0["xhat"] + np.outer(clipped - u0, bd[:, -1])
+    np.testing.assert_allclose(s1["xhat"], expected, rtol=1e-12, atol=1e-12)
     assert np.count_nonzero(clipped != u0) >= 3

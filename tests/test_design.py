@@ -111,11 +111,12 @@ def test_tuning_space_points_are_valid_scenarios():
     from controllers.observer import observer_matrix
     from controllers.paper import PaperController
 
+    kind = PaperController()
     for name, order in (("example1", 3), ("example2", 2)):
-        dims = PaperController.tuning_space(order, 1e-3)
+        dims = kind.tuning_space(order, 1e-3)
         for corner in ("lo", "hi"):
             values = {d.name: getattr(d, corner) for d in dims}
-            scn = load_scenario(name, PaperController.tuning_sets(values, order))
+            scn = load_scenario(name, kind.tuning_sets(values, order))
             poles = np.linalg.eigvals(observer_matrix(np.asarray(scn.controller.l_gain)))
             np.testing.assert_allclose(poles, -values["observer_bandwidth"], rtol=1e-4)  # (s + ω)^n
             assert scn.controller.rho == [values[f"rho{k}"] for k in range(1, order + 1)]

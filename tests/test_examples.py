@@ -166,19 +166,34 @@ def test_hysteresis_figures(tmp_path):
         assert (tmp_path / name).stat().st_size > 10_000
 
 
+def _bucket_extremes(signals, buckets):
+    """The envelopes of full-rate signals by numpy (the test's own reference): per bucket of equal
+    spans of samples, the min and max of y, e, u, v, x_k − x̂_k per agent, and of y0 and the RMS of e."""
+    K = signals["time"].size
+    edges = np.linspace(0, K, min(buckets, K) + 1).astype(int)
+    e = signals["y"] - signals["y0"][:, None]
+    parts = {"y": signals["y"], "e": e, "u": signals["u"], "v": signals["v"]}
+    for k in range(signals["x"].shape[2]):
+        parts[f"obs{k + 1}"] = signals["x"][:, :, k] - signals["xhat"][:, :, k]
+    parts["y0"] = signals["y0"][:, None]
+    parts["rms_e"] = np.sqrt(np.mean(e**2, axis=1))[:, None]
+    return {n: (np.minimum.reduceat(a, edges[:-1]), np.maximum.reduceat(a, edges[:-1])) for n, a in parts.items()}
+
+
 def test_the_figures_envelopes_hold_every_extreme_of_the_loop():
     # drawn from the envelopes taken in the loop: each bucket's min and max over every sample, so a
     # control peak between two stored rows is drawn; equal to the buckets of the full-rate signals
     import arms
-    from arms.metrics import Envelopes
 
     full = arms.run("example2", "mujoco", duration=2.0, simulation__store_every=1, simulation__store_dtype="float64")
     slim = arms.run("example2", "mujoco", duration=2.0)
-    ref = Envelopes.from_signals(full.signals, "xhat", 2)
+    ref = _bucket_extremes(full.signals, 750)
     for name in ("y", "e", "u", "v", "obs1", "obs2", "rms_e", "y0"):
-        for a, b in zip(slim.envelopes.get(name), ref.get(name), strict=True):
-            np.testing.assert_array_equal(a, b, err_msg=name)
-    np.testing.assert_allclose(slim.envelopes.time, ref.time, rtol=0, atol=1e-12)
+        for a, b in zip(slim.envelopes.get(name), ref[name], strict=True):
+            if name == "rms_e":  # summed in order over agents (numpy sums pairwise)
+                np.testing.assert_allclose(a, b, rtol=1e-14, atol=0, err_msg=name)
+            else:
+                np.testing.assert_array_equal(a, b, err_msg=name)
     lo, hi = slim.envelopes.get("u")
     assert max(-lo.min(), hi.max()) == slim.metrics["max_abs_torque"] == np.abs(full["u"]).max()
     # after the first sample the stored rows (every 10th) miss peaks the envelopes keep
@@ -186,75 +201,66 @@ def test_the_figures_envelopes_hold_every_extreme_of_the_loop():
     assert max(-lo[late].min(), hi[late].max()) > np.abs(slim["u"][slim.time > 0.05]).max()
 
 
-def test_the_compiled_envelopes_are_the_numpy_ones():
-    """Envelopes.update's compiled kernel against its numpy form, chunk by chunk over a whole run:
-    the same buckets, the same minima and maxima (the RMS over agents to rounding)."""
+def test_the_envelopes_kernel_takes_chunks_across_bucket_edges_and_keeps_nan():
+    """LoopEnvelopes chunk by chunk over a whole run: the buckets of numpy's reduceat on the full
+    signals; a NaN in a bucket is that bucket's min and max (np.minimum's rule)."""
     import arms
-    from arms.metrics import Envelopes
-
-    class NumpyEnvelopes(Envelopes):
-        def _parts(self, c):  # the same signals, through the numpy path
-            return Envelopes._parts(self, c)
+    from arms.metrics import LoopEnvelopes
 
     full = arms.run("example2", "mujoco", duration=1.0, simulation__store_every=1, simulation__store_dtype="float64")
     sig = full.signals
     K = sig["time"].size
-    fast, ref = Envelopes(K, 1e-3, "xhat", 2, buckets=64), NumpyEnvelopes(K, 1e-3, "xhat", 2, buckets=64)
+    env = LoopEnvelopes(K, 1e-3, "xhat", 2, buckets=64)
     for k0 in range(0, K, 137):  # chunks across bucket edges
-        view = {name: a[k0 : k0 + 137] for name, a in sig.items()}
-        fast.update(k0, view)
-        ref.update(k0, view)
-    assert hasattr(fast, "_lo") and not hasattr(ref, "_lo")  # each went its own way
-    assert fast.reached == ref.reached == 64
-    assert list(fast.lo) == ["y", "e", "u", "v", "obs1", "obs2", "y0", "rms_e"]
-    for name in ref.lo:
-        for a, b in zip(fast.get(name), ref.get(name), strict=True):
-            if name == "rms_e":
-                np.testing.assert_allclose(a, b, rtol=1e-14, atol=0, err_msg=name)
-            else:
-                np.testing.assert_array_equal(a, b, err_msg=name)
-    # a NaN in a bucket is that bucket's min and max, as np.minimum / np.maximum have it
+        env.update(k0, {name: a[k0 : k0 + 137] for name, a in sig.items()})
+    ref = _bucket_extremes(sig, 64)
+    assert env.reached == 64
+    assert list(env.lo) == ["y", "e", "u", "v", "obs1", "obs2", "y0", "rms_e"]
+    for name, (lo, hi) in ref.items():
+        rtol = 1e-14 if name == "rms_e" else 0.0
+        np.testing.assert_allclose(env.get(name)[0], lo, rtol=rtol, atol=0, err_msg=name)
+        np.testing.assert_allclose(env.get(name)[1], hi, rtol=rtol, atol=0, err_msg=name)
     bad = {name: a[:50].copy() for name, a in sig.items()}
     bad["u"][20, 3] = np.nan
-    one, two = Envelopes(50, 1e-3, "xhat", 2, buckets=5), NumpyEnvelopes(50, 1e-3, "xhat", 2, buckets=5)
+    one = LoopEnvelopes(50, 1e-3, "xhat", 2, buckets=5)
     one.update(0, bad)
-    two.update(0, bad)
-    np.testing.assert_array_equal(one.get("u")[0], two.get("u")[0])
     assert np.isnan(one.get("u")[0][2, 3]) and np.isnan(one.get("u")[1][2, 3])
+    assert not np.isnan(one.get("u")[0][1, 3]) and not np.isnan(one.get("u")[0][2, 2])
 
 
-def test_the_compiled_metrics_are_the_numpy_ones():
-    """MetricsAccumulator's compiled kernel against its numpy form on the chunks of a run: every
-    sum, count and maximum equal (bit for bit), also when a chunk holds a NaN."""
+def test_the_metrics_kernel_is_numpy_on_the_chunks_of_a_run():
+    """MetricsAccumulator chunk by chunk against the same statistics by numpy on the full signals:
+    sums to rounding, counts and maxima exactly; a NaN anywhere makes the run not finite."""
     import arms
     from arms.metrics import MetricsAccumulator
 
     full = arms.run("example2", "mujoco", duration=12.0, simulation__store_every=1, simulation__store_dtype="float64")
     sig = {n: a for n, a in full.signals.items()}
     N = sig["y"].shape[1]
-    window = full.scenario.settle_window
-    fast, ref = MetricsAccumulator(window, N), MetricsAccumulator(window, N)
-    ref._numpy = True  # the numpy path throughout
+    t0, t1 = window = full.scenario.settle_window
+    acc = MetricsAccumulator(window, N)
     K = sig["time"].size
     for k0 in range(0, K, 1500):
-        view = {name: a[k0 : k0 + 1500] for name, a in sig.items()}
-        fast.update(view)
-        ref.update(view)
-    assert hasattr(fast, "_acc") and not hasattr(ref, "_acc")
-    names = ["n_win", "n_tot", "max_win", "obs_win", "max_ud", "max_u", "max_inv", "max_x", "max_w"]
-    names += ["max_u_win", "max_applied_win", "finite"]
-    assert fast.n_win > 0 and fast.obs_win > 0
-    for name in names:
-        assert getattr(fast, name) == getattr(ref, name), name
-    for name in ("sq_tot", "sq_win", "tv", "last_ud"):
-        np.testing.assert_array_equal(getattr(fast, name), getattr(ref, name), err_msg=name)
-    bad = {name: a[:200].copy() for name, a in sig.items()}
-    bad["u"][150, 2] = np.nan
-    one, two = MetricsAccumulator(window, N), MetricsAccumulator(window, N)
-    two._numpy = True
-    for acc in (one, two):
-        acc.update({name: a[:100] for name, a in bad.items()})
-        acc.update({name: a[100:] for name, a in bad.items()})
-    assert one.finite is two.finite is False
-    for name in names:
-        assert getattr(one, name) == getattr(two, name), name
+        acc.update({name: a[k0 : k0 + 1500] for name, a in sig.items()})
+    err = sig["y"] - sig["y0"][:, None]
+    win = (sig["time"] >= t0) & (sig["time"] <= t1)
+    assert acc.n_tot == K and acc.n_win == int(win.sum()) > 0
+    np.testing.assert_allclose(acc.sq_tot, np.sum(err**2, axis=0), rtol=1e-12)
+    np.testing.assert_allclose(acc.sq_win, np.sum(err[win] ** 2, axis=0), rtol=1e-12)
+    np.testing.assert_allclose(acc.tv, np.sum(np.abs(np.diff(sig["u_d"], axis=0)), axis=0), rtol=1e-12)
+    np.testing.assert_array_equal(acc.last_ud, sig["u_d"][-1])
+    assert acc.max_win == np.max(np.abs(err[win]))
+    assert acc.obs_win == np.max(np.abs(sig["x"][win] - sig["xhat"][win])) > 0
+    assert acc.max_ud == np.max(np.abs(sig["u_d"])) and acc.max_u == np.max(np.abs(sig["u"]))
+    assert acc.max_inv == np.max(np.abs(sig["u"] - sig["u_d"])) and acc.max_x == np.max(np.abs(sig["x"]))
+    assert acc.max_u_win == np.max(np.abs(sig["u"][win]))
+    assert acc.max_applied_win == np.max(np.abs(sig["applied"][win]))
+    assert acc.max_w == np.max(sig["W_norm"]) and acc.finite
+    for where in ("u", "W_norm"):  # a signal the kernel reads, and one it does not
+        bad = {name: a[:200].copy() for name, a in sig.items()}
+        bad[where][150, 1] = np.nan
+        one = MetricsAccumulator(window, N)
+        one.update({name: a[:100] for name, a in bad.items()})
+        assert one.finite
+        one.update({name: a[100:] for name, a in bad.items()})
+        assert not one.finite, where

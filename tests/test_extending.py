@@ -37,6 +37,39 @@ def namespace(tmp_path_factory):
     return ns
 
 
+def test_the_worked_network_model_runs_and_counts(namespace):
+    # time-division access: each link carries a message once per round of N = 12 samples, so the
+    # delivered messages per sample are the links whose sender's turn it is, and the newest message
+    # on a link is at most N − 1 samples old
+    tdma = namespace["tdma"]
+    net = tdma.metrics["network"]
+    g = tdma.scenario.graph()
+    links = int((g.adjacency > 0).sum())
+    dt, N = tdma.scenario.simulation.dt, g.n_agents
+    assert net["model"] == "tdma" and net["delivered_fraction"] == 1.0
+    assert net["max_message_age_s"] == pytest.approx((N - 1) * dt, abs=1e-12)
+    assert net["messages_sent"] == pytest.approx(tdma.metrics["steps"] * links / N, rel=0.01)
+    assert tdma.metrics["rms_tracking_error_settled"] > 0  # it ran the whole time with a lagging graph
+
+
+def test_the_worked_mujoco_plant_is_its_analytic_twin(namespace):
+    both = namespace["both"]
+    mj, an = both["mujoco"], both["analytic"]
+    assert an.metrics["plant"] == "analytic" and an.success
+    assert mj.metrics["plant"] == "mujoco" and mj.metrics["backend"] == "compiled"  # stepped from compiled code
+    assert mj.metrics["engine_warnings"] == {}
+    assert both["compared_samples"] == mj.metrics["steps"] == 10000
+    assert both["max_abs_output_difference"] < 1e-6  # the same equation: RK4 in MuJoCo and in the twin
+    assert mj.metrics["rms_tracking_error_settled"] < 0.05
+    plant = namespace["CartPlant"](3, 2.0, 1e-3)  # the Python methods are the same entry points
+    x0 = np.array([[0.1, 0.0], [0.0, 0.2], [-0.3, 0.1]])
+    plant.reset(x0)
+    plant.step(np.array([1.0, 0.0, -1.0]), 0.0, 1e-3)
+    dx = np.array([[0.0, 1.0 - 2.0 * 0.1], [0.2, 0.0], [0.1, -1.0 + 2.0 * 0.3]])
+    np.testing.assert_allclose(plant.state(), x0 + 1e-3 * dx, atol=2e-6)  # one step of x'' = u − k x
+    np.testing.assert_array_equal(plant.applied_input(), [1.0, 0.0, -1.0])
+
+
 def test_the_worked_examples_run(namespace):
     assert "double_integrator" in PLANTS.names() and "pd_consensus" in CONTROLLERS.names()
     paper, pd = namespace["paper"], namespace["pd"]

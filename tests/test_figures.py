@@ -9,7 +9,8 @@ import numpy as np  # noqa: E402
 import pytest  # noqa: E402
 from matplotlib.text import Text  # noqa: E402
 
-from arms import figures  # noqa: E402
+from arms import figures, hysteresis_figures  # noqa: E402
+from arms.metrics import ColumnEnvelopes  # noqa: E402
 from arms.scenario import load_scenario  # noqa: E402
 from arms.simulate import simulate  # noqa: E402
 
@@ -75,7 +76,7 @@ def _colour(artist) -> tuple:
 
 
 def test_the_hysteresis_figures(drawn, tmp_path):
-    figures.hysteresis_figures(tmp_path, samples=400)
+    hysteresis_figures.hysteresis_figures(tmp_path, samples=400)
     assert len(drawn) == 3
     for fig in drawn:
         assert problems(fig, units=False) == []
@@ -98,7 +99,9 @@ def test_the_run_and_comparison_figures(drawn, tmp_path, scenario, units):
 def test_the_comparison_figure_draws_no_floor_for_identical_samples(drawn, tmp_path):
     scn = load_scenario("example2", ["simulation.duration=0.3"])
     a = simulate(scn, "analytic", progress=False)
-    figures.comparison_figures(a, a, tmp_path)  # a run against itself: every difference is exactly 0
+    gap = ColumnEnvelopes(a.time.size, scn.simulation.dt, None, scn.order)
+    gap.update(0, {"dy": np.zeros(a.time.size)})
+    figures.comparison_figures(a, a, tmp_path, difference=gap)  # a run against itself: every difference is 0
     (fig,) = drawn
     ax = fig.axes[2]
     assert all(line.get_ydata().size == 0 for line in ax.get_lines())

@@ -192,7 +192,7 @@ def test_a_general_exponent_falls_back_only_in_the_actuator_stage():
     res = simulate(
         load_scenario("example2", ["simulation.duration=0.05", "hysteresis.m=1.5"]), "mujoco", progress=False
     )
-    from controllers._jit import JIT_DISABLED
+    from arms.core.jit import JIT_DISABLED
 
     # (as plain Python, under NUMBA_DISABLE_JIT=1, a MuJoCo run is stepwise whatever m)
     assert res.success and res.metrics["backend"] == ("stepwise" if JIT_DISABLED else "compiled")

@@ -7,16 +7,9 @@ import math
 import numpy as np
 import pytest
 
+from arms.core.abi import call_broadcast, call_step
 from arms.scenario import load_scenario
 from arms.simulate import prepare
-from controllers.abi import call_broadcast, call_step
-
-
-def _s_end(ctrl, n):
-    from controllers.paper import _s_offsets
-
-    f = getattr(_s_offsets, "py_func", _s_offsets)
-    return f(int(ctrl.IP[0]), n, int(ctrl.IP[2]), int(ctrl.IP[3]))
 
 
 class Step:

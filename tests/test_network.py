@@ -11,10 +11,10 @@ import numpy as np
 import pytest
 
 from arms.cli import main
+from arms.core.abi import call_broadcast, call_step
 from arms.loop import actuate
 from arms.scenario import ScenarioError, load_scenario
 from arms.simulate import prepare, simulate
-from controllers.abi import call_broadcast, call_step
 from controllers.graph import Graph
 
 SHORT = "simulation.duration=0.4"
@@ -25,11 +25,28 @@ def _run(*sets, plant="analytic", scenario="example2"):
     return simulate(load_scenario(scenario, [SHORT, *FULL, *sets]), plant, progress=False)
 
 
-def _same(a, b, skip=("net",)):
+def _same(a, b, skip=("net_",)):
     assert a.message == b.message
     for name, x in a.signals.items():
-        if name not in skip:
+        if not any(name.startswith(p) for p in skip):
             np.testing.assert_array_equal(x, b.signals[name], err_msg=name)
+
+
+class NetStats:
+    """The network statistics of a run by name (``net_sent`` as ``.sent``, ...)."""
+
+    def __init__(self, res):
+        self._s = res.signals
+
+    def __getattr__(self, name):
+        return self._s[f"net_{name}"]
+
+
+def _same_stats(a, b):
+    names = [k for k in a.signals if k.startswith("net_")]
+    assert names and names == [k for k in b.signals if k.startswith("net_")]
+    for k in names:
+        np.testing.assert_array_equal(a.signals[k], b.signals[k], err_msg=k)
 
 
 @pytest.mark.parametrize("plant", ["analytic", "mujoco"])
@@ -80,7 +97,7 @@ def test_a_delay_of_k_samples_is_the_ideal_loop_fed_k_sample_old_messages(d):
     y, u_d = _by_hand(load_scenario("example2", [SHORT, *FULL]), d)
     np.testing.assert_array_equal(res.signals["y"], y)
     np.testing.assert_array_equal(res.signals["u_d"], u_d)
-    ages = res.signals["net"][:, 4 : 4 + 17]  # 16 follower links of Fig. 4 and the leader's
+    ages = res.signals["net_link_age"]  # 16 follower links of Fig. 4 and the leader's
     np.testing.assert_allclose(ages[d:], d * 1e-3, rtol=0, atol=1e-12)
 
 
@@ -96,7 +113,7 @@ def test_a_link_that_loses_everything_holds_its_first_message(tmp_path):
     res = _run(f'network.trace="{trace}"')
     links, L = _links(res)
     ln = links.index((1, 2))
-    ages = res.signals["net"][:, 4 : 4 + L]
+    ages = res.signals["net_link_age"]
     np.testing.assert_allclose(ages[:, ln], res.time, atol=1e-12)  # the age is the time: never refreshed
     others = np.delete(ages, ln, axis=1)
     assert np.all(others == 0.0)
@@ -113,9 +130,8 @@ def test_a_link_that_loses_everything_holds_its_first_message(tmp_path):
 def test_long_run_loss_and_burst_length(burst):
     sets = ["simulation.duration=20", "network.loss=0.2", *FULL] + ([f"network.loss_burst={burst}"] if burst else [])
     res = simulate(load_scenario("example2", sets), "analytic", progress=False)
-    net = res.signals["net"]
-    L = 17
-    ages = net[:, 4 : 4 + L]
+    net = NetStats(res)
+    ages = net.link_age
     fresh = np.isclose(ages, 0.0)  # at period = dt a packet arrived this sample iff its age is 0
     lost = ~fresh[1:]
     assert lost.mean() == pytest.approx(0.2, abs=0.01)
@@ -169,7 +185,7 @@ def test_a_switch_changes_the_neighbours_exactly_at_its_start(tmp_path):
     sched = _schedule(tmp_path, [(0.0, FIG4), (0.123, other)])
     res = _run(f'network.schedule="{sched}"')
     links, L = _links(res)
-    weights = res.signals["net"][:, 4 + L : 4 + 2 * L]
+    weights = res.signals["net_link_weight"]
     k = 123
     for link, before, after in (((2, 5), 2.0, 0.0), ((3, 5), 0.0, 1.5), ((1, 2), 1.0, 1.0)):
         col = weights[:, links.index(link)]
@@ -220,10 +236,10 @@ def test_a_link_that_is_down_carries_nothing_and_holds_its_last_packet(tmp_path)
     other = _fig4_variant(tmp_path, "other", edges={(4, 1): 0.0, (4, 2): 1.0})  # agent 5 hears 3 meanwhile
     res = _run(f'network.schedule="{_schedule(tmp_path, [(0.0, FIG4), (0.1, other), (0.2, FIG4)])}"')
     links, L = _links(res)
-    net = res.signals["net"]
+    net = NetStats(res)
     ln = links.index((2, 5))
-    age, weight = net[:, 4 + ln], net[:, 4 + L + ln]
-    sent, arrived = net[:, 4 + 2 * L + ln], net[:, 4 + 3 * L + ln]
+    age, weight = net.link_age[:, ln], net.link_weight[:, ln]
+    sent, arrived = net.link_sent[:, ln], net.link_arrived[:, ln]
     k = np.arange(age.size)
     gap = (k >= 100) & (k < 200)
     np.testing.assert_allclose(age[gap], (k[gap] - 99) * 1e-3, atol=1e-12)
@@ -232,9 +248,9 @@ def test_a_link_that_is_down_carries_nothing_and_holds_its_last_packet(tmp_path)
     np.testing.assert_array_equal(sent, arrived)  # no delay, no loss: each packet sent arrives at once
     # the totals: every link with a weight sends at each sample; link 3 -> 5 only in the gap
     ln35 = links.index((3, 5))
-    n_up = (net[:, 4 + L : 4 + 2 * L] > 0).sum(axis=1)
-    np.testing.assert_array_equal(net[1:, 0], n_up[1:])
-    assert np.all(net[:, 4 + L + ln35][gap] == 1.0) and np.all(net[:, 4 + L + ln35][~gap] == 0.0)
+    n_up = (net.link_weight > 0).sum(axis=1)
+    np.testing.assert_array_equal(net.sent[1:], n_up[1:])
+    assert np.all(net.link_weight[:, ln35][gap] == 1.0) and np.all(net.link_weight[:, ln35][~gap] == 0.0)
 
 
 def test_jitter_reorders_and_the_receiver_keeps_the_newest_by_send_time():
@@ -242,13 +258,13 @@ def test_jitter_reorders_and_the_receiver_keeps_the_newest_by_send_time():
     time never goes back, jumps over overtaken packets, and is at most 10 samples old."""
     res = _run("network.jitter=0.01")
     links, L = _links(res)
-    ages = res.signals["net"][:, 4 : 4 + L]
+    ages = res.signals["net_link_age"]
     k = np.arange(ages.shape[0])[:, None]
     held = k - np.rint(ages / 1e-3)  # the send sample of the packet held
     assert np.all(np.diff(held, axis=0) >= 0)  # never an older packet over a newer one
     assert np.any(np.diff(held, axis=0) > 1)  # packets were overtaken (skipped)
     assert np.all(ages[1:] >= 1e-3 - 1e-12) and np.all(ages <= 0.010 + 1e-12)
-    arrived, sent = res.signals["net"][:, 1], res.signals["net"][:, 0]
+    arrived, sent = res.signals["net_arrived"], res.signals["net_sent"]
     assert np.any(arrived > sent)  # arrivals bunch
     assert abs(arrived.sum() - sent.sum()) <= 10 * L  # nothing lost: all but the last ones in flight arrive
 
@@ -256,7 +272,7 @@ def test_jitter_reorders_and_the_receiver_keeps_the_newest_by_send_time():
 def test_the_leader_off_the_network_reaches_the_pinned_agents_exactly():
     res = _run("network.delay=0.005", "network.leader=false")
     links, L = _links(res)
-    ages = res.signals["net"][:, 4 : 4 + L]
+    ages = res.signals["net_link_age"]
     lead = [n for n, (a, _) in enumerate(links) if a == 0]
     others = [n for n, (a, _) in enumerate(links) if a != 0]
     assert lead and np.all(ages[:, lead] == 0.0)
@@ -274,7 +290,7 @@ def test_the_shipped_trace_replays_its_delays_and_losses():
     arrives 2 samples later; every row in force is applied to each send until the next row."""
     res = _run('network.trace="wifi_fig4_example"', "simulation.duration=0.3")
     links, L = _links(res)
-    ages = res.signals["net"][:, 4 + links.index((1, 2))]
+    ages = res.signals["net_link_age"][:, links.index((1, 2))]
     from arms.network.standard import read_trace
 
     rows = read_trace(Path(res.scenario.network.trace), 12)[(1, 2)]
@@ -293,7 +309,7 @@ def test_the_compiled_and_stepwise_backends_carry_the_network_alike():
     a = _run(*sets, "simulation.backend=compiled", plant="mujoco")
     b = _run(*sets, "simulation.backend=stepwise", plant="mujoco")
     assert a.metrics["backend"] == "compiled" and b.metrics["backend"] == "stepwise"
-    np.testing.assert_array_equal(a.signals["net"], b.signals["net"])
+    _same_stats(a, b)
     np.testing.assert_allclose(a.signals["y"], b.signals["y"], rtol=0, atol=1e-12)
 
 
@@ -313,15 +329,15 @@ def test_same_seed_same_drops_across_processes(tmp_path):
     code = (
         "import sys, numpy as np\nfrom arms.scenario import load_scenario\nfrom arms.simulate import simulate\n"
         "r = simulate(load_scenario('example2', sys.argv[1:]), 'analytic', progress=False)\n"
-        "np.savez(sys.argv[1].split('=')[0] + '.npz', net=r.signals['net'], y=r.signals['y'])\n"
+        "np.savez(sys.argv[1].split('=')[0] + '.npz', net=r.signals['net_link_age'], y=r.signals['y'])\n"
     )
     r = subprocess.run([sys.executable, "-c", code, SHORT, *FULL, *sets], cwd=tmp_path, capture_output=True, text=True)
     assert r.returncode == 0, r.stderr
     there = np.load(tmp_path / "simulation.duration.npz")
-    np.testing.assert_array_equal(there["net"], here.signals["net"])
+    np.testing.assert_array_equal(there["net"], here.signals["net_link_age"])
     np.testing.assert_array_equal(there["y"], here.signals["y"])
     other = _run(*sets[:-1], "simulation.seed=8")
-    assert not np.array_equal(other.signals["net"], here.signals["net"])  # the seed matters
+    assert not np.array_equal(other.signals["net_link_age"], here.signals["net_link_age"])  # the seed matters
 
 
 def test_the_chunking_of_the_loop_never_changes_the_draws():
@@ -332,7 +348,7 @@ def test_the_chunking_of_the_loop_never_changes_the_draws():
     assert whole.metrics["steps"] == 400
     for rows in (1, 37, 150):
         parts = simulate(scn, "mujoco", progress=False, chunk_steps=rows)
-        np.testing.assert_array_equal(parts.signals["net"], whole.signals["net"])
+        _same_stats(parts, whole)
         np.testing.assert_array_equal(parts.signals["y"], whole.signals["y"])
 
 
@@ -415,7 +431,7 @@ def test_quantization_rounds_every_transmitted_value():
 
 def test_a_slower_broadcast_holds_messages_between_broadcasts():
     res = _run("network.period=0.005")
-    ages = res.signals["net"][:, 4]
+    ages = res.signals["net_link_age"][:, 0]
     np.testing.assert_allclose(ages, (np.arange(ages.size) % 5) * 1e-3, atol=1e-12)
 
 

@@ -44,7 +44,7 @@ def test_law_tests_pass_as_plain_python():
 
 _RUN = """
 import sys, json, numpy as np
-from controllers._jit import JIT_DISABLED
+from arms.core.jit import JIT_DISABLED
 from arms.scenario import load_scenario
 from arms.simulate import simulate
 assert JIT_DISABLED

@@ -7,7 +7,8 @@ from scipy.integrate import solve_ivp
 
 from arms.paths import asset_dir
 from arms.plants.analytic import AnalyticPlant, RobotArm, arm_rhs, mas_rhs, numerical_mas_rhs, robot_arm_rhs
-from arms.plants.mujoco_arms import MujocoArmPlant, arm_name, build_scene
+from arms.plants.mujoco_arms import MujocoArmPlant
+from arms.scene import arm_name, build_scene
 
 RobotArmParams = RobotArm
 
@@ -16,7 +17,8 @@ def _analytic(rhs, params, N, n, substeps=1):
     """The analytic plant of (48) (params None) or (49) (params a RobotArm)."""
     if rhs is numerical_mas_rhs:
         return AnalyticPlant(mas_rhs, np.zeros(1), N, n, substeps)
-    return AnalyticPlant(arm_rhs, params.packed(N), N, n, substeps)
+    packed = params.packed(N)
+    return AnalyticPlant(arm_rhs, packed["PP"], N, n, substeps, IPP=packed["IPP"])
 
 
 def _reference(rhs, params, x0, u, T):
@@ -297,7 +299,7 @@ def test_mujoco_timers_are_off_during_a_run_and_restored_after():
         sim.prepare = orig
     step = mujoco.mjtTimer.mjTIMER_STEP
     assert d_off.timer[step].number == d_on.timer[step].number == 200
-    from controllers._jit import JIT_DISABLED
+    from arms.core.jit import JIT_DISABLED
 
     # (without numba there is no C clock to install: a Python one would cost more than the timers)
     assert (d_off.timer[step].duration == 0.0) != JIT_DISABLED and d_on.timer[step].duration > 0.0

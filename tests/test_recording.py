@@ -235,7 +235,7 @@ def test_packed_arrows_point_from_the_hinge_to_the_tip():
     # the arrows of the packed arms are the links: hinge to tip, length L, turned by q about y
     import numpy as np
 
-    from arms.outputs import _arm_spec, describe_arms
+    from arms.description import _arm_spec, describe_arms
     from arms.recording import _link_arrows
     from arms.scenario import load_scenario
 
@@ -252,7 +252,7 @@ def test_packed_arrows_point_from_the_hinge_to_the_tip():
     # against MuJoCo's own kinematics of the link body for arm 3 at q = -π/2
     import mujoco
 
-    from arms.plants.mujoco_arms import arm_name, build_scene
+    from arms.scene import arm_name, build_scene
 
     m = build_scene(12)
     d = mujoco.MjData(m)
@@ -270,7 +270,7 @@ def test_arm_frames_beyond_the_detail_arms_match_the_full_scene(n):
     import mujoco
     import numpy as np
 
-    from arms.outputs import describe_arms
+    from arms.description import describe_arms
     from arms.scene import arm_name, build_scene
 
     short = describe_arms(n, 1.0, 0.3, 0.2, 9.8, 0.4, 0.0, 4)

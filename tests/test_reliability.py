@@ -12,6 +12,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+import arms.api
 import arms.simulate
 from arms.cli import main
 from arms.paths import asset_dir
@@ -101,6 +102,7 @@ def test_bad_scenarios_exit_2_naming_the_field_before_running(case, field, tmp_p
         raise AssertionError("a simulation started")
 
     monkeypatch.setattr(arms.simulate, "simulate", no_run)
+    monkeypatch.setattr(arms.api, "simulate", no_run)  # the name the API runs it by
     scenario, sets = _case(case, tmp_path)
     out = tmp_path / "out"
     extra = [arg for s in sets for arg in ("--set", s)]
@@ -188,7 +190,8 @@ def test_huge_gain_diverges_on_mujoco(tmp_path, capsys):
 
 
 def test_mujoco_reset_and_nan_control_do_not_pass_unnoticed():
-    from arms.plants.mujoco_arms import MujocoArmPlant, build_scene
+    from arms.plants.mujoco_arms import MujocoArmPlant
+    from arms.scene import build_scene
 
     p = MujocoArmPlant(build_scene(3), 3, J=1.0, angle_disturbance=0.0, torque_disturbance=0.0, frequency=1.0)
     p.reset(np.zeros((3, 2)))

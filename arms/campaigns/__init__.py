@@ -12,8 +12,10 @@ resumes it.  docs/campaigns.md has the recipes.
 from __future__ import annotations
 
 import json
+import time
 from pathlib import Path
 
+from ..progress import progress_bar
 from .cases import Case, build_cases, parse_grid, parse_seeds, parse_topology, random_topology
 from .engine import DaskEngine, SerialEngine, run_case, run_cases
 from .table import METRIC_COLUMNS, Table, summarise, summary_figure
@@ -56,9 +58,6 @@ def sweep(
     ``engine`` (an :class:`~arms.campaigns.engine.Engine`) runs the cases; by default one is made
     from ``jobs``, ``scheduler`` and ``serial`` and closed at the end.
     """
-    import time
-
-    from ..progress import progress_bar
 
     t_build = time.perf_counter()
     out = Path(out)

@@ -28,10 +28,11 @@ from typing import Any
 
 import msgspec
 import numpy as np
+import tomli_w
 
 from controllers.graph import Graph, random_digraph
 
-from ..scenario import Scenario, ScenarioError, load_scenario
+from ..scenario import FILE_KEYS, Scenario, ScenarioError, build_scenario, load_scenario
 
 __all__ = ["Case", "parse_seeds", "parse_topology", "parse_grid", "random_topology", "build_cases", "graph_payload"]
 
@@ -51,7 +52,6 @@ class Case:
 
     def scenario(self) -> Scenario:
         """The case's scenario, built from its values alone (its files written where this process runs)."""
-        from ..scenario import build_scenario
 
         g = Graph(
             np.asarray(self.graph["adjacency"], float),
@@ -86,9 +86,6 @@ def _materialise(texts: dict[str, str]) -> Path:
 def case_files(raw: dict) -> dict[str, dict[str, str]]:
     """The contents of the files ``raw`` names (``FILE_KEYS``), by value: a schedule with the graphs it
     lists renamed ``graph0.toml``, ``graph1.toml``, ... beside it; a trace as it is."""
-    import tomli_w
-
-    from ..scenario import FILE_KEYS
 
     out = {}
     for key in FILE_KEYS:
@@ -169,7 +166,6 @@ def graph_payload(g: Graph) -> dict:
 
 
 def _toml_literal(v: Any) -> str:
-    import tomli_w
 
     return tomli_w.dumps({"v": v}).split("=", 1)[1].strip()
 

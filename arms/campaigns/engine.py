@@ -35,12 +35,19 @@ Either way a campaign of 10⁵ cases never holds 10⁵ payloads at once.
 from __future__ import annotations
 
 import ctypes
+import itertools
 import os
 import signal
 import socket
 import time
 from collections.abc import Callable
 
+from arms.core.errors import ScenarioError
+from arms.core.registry import RegistryError
+from arms.core.section import FieldError
+from controllers.graph import GraphError
+
+from ..simulate import simulate
 from .cases import Case
 from .table import METRIC_COLUMNS
 
@@ -54,12 +61,6 @@ def run_case(case: Case) -> dict:
         "controller": case.raw.get("controller", {}).get("kind", ""),
         "worker": f"{socket.gethostname()}:{os.getpid()}",
     }
-    from controllers.abi import RegistryError
-    from controllers.graph import GraphError
-    from controllers.section import FieldError
-
-    from ..scenario import ScenarioError
-    from ..simulate import simulate
 
     try:
         scn = case.scenario()
@@ -128,8 +129,6 @@ def _die_with_parent() -> None:
 
 def _warm() -> int:
     """In a worker: import the project and load its compiled loop once, before any case."""
-    import arms.simulate  # noqa: F401
-    from arms.loop import run_chunk  # noqa: F401
 
     return os.getpid()
 
@@ -201,8 +200,6 @@ class DaskEngine(Engine):
             workers = self.client.scheduler_info(n_workers=-1).get("workers", {})
             threaded = {addr: w.get("nthreads") for addr, w in workers.items() if w.get("nthreads") != 1}
             if threaded:
-                from ..scenario import ScenarioError
-
                 self.client.close()
                 addr, n = next(iter(threaded.items()))
                 raise ScenarioError(
@@ -230,7 +227,6 @@ class DaskEngine(Engine):
     def run(self, cases, on_row) -> None:
         """Run ``cases`` (a sequence), handing each row to ``on_row`` as it ends; never more than one case
         on a worker at a time (see the module's docstring)."""
-        import itertools
 
         from distributed import as_completed
 

@@ -22,8 +22,13 @@ from pathlib import Path
 import msgspec
 import numpy as np
 
+from controllers import CONTROLLERS
+from controllers.paper import PaperParams
+
+from ..progress import progress_bar
 from ..scenario import ScenarioError, load_scenario
 from .cases import Case, _key, build_cases
+from .engine import run_cases
 from .table import Table, _f
 
 __all__ = ["league", "controller_table", "COLUMNS"]
@@ -43,12 +48,9 @@ COLUMNS = (  # (metric, heading, aggregate over the cases)
 
 def controller_table(ctrl: dict, kind_name: str) -> dict:
     """The ``[controller]`` table of a case run by ``kind_name``, from the scenario's resolved one."""
-    from controllers import CONTROLLERS
 
     kind = CONTROLLERS.get(kind_name)
     if getattr(kind, "defaults_from", None) == "paper" and hasattr(kind.Params, "rho"):
-        from controllers.paper import PaperParams
-
         out = {k: v for k, v in ctrl.items() if k != "kind"}
         mine = msgspec.structs.fields(kind.Params)
         base = {f.name: f.default for f in msgspec.structs.fields(PaperParams)}
@@ -101,8 +103,6 @@ def league(
     engine=None,
 ) -> dict:
     """Run the league into ``out``; returns its summary (also ``out/league.json``)."""
-    from ..progress import progress_bar
-    from .engine import run_cases
 
     if not controllers:
         raise ScenarioError("--controllers: name at least one controller kind")

@@ -14,6 +14,8 @@ from pathlib import Path
 
 import numpy as np
 
+from arms.core.errors import ScenarioError
+
 __all__ = ["Table", "METRIC_COLUMNS", "summarise", "summary_figure"]
 
 METRIC_COLUMNS = (
@@ -49,8 +51,6 @@ class Table:
             with open(self.path, newline="") as fh:
                 reader = csv.DictReader(fh)
                 if reader.fieldnames != self.columns:
-                    from ..scenario import ScenarioError
-
                     raise ScenarioError(
                         f"{self.path} holds a campaign with other columns (another --grid?): use --fresh "
                         "or another --out"

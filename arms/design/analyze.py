@@ -27,9 +27,13 @@ from functools import lru_cache
 from pathlib import Path
 
 import numpy as np
+from scipy.sparse.csgraph import shortest_path
 
 from controllers.graph import Graph
 from controllers.observer import observer_matrix
+
+from ..campaigns.cases import random_topology
+from ..paths import asset_dir
 
 __all__ = ["graph_quantities", "conditions_45", "analyze", "risk", "REFERENCE_GRAPHS", "reference_campaign"]
 
@@ -39,7 +43,6 @@ NEAREST = 15  # graphs of the shipped campaign nearest to the analysed one
 
 def depth_from_leader(g: Graph) -> np.ndarray:
     """Hops from the leader to each follower (inf where unreachable), by breadth-first search."""
-    from scipy.sparse.csgraph import shortest_path
 
     n = g.n_agents
     aug = np.zeros((n + 1, n + 1))
@@ -117,7 +120,6 @@ def conditions_45(g: Graph, rho, tau, Q_diag) -> dict:  # (45)
 
 
 def reference_campaign() -> Path:
-    from ..paths import asset_dir
 
     return asset_dir() / "campaigns" / "random_graphs.csv"
 
@@ -139,7 +141,6 @@ def _percentile_of(x: float, sample: np.ndarray) -> float:
 
 @lru_cache(maxsize=8)
 def _random_class(n: int, count: int) -> dict[str, np.ndarray]:
-    from ..campaigns.cases import random_topology
 
     rows = [graph_quantities(random_topology(n, s)) for s in range(count)]
     return {k: np.array([r[k] for r in rows], float) for k in KEYS}

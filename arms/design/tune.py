@@ -27,11 +27,15 @@ import math
 import shlex
 import sys
 import time
+import warnings
 from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
 
+from ..campaigns.cases import build_cases
+from ..campaigns.engine import make_engine
+from ..progress import progress_bar
 from ..scenario import ScenarioError, load_scenario
 
 __all__ = ["TuneSpec", "tune", "evaluate", "score"]
@@ -76,7 +80,6 @@ def _controller(scn):
 
 
 def _cases(spec: TuneSpec, sets: list[str], seeds: range, tag: str):
-    from ..campaigns.cases import build_cases
 
     over = [*spec.overrides, *sets]
     if spec.graph is not None:
@@ -207,9 +210,6 @@ def tune(
     """Run (or resume) the study to ``trials`` finished trials; write best.toml, pareto.png, report.md."""
     import optuna
     from optuna.trial import TrialState
-
-    from ..campaigns.engine import make_engine
-    from ..progress import progress_bar
 
     optuna.logging.set_verbosity(optuna.logging.WARNING)
     if trials < 1 or parallel < 1:
@@ -345,7 +345,6 @@ def importances(study) -> dict[str, float] | None:
     ok = [t for t in study.trials if t.state.name == "COMPLETE"]
     if len(ok) < 8:
         return None
-    import warnings
 
     try:
         with warnings.catch_warnings():

@@ -27,22 +27,181 @@ import csv
 import math
 import tomllib
 from pathlib import Path
+from typing import Annotated
 
+import msgspec
 import numpy as np
 
-from controllers._jit import entry, law
-from controllers.abi import DELIVER
+from arms.core.abi import DELIVER, LEAD
+from arms.core.contracts import BuiltNetwork, NetworkSection
+from arms.core.errors import ScenarioError
+from arms.core.jit import entry, law, shaped
+from arms.core.layout import Field, Layout, Packing, item, part
+from arms.core.section import FieldError, doc
 from controllers.graph import Graph, GraphError
 
-from . import BuiltNetwork, ideal
+from .ideal import ideal_network
 
-__all__ = ["standard", "read_schedule", "read_trace", "Schedule", "LOSS_NONE", "LOSS_BERNOULLI", "LOSS_GILBERT"]
+__all__ = [
+    "Standard",
+    "StandardNetwork",
+    "read_schedule",
+    "read_trace",
+    "Schedule",
+    "PACKING",
+    "LOSS_NONE",
+    "LOSS_BERNOULLI",
+    "LOSS_GILBERT",
+]
 
 LOSS_NONE, LOSS_BERNOULLI, LOSS_GILBERT = 0, 1, 2
 SCHEDULE_HELP = "a TOML file: switches = [[t_start, graph file], ...] (optional repeat = period [s])"
-HEADER = 16  # INP[0:16]: N, K, m, L, period, cap, loss mode, segments, leader, delay, jitter?, trace?, failures?
-LINK = 7  # per-link state: held send sample, Gilbert–Elliott state (1 bad), trace pointer, failure pointer, up,
-# packets sent and packets arrived so far
+
+
+class StandardNetwork(NetworkSection, frozen=True, tag="standard"):
+    """``[network]`` of ``model = "standard"`` (the default): how messages travel, every effect off by
+    default (the paper's ideal network)."""
+
+    delay: Annotated[
+        float, doc("constant transport delay on every link (rounded up to whole samples)", "s"), msgspec.Meta(ge=0)
+    ] = 0.0
+    jitter: Annotated[
+        float,
+        doc("extra delay per message, uniform on [0, jitter], rounded up to whole samples; may reorder", "s"),
+        msgspec.Meta(ge=0),
+    ] = 0.0
+    loss: Annotated[float, doc("long-run fraction of messages lost"), msgspec.Meta(ge=0, le=1)] = 0.0
+    loss_burst: Annotated[
+        float | None,
+        doc(
+            "mean length of a run of consecutive losses [messages]; unset = "
+            "independent drops, set = a Gilbert–Elliott channel"
+        ),
+    ] = None
+    quantization: Annotated[
+        float, doc("step of a uniform quantizer on each transmitted value (0 = off)"), msgspec.Meta(ge=0)
+    ] = 0.0
+    period: Annotated[
+        float, doc("broadcast period, a multiple of simulation.dt (0 = every sample)", "s"), msgspec.Meta(ge=0)
+    ] = 0.0
+    leader: Annotated[bool, doc("the leader's (y0, ẏ0) to the pinned agents go through the network too")] = True
+    schedule: Annotated[
+        str,
+        doc(
+            "switching topology: a TOML file of switches = [[t_start, graph file], ...] (optional repeat = period [s])"
+        ),
+    ] = ""
+    link_mtbf: Annotated[
+        float, doc("random link failures: mean time between failures of each link (0 = none)", "s"), msgspec.Meta(ge=0)
+    ] = 0.0
+    link_mttr: Annotated[float, doc("random link failures: mean time to repair", "s"), msgspec.Meta(ge=0)] = 0.0
+    trace: Annotated[
+        str, doc("a recorded trace to replay: CSV t_send,from,to,delay (delay in s or 'lost'; 0 = the leader)")
+    ] = ""
+
+    def check(self) -> None:
+        if self.loss_burst is not None:
+            if self.loss >= 1.0:
+                raise FieldError(
+                    ("loss_burst", "loss"),
+                    "loss = 1 loses every message, which no Gilbert–Elliott channel with a finite mean burst "
+                    "does: leave loss_burst unset",
+                )
+            low = max(1.0, self.loss / (1.0 - self.loss))
+            if self.loss_burst < low:
+                raise FieldError(
+                    ("loss_burst", "loss"),
+                    f"no Gilbert–Elliott channel has mean loss {self.loss} with "
+                    f"mean burst {self.loss_burst}: the burst must be >= max(1, loss/(1 - loss)) = "
+                    f"{low:.4g}",
+                )
+        if (self.link_mtbf > 0) != (self.link_mttr > 0):
+            raise FieldError(("link_mtbf", "link_mttr"), "random link failures need both > 0 (or both 0)")
+
+    def effects_off(self, dt: float) -> bool:
+        """True when the section asks for no effect at all: the run is then the ideal network's, bit for bit."""
+        return (
+            self.delay == 0
+            and self.jitter == 0
+            and self.loss == 0
+            and self.quantization == 0
+            and int(round(self.period / dt)) <= 1
+            and not self.schedule
+            and not (self.link_mtbf > 0 and self.link_mttr > 0)
+            and not self.trace
+        )
+
+
+PACKING = Packing(
+    "standard_network",
+    doc="The standard network model (``arms/network/standard.py``).  Links: every follower link j → i of the "
+    "union of the run's graphs, then the leader's link to each pinned agent.",
+    dims=("N", "K", "m", "M", "L", "nseg", "ntr", "nfail", "cap", "C", "Lstat"),
+    header=(
+        Field("period_samples", doc="broadcast every this many samples (``network.period``)"),
+        Field("loss_mode", doc="LOSS_NONE, LOSS_BERNOULLI or LOSS_GILBERT"),
+        Field("leader", doc="1: the leader's messages go through the network (``network.leader``)"),
+        Field("delay_samples", doc="``network.delay`` in whole samples"),
+        Field("jitter_on", doc="1: ``network.jitter`` > 0"),
+        Field("trace_on", doc="1: a trace is replayed (``network.trace``)"),
+        Field("failures_on", doc="1: random link failures (``network.link_mtbf``, ``link_mttr``)"),
+        Field("repeat", doc="the switching schedule repeats every this many samples (0: it does not)"),
+    ),
+    arrays={
+        "NP": Layout(
+            Field("dt", doc="sample time [s]"),
+            Field("quantization", doc="quantizer step"),
+            Field("loss", doc="mean loss"),
+            Field("jitter", doc="jitter [s]"),
+            Field("seg_w", "nseg", "L", doc="each link's weight in each graph of the schedule"),
+            Field("p_gb", doc="Gilbert–Elliott: P(good → bad) per packet"),
+            Field("p_bg", doc="Gilbert–Elliott: P(bad → good) per packet"),
+        ),
+        "NS": Layout(
+            Field("held_k", "L", doc="send sample of the packet each link holds"),
+            Field("ge_bad", "L", doc="Gilbert–Elliott state (1: bad)"),
+            Field("trace_ptr", "L", doc="each link's row of the trace in force"),
+            Field("fail_ptr", "L", doc="each link's position in its failure toggles"),
+            Field("up", "L", doc="1 while the link is up"),
+            Field("link_sent", "L", doc="packets sent so far"),
+            Field("link_arrived", "L", doc="packets arrived so far"),
+            Field("ring_arrive", "L", "cap", doc="packets in flight: arrival sample (−1: free place)"),
+            Field("ring_sent", "L", "cap", doc="packets in flight: send sample"),
+            Field("ring_value", "L", "cap", "M", doc="packets in flight: the values"),
+            Field("held", "L", "M", doc="the packet each link holds"),
+            Field("chunk_rows", doc="rows of the chunk whose draws are below"),
+            Field("chunk_k0", doc="its first sample"),
+            Field("draw_loss", "C", "L", doc="the chunk's uniform draws for the losses, per sample and link"),
+            Field("draw_jitter", "C", "L", doc="the chunk's uniform draws for the jitter"),
+            default=0.0,
+        ),
+        "stats": Layout(
+            Field("sent", doc="packets sent at this sample"),
+            Field("arrived", doc="packets arrived at this sample"),
+            Field("mean_age", doc="mean age of the newest packet over the links [s]"),
+            Field("max_age", doc="its maximum [s]"),
+            Field("link_age", "Lstat", doc="per link: the age of its newest packet [s]"),
+            Field("link_weight", "Lstat", doc="per link: its weight now (0 while it is down)"),
+            Field("link_sent", "Lstat", doc="per link: packets sent so far"),
+            Field("link_arrived", "Lstat", doc="per link: packets arrived so far"),
+            doc="the statistics of each sample (the chunk's ``net`` rows), per link when L <= 400",
+            allocate=False,
+        ),
+    },
+    ints=Layout(
+        Field("src", "L", doc="each link's sender (N: the leader)"),
+        Field("dst", "L", doc="its receiver"),
+        Field("slot", "L", doc="its slot at the receiver (−1: the leader's link)"),
+        Field("seg_start", "nseg", doc="first sample of each graph of the schedule"),
+        Field("toff", "L + 1", doc="each link's first row of the trace"),
+        Field("trace_k", "ntr", doc="trace: send sample of each row"),
+        Field("trace_d", "ntr", doc="trace: delay in samples (−1: lost)"),
+        Field("foff", "L + 1", doc="each link's first failure toggle"),
+        Field("fail_k", "nfail", doc="the samples at which each link goes down, up, down, ..."),
+    ),
+    int_array="INP",
+)
+H, NF, SF, TF, IF = PACKING.head, PACKING.at("NP"), PACKING.at("NS"), PACKING.at("stats"), PACKING.at("INP")
 
 
 @law
@@ -51,74 +210,38 @@ def quantize(v, q):
     return q * math.floor(v / q + 0.5) if q > 0.0 else v
 
 
-@law(inline="always")
-def _tables(NP, INP, NS):
-    """Views of the packed arrays (the layout :func:`standard` writes)."""
-    m, L = INP[2], INP[3]
-    cap, nseg = INP[5], INP[7]
-    M = max(m, 2)
-    o = HEADER
-    src, dst, slot = INP[o : o + L], INP[o + L : o + 2 * L], INP[o + 2 * L : o + 3 * L]
-    o += 3 * L
-    seg_start = INP[o : o + nseg]
-    o += nseg
-    repeat = INP[o]
-    o += 1
-    toff = INP[o : o + L + 1]
-    o += L + 1
-    ntr = toff[L]
-    trace_k, trace_d = INP[o : o + ntr], INP[o + ntr : o + 2 * ntr]
-    o += 2 * ntr
-    foff = INP[o : o + L + 1]
-    o += L + 1
-    fail_k = INP[o : o + foff[L]]
-    seg_w = NP[4 : 4 + nseg * L].reshape((nseg, L))
-    s_link = NS[0 : LINK * L].reshape((L, LINK))
-    o2 = LINK * L
-    ring = NS[o2 : o2 + L * cap * (2 + M)].reshape((L, cap, 2 + M))
-    o2 += L * cap * (2 + M)
-    held = NS[o2 : o2 + L * M].reshape((L, M))
-    o2 += L * M
-    rows = int(NS[o2])
-    draws = NS[o2 + 2 : o2 + 2 + 2 * rows * L].reshape((2, rows, L))
-    return (
-        src,
-        dst,
-        slot,
-        seg_start,
-        repeat,
-        toff,
-        trace_k,
-        trace_d,
-        foff,
-        fail_k,
-        seg_w,
-        s_link,
-        ring,
-        held,
-        int(NS[o2 + 1]),
-        draws,
-    )
-
-
 @entry(DELIVER)
 def deliver_standard(NP, INP, NS, k, t, sent, lead_sent, recv, age, w, b, lead, stats):
     """One sample of the standard network model (see the module docstring)."""
-    N, m, L = INP[0], INP[2], INP[3]
-    period, cap, loss_mode, nseg = INP[4], INP[5], INP[6], INP[7]
-    leader_net, delay0, jitter_on, trace_on, fail_on = INP[8] == 1, INP[9], INP[10] == 1, INP[11] == 1, INP[12] == 1
-    dt, qstep, loss, jitter_s = NP[0], NP[1], NP[2], NP[3]
-    p_gb, p_bg = NP[4 + nseg * L], NP[5 + nseg * L]  # Gilbert–Elliott: good -> bad, bad -> good
-    (src, dst, slot, seg_start, repeat, toff, trace_k, trace_d, foff, fail_k, seg_w, s_link, ring, held, k0, draws) = (
-        _tables(NP, INP, NS)
-    )
-    j = k - k0  # this sample's row of the chunk's draws
+    N, m, M, L, cap, nseg = INP[H.N], INP[H.m], INP[H.M], INP[H.L], INP[H.cap], INP[H.nseg]
+    period, loss_mode, repeat = INP[H.period_samples], INP[H.loss_mode], INP[H.repeat]
+    leader_net, delay0 = INP[H.leader] == 1, INP[H.delay_samples]
+    jitter_on, trace_on, fail_on = INP[H.jitter_on] == 1, INP[H.trace_on] == 1, INP[H.failures_on] == 1
+    dt, qstep = item(NP, INP, NF.dt), item(NP, INP, NF.quantization)
+    loss, jitter_s = item(NP, INP, NF.loss), item(NP, INP, NF.jitter)
+    p_gb, p_bg = item(NP, INP, NF.p_gb), item(NP, INP, NF.p_bg)  # Gilbert–Elliott: good -> bad, bad -> good
+    seg_w = shaped(part(NP, INP, NF.seg_w), (nseg, L))
+    src, dst, slot = part(INP, INP, IF.src), part(INP, INP, IF.dst), part(INP, INP, IF.slot)
+    seg_start, toff, foff = part(INP, INP, IF.seg_start), part(INP, INP, IF.toff), part(INP, INP, IF.foff)
+    trace_k, trace_d, fail_k = part(INP, INP, IF.trace_k), part(INP, INP, IF.trace_d), part(INP, INP, IF.fail_k)
+    held_k, ge_bad, up_now = part(NS, INP, SF.held_k), part(NS, INP, SF.ge_bad), part(NS, INP, SF.up)
+    trace_ptr, fail_ptr = part(NS, INP, SF.trace_ptr), part(NS, INP, SF.fail_ptr)
+    n_link_sent, n_link_arrived = part(NS, INP, SF.link_sent), part(NS, INP, SF.link_arrived)
+    ring_arrive = shaped(part(NS, INP, SF.ring_arrive), (L, cap))
+    ring_sent = shaped(part(NS, INP, SF.ring_sent), (L, cap))
+    ring_value = shaped(part(NS, INP, SF.ring_value), (L, cap, M))
+    held = shaped(part(NS, INP, SF.held), (L, M))
+    C = INP[H.C]
+    draw_loss = shaped(part(NS, INP, SF.draw_loss), (C, L))
+    draw_jitter = shaped(part(NS, INP, SF.draw_jitter), (C, L))
+    j = k - int(item(NS, INP, SF.chunk_k0))  # this sample's row of the chunk's draws
     kk = k % repeat if repeat > 0 else k
     seg = 0
     for s in range(nseg):  # the topology of this sample
         if seg_start[s] <= kk:
             seg = s
     broadcast = (k % period) == 0
+    per_link = INP[H.Lstat] > 0
     n_sent = 0.0
     n_arrived = 0.0
     for ln in range(L):
@@ -127,12 +250,12 @@ def deliver_standard(NP, INP, NS, k, t, sent, lead_sent, recv, age, w, b, lead, 
         nv = 2 if is_leader else m
         up = 1.0
         if fail_on:  # the link's failure chain toggles at fail_k: up, down, up, ...
-            p = int(s_link[ln, 3])
+            p = int(fail_ptr[ln])
             while foff[ln] + p < foff[ln + 1] and fail_k[foff[ln] + p] <= k:
                 p += 1
-            s_link[ln, 3] = p
+            fail_ptr[ln] = p
             up = 1.0 if p % 2 == 0 else 0.0
-        s_link[ln, 4] = up
+        up_now[ln] = up
         weight = seg_w[seg, ln] * up
         if is_leader:
             b[i] = weight
@@ -141,86 +264,86 @@ def deliver_standard(NP, INP, NS, k, t, sent, lead_sent, recv, age, w, b, lead, 
         if is_leader and not leader_net:  # the leader's messages off the network: every sample, exact
             for c in range(nv):
                 held[ln, c] = lead_sent[c]
-            s_link[ln, 0] = k
+            held_k[ln] = k
         elif k == 0:  # the first message reaches every receiver
             for c in range(nv):
                 held[ln, c] = quantize(lead_sent[c] if is_leader else sent[src[ln], c], qstep)
-            s_link[ln, 0] = 0.0
+            held_k[ln] = 0.0
             for r in range(cap):
-                ring[ln, r, 0] = -1.0
+                ring_arrive[ln, r] = -1.0
         else:
             if broadcast and weight > 0.0:  # a link that is down (failed, or absent from the graph now) carries nothing
                 n_sent += 1.0
-                s_link[ln, 5] += 1.0
+                n_link_sent[ln] += 1.0
                 lost = False
                 dly = delay0
                 from_trace = False
                 if trace_on and toff[ln + 1] > toff[ln]:  # the trace row in force at this send
-                    p = int(s_link[ln, 2])
+                    p = int(trace_ptr[ln])
                     while toff[ln] + p + 1 < toff[ln + 1] and trace_k[toff[ln] + p + 1] <= k:
                         p += 1
-                    s_link[ln, 2] = p
+                    trace_ptr[ln] = p
                     if trace_k[toff[ln] + p] <= k:
                         from_trace = True
                         lost = trace_d[toff[ln] + p] < 0
                         dly = trace_d[toff[ln] + p]
                 if not from_trace:
-                    u = draws[0, j, ln]
+                    u = draw_loss[j, ln]
                     if loss_mode == LOSS_BERNOULLI:
                         lost = u < loss
                     elif loss_mode == LOSS_GILBERT:  # the chain steps once per packet; the bad state loses
-                        bad = (u >= p_bg) if s_link[ln, 1] == 1.0 else (u < p_gb)
-                        s_link[ln, 1] = 1.0 if bad else 0.0
+                        bad = (u >= p_bg) if ge_bad[ln] == 1.0 else (u < p_gb)
+                        ge_bad[ln] = 1.0 if bad else 0.0
                         lost = bad
                     if jitter_on:
-                        dly = delay0 + int(math.ceil(draws[1, j, ln] * jitter_s / dt - 1e-9))
+                        dly = delay0 + int(math.ceil(draw_jitter[j, ln] * jitter_s / dt - 1e-9))
                 if not lost:  # into a free place of the ring (or over the oldest packet in it)
                     r_new = 0
                     oldest = 1e300
                     for r in range(cap):
-                        if ring[ln, r, 0] < 0.0:
+                        if ring_arrive[ln, r] < 0.0:
                             r_new = r
                             break
-                        if ring[ln, r, 1] < oldest:
-                            oldest = ring[ln, r, 1]
+                        if ring_sent[ln, r] < oldest:
+                            oldest = ring_sent[ln, r]
                             r_new = r
-                    ring[ln, r_new, 0] = k + dly
-                    ring[ln, r_new, 1] = k
+                    ring_arrive[ln, r_new] = k + dly
+                    ring_sent[ln, r_new] = k
                     for c in range(nv):
-                        ring[ln, r_new, 2 + c] = quantize(lead_sent[c] if is_leader else sent[src[ln], c], qstep)
+                        ring_value[ln, r_new, c] = quantize(lead_sent[c] if is_leader else sent[src[ln], c], qstep)
             for r in range(cap):  # packets that have arrived: the newest by send time is kept
-                if ring[ln, r, 0] >= 0.0 and ring[ln, r, 0] <= k:
+                if ring_arrive[ln, r] >= 0.0 and ring_arrive[ln, r] <= k:
                     n_arrived += 1.0
-                    s_link[ln, 6] += 1.0
-                    if ring[ln, r, 1] > s_link[ln, 0]:
-                        s_link[ln, 0] = ring[ln, r, 1]
+                    n_link_arrived[ln] += 1.0
+                    if ring_sent[ln, r] > held_k[ln]:
+                        held_k[ln] = ring_sent[ln, r]
                         for c in range(nv):
-                            held[ln, c] = ring[ln, r, 2 + c]
-                    ring[ln, r, 0] = -1.0
-        a_s = (k - s_link[ln, 0]) * dt
+                            held[ln, c] = ring_value[ln, r, c]
+                    ring_arrive[ln, r] = -1.0
+        a_s = (k - held_k[ln]) * dt
         if is_leader:
-            lead[i, 0] = held[ln, 0]
-            lead[i, 1] = held[ln, 1]
-            lead[i, 2] = a_s
+            lead[i, LEAD.y0] = held[ln, LEAD.y0]
+            lead[i, LEAD.y0dot] = held[ln, LEAD.y0dot]
+            lead[i, LEAD.age] = a_s
         else:
             for c in range(nv):
                 recv[i, slot[ln], c] = held[ln, c]
             age[i, slot[ln]] = a_s
-        if stats.size > 4:  # per link: the age of its newest packet, its weight now (0 while it is down),
-            stats[4 + ln] = a_s  # and the packets sent and arrived on it so far
-            stats[4 + L + ln] = weight
-            stats[4 + 2 * L + ln] = s_link[ln, 5]
-            stats[4 + 3 * L + ln] = s_link[ln, 6]
+        if per_link:  # per link: the age of its newest packet, its weight now (0 while it is down),
+            part(stats, INP, TF.link_age)[ln] = a_s  # and the packets sent and arrived on it so far
+            part(stats, INP, TF.link_weight)[ln] = weight
+            part(stats, INP, TF.link_sent)[ln] = n_link_sent[ln]
+            part(stats, INP, TF.link_arrived)[ln] = n_link_arrived[ln]
     mean_a = 0.0
     max_a = 0.0
     for ln in range(L):
-        a_s = (k - s_link[ln, 0]) * dt
+        a_s = (k - held_k[ln]) * dt
         mean_a += a_s
         max_a = max(max_a, a_s)
-    stats[0] = n_sent
-    stats[1] = n_arrived
-    stats[2] = mean_a / max(L, 1)
-    stats[3] = max_a
+    stats[INP[TF.sent]] = n_sent
+    stats[INP[TF.arrived]] = n_arrived
+    stats[INP[TF.mean_age]] = mean_a / max(L, 1)
+    stats[INP[TF.max_age]] = max_a
 
 
 # ---------------------------------------------------------------------------------------------
@@ -286,8 +409,6 @@ class Schedule:
 
 def read_schedule(path: Path, base: Path | None = None) -> Schedule:
     """``switches = [[t_start, graph file], ...]`` (graph files relative to the schedule file), ``repeat``."""
-    from ..scenario import ScenarioError
-
     path = Path(path)
     if not path.is_file():
         raise ScenarioError(f"network.schedule = {str(path)!r}: no such file ({SCHEDULE_HELP})")
@@ -321,8 +442,6 @@ def read_trace(path: Path, n_agents: int) -> dict[tuple[int, int], list[tuple[fl
 
     Returns {(from, to): [(t_send, delay or None), ...]} sorted by send time.
     """
-    from ..scenario import ScenarioError
-
     path = Path(path)
     out: dict[tuple[int, int], list] = {}
     try:
@@ -362,27 +481,10 @@ def _failure_toggles(L: int, mtbf: float, mttr: float, K: int, dt: float, seed: 
     return out
 
 
-def effects_off(sec, dt: float) -> bool:
-    """True when the section asks for no effect at all: the run is then the ideal network's, bit for bit."""
-    return (
-        sec.delay == 0
-        and sec.jitter == 0
-        and sec.loss == 0
-        and sec.quantization == 0
-        and int(round(sec.period / dt)) <= 1
-        and not sec.schedule
-        and not (sec.link_mtbf > 0 and sec.link_mttr > 0)
-        and not sec.trace
-    )
-
-
-def standard(graph: Graph, message_size: int, section=None, scn=None, chunk_rows: int = 2000) -> BuiltNetwork:
+def standard(graph: Graph, message_size: int, sec: StandardNetwork, scn, chunk_rows: int = 2000) -> BuiltNetwork:
     """The standard model for a run of ``scn`` (the ideal network when every effect is off)."""
-    from ..scenario import ScenarioError
-
-    sec = section
-    if sec is None or scn is None or effects_off(sec, scn.simulation.dt):
-        return ideal(graph, message_size)
+    if sec.effects_off(scn.simulation.dt):
+        return ideal_network(graph, message_size)
     dt = scn.simulation.dt
     K_total = int(round(scn.simulation.duration / dt))
     period = 1 if sec.period == 0 else int(round(sec.period / dt))
@@ -455,41 +557,43 @@ def standard(graph: Graph, message_size: int, section=None, scn=None, chunk_rows
         mode = LOSS_GILBERT
         p_bg = 1.0 / B
         p_gb = sec.loss / (B * (1.0 - sec.loss))  # loss < 1 here (NetworkSection.check)
-    header = [
-        N,
-        Kslots,
-        message_size,
-        L,
-        period,
-        cap,
-        mode,
-        len(graphs),
-        int(sec.leader),
-        delay0,
-        int(jit > 0),
-        int(bool(trace)),
-        int(any(fails)),
-    ]
-    INP = np.array(
-        header + [0] * (16 - len(header)) + src + dst + slot + starts + [repeat] + toff + tk + td + foff + fk,
-        dtype=np.int64,
-    )
-    NP = np.concatenate([[dt, sec.quantization, sec.loss, sec.jitter], seg_w.ravel(), [p_gb, p_bg]]).astype(float)
     M = max(message_size, 2)
-    state_size = LINK * L + L * cap * (2 + M) + L * M
-    NS = np.zeros(state_size + 2 + 2 * chunk_rows * L)  # the state, then the draws of a chunk
-    NS[LINK * L : LINK * L + L * cap * (2 + M)] = -1.0
+    per_link = L <= 400
+    C = max(int(chunk_rows), 1)
+    packed = PACKING.build(
+        {
+            "N": N, "K": Kslots, "m": message_size, "M": M, "L": L, "nseg": len(graphs), "ntr": len(tk),
+            "nfail": len(fk), "cap": cap, "C": C, "Lstat": L if per_link else 0,
+        },
+        source=sec,
+        header={
+            "period_samples": period,
+            "loss_mode": mode,
+            "delay_samples": delay0,
+            "jitter_on": jit > 0,
+            "trace_on": bool(trace),
+            "failures_on": any(fails),
+            "repeat": repeat,
+        },
+        NP={"dt": dt, "seg_w": seg_w, "p_gb": p_gb, "p_bg": p_bg},
+        NS={"ring_arrive": np.full((L, cap), -1.0)},
+        INP={
+            "src": src, "dst": dst, "slot": slot, "seg_start": starts, "toff": toff, "trace_k": tk, "trace_d": td,
+            "foff": foff, "fail_k": fk,
+        },
+    )  # fmt: skip
+    NS = packed["NS"]
+    state = packed.views("NS")
     rng = np.random.default_rng([scn.simulation.seed, 2])
 
     def refill(k0: int, rows: int) -> None:
         """The draws of the next chunk of ``rows`` samples from sample k0: per sample, one per link for
         the losses, then one per link for the jitter (one stream, so the chunking never changes them)."""
-        NS[state_size] = rows
-        NS[state_size + 1] = k0
-        draws = NS[state_size + 2 : state_size + 2 + 2 * rows * L].reshape(2, rows, L)
+        state["chunk_rows"][...] = rows
+        state["chunk_k0"][...] = k0
         u = rng.random((rows, 2, L))
-        draws[0] = u[:, 0]
-        draws[1] = u[:, 1]
+        state["draw_loss"][:rows] = u[:, 0]
+        state["draw_jitter"][:rows] = u[:, 1]
 
     w0 = np.zeros((N, Kslots))
     b0 = np.zeros(N)
@@ -498,22 +602,32 @@ def standard(graph: Graph, message_size: int, section=None, scn=None, chunk_rows
             b0[dst[ln]] = seg_w[0, ln]
         else:
             w0[dst[ln], slot[ln]] = seg_w[0, ln]
-    per_link = L <= 400
-    built = BuiltNetwork(
+    stats = {f.name: f.dims_of(packed.dims) for f in PACKING.layouts["stats"].fields}
+    return BuiltNetwork(
         deliver_standard,
-        NP,
-        INP,
+        packed["NP"],
+        packed["INP"],
         NS,
         np.array(idx),
         count.astype(np.int64),
         w0,
         b0,
         refill=refill,
-        stats_size=4 + (4 * L if per_link else 0),
+        model="standard",
+        stats={k: v for k, v in stats.items() if math.prod(v)},
         info={
             "links": [(int(s_) + 1 if s_ < N else 0, int(d) + 1) for s_, d in zip(src, dst, strict=True)],
             "schedule": schedule.report(scn.simulation.duration) if schedule else None,
             "per_link": per_link,
         },
     )
-    return built
+
+
+class Standard:
+    """``network.model = "standard"`` (the default)."""
+
+    name = "standard"
+    Params = StandardNetwork
+
+    def build(self, graph, message_size: int, params, scn, chunk_rows: int) -> BuiltNetwork:
+        return standard(graph, message_size, params, scn, chunk_rows)

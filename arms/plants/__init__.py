@@ -2,11 +2,12 @@
 
 A new plant model is one module and one line here (or an entry point in the group
 ``arms.plants``, or a dotted path ``package.module:MODEL`` in ``plant.model``); see
-docs/extending.md.
+docs/extending.md.  The MuJoCo plants (:mod:`arms.plants.mujoco`, :mod:`arms.plants.mujoco_arms`)
+are imported only when a run asks for one (:mod:`arms.core.lazy`).
 """
 
-from controllers._jit import JIT_DISABLED, entry
-from controllers.abi import ADVANCE, MEASURE, RHS, Registry
+from arms.core.contracts import ANALYTIC, ENGINE, CompiledPlant, Plant, PlantModel, check_plant_model
+from arms.core.registry import Registry
 
 from .analytic import (
     COOP_NN_EXAMPLE1_GAINS,
@@ -23,7 +24,6 @@ from .analytic import (
     rk4,
     robot_arm_rhs,
 )
-from .base import ANALYTIC, ENGINE, CompiledPlant, Plant, PlantModel
 
 __all__ = [
     "PLANTS",
@@ -38,35 +38,7 @@ __all__ = [
     "rk4",
 ]
 
-
-# the unused entry points of a CompiledPlant (an analytic plant has no advance, an engine no rhs)
-@entry(RHS)
-def _no_rhs(PP, t, x, u, dx):
-    pass
-
-
-@entry(MEASURE)
-def _no_measure(PP, IPP, PS, t, x):
-    pass
-
-
-@entry(ADVANCE)
-def _no_advance(PP, IPP, PS, u, t, dt, applied):
-    return 0
-
-
-_NONE = {"NONE_RHS": _no_rhs, "NONE_MEASURE": _no_measure, "NONE_ADVANCE": _no_advance}
-
-
-def __getattr__(name: str):
-    """NONE_RHS, NONE_MEASURE, NONE_ADVANCE: compiled on first use, not at import."""
-    if name in _NONE:
-        e = _NONE[name]
-        return e if JIT_DISABLED else e.compiled
-    raise AttributeError(name)
-
-
-PLANTS: Registry[PlantModel] = Registry("plant model", "arms.plants")
+PLANTS: Registry[PlantModel] = Registry("plant model", "arms.plants", check=check_plant_model)
 PLANTS.register(
     "numerical_mas",
     PlantModel(

@@ -1,8 +1,9 @@
 """Analytic (ideal ODE) plants: Example 1 (48) and the robot-arm twin of Example 2 (49).
 
-Each model is one right-hand side ``rhs(PP, t, x, dx)`` over all agents (x of shape (N, n),
-u of shape (N,)), compiled as an entry point of :mod:`controllers.abi` and plain Python with
-``NUMBA_DISABLE_JIT=1``.  Between two control samples the input is held and the ODE is
+Each model is one right-hand side ``rhs(PP, IPP, t, x, u, dx)`` over all agents (x of shape (N, n),
+u of shape (N,)), compiled as an entry point of :mod:`arms.core.abi` and plain Python with
+``NUMBA_DISABLE_JIT=1``; its parameters are laid out by :data:`ARM` (the robot arm's).  Between two
+control samples the input is held and the ODE is
 integrated by classical RK4 with ``plant.substeps`` steps per sample (fourth order; the tests
 measure the order and the agreement with ``solve_ivp``).  The same :func:`rk4` serves the
 compiled loop and :class:`AnalyticPlant`'s Python methods.
@@ -16,11 +17,11 @@ from typing import Annotated
 import msgspec
 import numpy as np
 
-from controllers._jit import JIT_DISABLED, entry, law
-from controllers.abi import RHS
-from controllers.section import FieldError, Section, doc
-
-from .base import ANALYTIC, CompiledPlant
+from arms.core.abi import RHS, no_advance, no_measure
+from arms.core.contracts import ANALYTIC, CompiledPlant
+from arms.core.jit import compiled, entry, law
+from arms.core.layout import Field, Layout, Packed, Packing, item, part
+from arms.core.section import FieldError, Section, doc
 
 __all__ = [
     "RobotArm",
@@ -64,15 +65,34 @@ class RobotArm(Section, frozen=True):
             raise FieldError((name,), f"has {v.size} entries: give one value or one per arm ({n_agents})")
         return np.ascontiguousarray(np.broadcast_to(v, (n_agents,)))
 
-    def packed(self, n_agents: int) -> np.ndarray:
-        """PP of :func:`arm_rhs`: (a, c, ω, g, J_1..J_N, K_1..K_N, w_1..w_N)."""
-        head = [self.angle_disturbance, self.torque_disturbance, self.frequency, self.g]
-        return np.concatenate([head, *(self.per_arm(k, n_agents) for k in ("J", "K", "w"))])
+    def packed(self, n_agents: int) -> Packed:
+        """PP and IPP of :func:`arm_rhs` (:data:`ARM`): the section's values by name, J, K, w per arm."""
+        return ARM.build({"N": n_agents}, source=self, PP={k: self.per_arm(k, n_agents) for k in ("J", "K", "w")})
+
+
+ARM = Packing(
+    "robot_arm",
+    doc="The robot arm of (49), analytic twin (``arms/plants/analytic.py``); the fields are the keys of ``[arm]``.",
+    dims=("N",),
+    arrays={
+        "PP": Layout(
+            Field("angle_disturbance", doc="a of a·cos(ωt) on the angle equation [rad/s]"),
+            Field("torque_disturbance", doc="c of c·sin(ωt) [N·m]"),
+            Field("frequency", doc="ω [rad/s]"),
+            Field("g", doc="gravitational acceleration [m/s²]"),
+            Field("J", "N", doc="inertia per arm [kg·m²]"),
+            Field("K", "N", doc="link mass per arm [kg]"),
+            Field("w", "N", doc="axis to centre of mass per arm [m]"),
+        )
+    },
+    int_array="IPP",
+)
+AF = ARM.at("PP")
 
 
 # -- the right-hand sides ----------------------------------------------------------------------------
 @entry(RHS)
-def mas_rhs(PP, t, x, u, dx):  # (48)
+def mas_rhs(PP, IPP, t, x, u, dx):  # (48)
     """Example 1: x1' = x2 + sin(y) + e^(−t);  x2' = x3 + y² + cos(t²)·sin(3t);  x3' = u + y·cos(y) + sin(−t)."""
     for i in range(x.shape[0]):
         y = x[i, 0]
@@ -82,20 +102,22 @@ def mas_rhs(PP, t, x, u, dx):  # (48)
 
 
 @entry(RHS)
-def arm_rhs(PP, t, x, u, dx):  # (49)
+def arm_rhs(PP, IPP, t, x, u, dx):  # (49)
     """Example 2: x1' = x2 + a·cos(ωt), x2' = (u − K g w sin x1 + c·sin(ωt)) / J, per arm."""
     N = x.shape[0]
-    ang = PP[0] * math.cos(PP[2] * t)
-    tq = PP[1] * math.sin(PP[2] * t)
-    g = PP[3]
+    om = item(PP, IPP, AF.frequency)
+    ang = item(PP, IPP, AF.angle_disturbance) * math.cos(om * t)
+    tq = item(PP, IPP, AF.torque_disturbance) * math.sin(om * t)
+    g = item(PP, IPP, AF.g)
+    J, K, w = part(PP, IPP, AF.J), part(PP, IPP, AF.K), part(PP, IPP, AF.w)
     for i in range(N):
-        kgw = PP[4 + N + i] * g * PP[4 + 2 * N + i]
+        kgw = K[i] * g * w[i]
         dx[i, 0] = x[i, 1] + ang
-        dx[i, 1] = (u[i] - kgw * math.sin(x[i, 0]) + tq) / PP[4 + i]
+        dx[i, 1] = (u[i] - kgw * math.sin(x[i, 0]) + tq) / J[i]
 
 
 @law
-def rk4(rhs, PP, t, x, u, h, substeps, work):
+def rk4(rhs, PP, IPP, t, x, u, h, substeps, work):
     """``substeps`` classical RK4 steps of size h [s] with u held, in place on x (N, n).
 
     ``work`` (5, N, n) is scratch space.
@@ -104,50 +126,49 @@ def rk4(rhs, PP, t, x, u, h, substeps, work):
     N, n = x.shape
     for j in range(substeps):
         tj = t + j * h
-        rhs(PP, tj, x, u, k1)
+        rhs(PP, IPP, tj, x, u, k1)
         for i in range(N):
             for c in range(n):
                 tmp[i, c] = x[i, c] + 0.5 * h * k1[i, c]
-        rhs(PP, tj + 0.5 * h, tmp, u, k2)
+        rhs(PP, IPP, tj + 0.5 * h, tmp, u, k2)
         for i in range(N):
             for c in range(n):
                 tmp[i, c] = x[i, c] + 0.5 * h * k2[i, c]
-        rhs(PP, tj + 0.5 * h, tmp, u, k3)
+        rhs(PP, IPP, tj + 0.5 * h, tmp, u, k3)
         for i in range(N):
             for c in range(n):
                 tmp[i, c] = x[i, c] + h * k3[i, c]
-        rhs(PP, tj + h, tmp, u, k4)
+        rhs(PP, IPP, tj + h, tmp, u, k4)
         for i in range(N):
             for c in range(n):
                 x[i, c] = x[i, c] + (h / 6.0) * (k1[i, c] + 2.0 * k2[i, c] + 2.0 * k3[i, c] + k4[i, c])
 
 
 @law
-def _eval(rhs, PP, t, x, u, dx):
-    rhs(PP, t, x, u, dx)
+def _eval(rhs, PP, IPP, t, x, u, dx):
+    rhs(PP, IPP, t, x, u, dx)
 
 
-def _fn(e):
-    """What numba code receives for an entry point (its cfunc, or the Python function)."""
-    return e if JIT_DISABLED else e.compiled
+NO_PARAMS, NO_INTS = np.zeros(1), np.zeros(1, np.int64)  # the PP, IPP of a right-hand side without parameters
 
 
-def eval_rhs(rhs, PP: np.ndarray, t: float, x: np.ndarray, u: np.ndarray) -> np.ndarray:
+def eval_rhs(rhs, PP: np.ndarray, IPP: np.ndarray, t: float, x: np.ndarray, u: np.ndarray) -> np.ndarray:
     """The right-hand side ``rhs`` evaluated once from Python: (N, n) derivatives."""
     x = np.ascontiguousarray(x, dtype=float).reshape(np.shape(x)[0], -1)
     dx = np.empty_like(x)
-    _eval(_fn(rhs), PP, float(t), x, np.ascontiguousarray(u, dtype=float), dx)
+    _eval(compiled(rhs), PP, IPP, float(t), x, np.ascontiguousarray(u, dtype=float), dx)
     return dx
 
 
 def numerical_mas_rhs(t: float, x: np.ndarray, u: np.ndarray, params: object = None) -> np.ndarray:
     """(48) for every agent in the ``rhs(t, x, u, params)`` form (for ``solve_ivp`` and checks)."""
-    return eval_rhs(mas_rhs, np.zeros(1), t, x, u)
+    return eval_rhs(mas_rhs, NO_PARAMS, NO_INTS, t, x, u)
 
 
 def robot_arm_rhs(t: float, x: np.ndarray, u: np.ndarray, p: RobotArm) -> np.ndarray:
     """(49) for every arm in the ``rhs(t, x, u, params)`` form (for ``solve_ivp`` and checks)."""
-    return eval_rhs(arm_rhs, p.packed(np.shape(x)[0]), t, x, u)
+    packed = p.packed(np.shape(x)[0])
+    return eval_rhs(arm_rhs, packed["PP"], packed["IPP"], t, x, u)
 
 
 class AnalyticPlant:
@@ -155,10 +176,13 @@ class AnalyticPlant:
 
     kind = "analytic"
 
-    def __init__(self, rhs, PP: np.ndarray, n_agents: int, order: int, substeps: int = 1):
+    def __init__(
+        self, rhs, PP: np.ndarray, n_agents: int, order: int, substeps: int = 1, IPP: np.ndarray | None = None
+    ):
         if substeps < 1:
             raise ValueError(f"substeps must be >= 1, got {substeps}")
         self.rhs, self.PP = rhs, np.ascontiguousarray(PP, dtype=float)
+        self.IPP = NO_INTS if IPP is None else np.ascontiguousarray(IPP, dtype=np.int64)
         self.n_agents, self.order, self.substeps = n_agents, order, int(substeps)
         self.PS = np.zeros(n_agents * order)
         self._x = self.PS.reshape(n_agents, order)
@@ -167,15 +191,13 @@ class AnalyticPlant:
         self.t = 0.0
 
     def compiled(self) -> CompiledPlant:
-        from . import NONE_ADVANCE, NONE_MEASURE
-
         return CompiledPlant(
             ANALYTIC,
-            _fn(self.rhs),
-            NONE_MEASURE,
-            NONE_ADVANCE,
+            compiled(self.rhs),
+            compiled(no_measure),
+            compiled(no_advance),
             self.PP,
-            np.zeros(1, np.int64),
+            self.IPP,
             self.PS,
             self._x,
             self.substeps,
@@ -188,7 +210,17 @@ class AnalyticPlant:
 
     def step(self, u: np.ndarray, t: float, dt: float) -> None:
         self._u = np.ascontiguousarray(u, dtype=float)
-        rk4(_fn(self.rhs), self.PP, float(t), self._x, self._u, dt / self.substeps, self.substeps, self._work)
+        rk4(
+            compiled(self.rhs),
+            self.PP,
+            self.IPP,
+            float(t),
+            self._x,
+            self._u,
+            dt / self.substeps,
+            self.substeps,
+            self._work,
+        )
         self.t = t + dt
 
     def output(self) -> np.ndarray:
@@ -272,12 +304,13 @@ COOP_NN_EXAMPLE1_GAINS = {  # trial 49 of 80: worst 0.23
 
 
 def make_numerical_mas(kind: str, scn, n_agents: int) -> AnalyticPlant:
-    return AnalyticPlant(mas_rhs, np.zeros(1), n_agents, 3, scn.plant.substeps)
+    return AnalyticPlant(mas_rhs, NO_PARAMS, n_agents, 3, scn.plant.substeps)
 
 
 def make_robot_arm(kind: str, scn, n_agents: int):
     if kind == "mujoco":
-        from .mujoco_arms import MujocoArmPlant
+        from .mujoco_arms import MujocoArmPlant  # MuJoCo only when a run asks for it (arms.core.lazy)
 
         return MujocoArmPlant.from_scenario(scn, n_agents)
-    return AnalyticPlant(arm_rhs, scn.arm.packed(n_agents), n_agents, 2, scn.plant.substeps)
+    packed = scn.arm.packed(n_agents)
+    return AnalyticPlant(arm_rhs, packed["PP"], n_agents, 2, scn.plant.substeps, IPP=packed["IPP"])

@@ -7,16 +7,20 @@ decoded; rules that involve several fields live in the section's :meth:`Section.
 runs on construction (so a section built in Python is checked the same way) and raises
 :class:`FieldError` naming the fields.  ``docs/scenarios.md`` and the JSON Schema for editors are
 generated from the same definitions (``arms/scenario.py``).
+
+This is the configuration base of every layer: the sections of the controllers
+(:class:`arms.core.contracts.ControllerSection`), of the plant models and of the network models
+derive from :class:`Section`.
 """
 
 from __future__ import annotations
 
 import math
-from typing import Annotated, Any, Literal
+from typing import Any
 
 import msgspec
 
-__all__ = ["Section", "ControllerSection", "FieldError", "doc"]
+__all__ = ["Section", "FieldError", "Dimension", "doc", "flatten_keys"]
 
 
 class FieldError(ValueError):
@@ -54,24 +58,6 @@ class Section(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=T
         """Rules over several fields; raise :class:`FieldError`."""
 
 
-class ControllerSection(Section, frozen=True, tag_field="kind"):
-    """Base of the ``[controller]`` section of every registered controller (``kind`` selects it).
-
-    ``inverse`` is the controller-side hysteresis inverse, common to every controller: the exact
-    discrete inverse (6)–(7), (7) by forward Euler (a negative control), or none (v = u_d/ρ1).
-    """
-
-    inverse: Annotated[
-        Literal["exact", "euler", "none"],
-        doc("controller-side hysteresis inverse: exact discrete (6)–(7), (7) by forward Euler, or none (v = u_d/ρ1)"),
-    ] = "exact"
-
-    @property
-    def kind(self) -> str:
-        """The registry name of this controller (the section's msgspec tag)."""
-        return type(self).__struct_config__.tag
-
-
 class Dimension(msgspec.Struct, frozen=True):
     """One design parameter a tuner searches (``arms tune``): a name, a range, log or linear.
 
@@ -84,3 +70,15 @@ class Dimension(msgspec.Struct, frozen=True):
     hi: float
     log: bool = True
     meaning: str = ""
+
+
+def flatten_keys(d: dict, prefix: str = "") -> dict[str, Any]:
+    """Nested tables as dotted keys: ``{"a": {"b": 1}}`` -> ``{"a.b": 1}``."""
+    out = {}
+    for k, v in d.items():
+        key = f"{prefix}{k}"
+        if isinstance(v, dict):
+            out.update(flatten_keys(v, key + "."))
+        else:
+            out[key] = v
+    return out

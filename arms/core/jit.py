@@ -6,30 +6,37 @@ arrays, and decorated with :func:`law`.  numba compiles it (``cache=True``); wit
 the compiled source as plain Python too (``tests/test_plain_python.py``).
 
 The compiled code is cached on disk.  numba checks only the source file of each function, not
-the files of the functions it calls, so a change in ``controllers/hysteresis.py`` would leave a
-stale cached loop behind.  The cache therefore lives in a folder named by a hash of every source
-file of the project's compiled code: any edit gives a fresh cache
-(``$XDG_CACHE_HOME/arms-testbed/numba/<hash>``, or under ``NUMBA_CACHE_DIR`` if the user set it).
+the files of the functions it calls (nor those of the layouts whose constants it reads), so a
+change in ``controllers/hysteresis.py`` would leave a stale cached loop behind.  The cache
+therefore lives in a folder named by a hash of every source file of the project's compiled code
+and layouts: any edit gives a fresh cache (``$XDG_CACHE_HOME/arms-testbed/numba/<hash>``, or under
+``NUMBA_CACHE_DIR`` if the user set it).
+
+:func:`compiled` is the one place that turns an entry point into what compiled code receives.
 """
 
 from __future__ import annotations
 
+import ctypes
 import hashlib
 import os
 import shutil
 from pathlib import Path
 
-_HERE = Path(__file__).resolve().parent
-_SOURCES = (_HERE, _HERE.parent / "arms")
+import numpy as np
+
+_ROOT = Path(__file__).resolve().parents[2]
+_SOURCES = (_ROOT / "arms", _ROOT / "controllers")
+_MARKERS = (b"@law", b"@entry", b"Layout(", b"columns(")  # compiled code, or a layout compiled code reads
 
 
 def _source_hash() -> str:
-    """Hash of every project source file with compiled code (those that use :func:`law` or :func:`entry`)."""
+    """Hash of every project source file with compiled code or a layout of its arrays."""
     h = hashlib.sha1()
     for folder in _SOURCES:
         for path in sorted(folder.rglob("*.py")):
             text = path.read_bytes()
-            if b"@law" in text or b"@entry" in text or path.name == "_jit.py":
+            if any(m in text for m in _MARKERS) or path.name in ("jit.py", "layout.py"):
                 h.update(path.name.encode())
                 h.update(text)
     return h.hexdigest()[:16]
@@ -67,7 +74,18 @@ from numba.extending import intrinsic, overload  # noqa: E402
 numba.config.CACHE_DIR = str(CACHE_DIR)
 JIT_DISABLED = bool(numba.config.DISABLE_JIT)
 
-__all__ = ["law", "entry", "unowned", "shaped", "JIT_DISABLED", "CACHE_DIR", "f8_array", "i4_array", "voidptr"]
+__all__ = [
+    "law",
+    "entry",
+    "compiled",
+    "unowned",
+    "shaped",
+    "JIT_DISABLED",
+    "CACHE_DIR",
+    "f8_array",
+    "i4_array",
+    "voidptr",
+]
 
 
 def _cacheable(fn) -> bool:
@@ -95,8 +113,8 @@ def entry(signature):
 
     Plants, controllers and network models hand their step functions to the compiled loop this
     way: the loop is compiled once against the signature and calls any of them through a
-    function pointer (:mod:`controllers.abi`).  Under ``NUMBA_DISABLE_JIT=1`` the function stays
-    plain Python.
+    function pointer (:mod:`arms.core.abi`).  Under ``NUMBA_DISABLE_JIT=1`` the function stays
+    plain Python; :func:`compiled` gives what the loop receives in either case.
     """
 
     def wrap(fn):
@@ -127,6 +145,16 @@ class Entry:
 
     def __call__(self, *args):
         return self.py_func(*args)
+
+
+def compiled(fn):
+    """What compiled code receives for the entry point ``fn``: its ``cfunc`` (compiled on first
+    use), or, under ``NUMBA_DISABLE_JIT=1``, the plain function itself.
+
+    ``fn`` is an :func:`entry` (or a plain function, which is returned as it is: a plug-in written
+    without :func:`entry` runs only with the JIT off).
+    """
+    return fn.compiled if isinstance(fn, Entry) else fn
 
 
 # -- arrays without reference counting, for the inner loops ----------------------------------------
@@ -230,3 +258,18 @@ def f8_array(addr, n):
 def i4_array(addr, n):
     """The n int32 values at address ``addr`` as an array (no copy)."""
     return numba.carray(_i4ptr(addr), n)
+
+
+if JIT_DISABLED:  # the same memory from plain Python, so an engine's entry points run without numba too
+
+    def voidptr(addr):  # noqa: F811
+        return int(addr)
+
+    def _at(ctype, addr, n):
+        return np.ctypeslib.as_array((ctype * int(n)).from_address(int(addr))) if n else np.zeros(0, ctype)
+
+    def f8_array(addr, n):  # noqa: F811
+        return _at(ctypes.c_double, addr, n)
+
+    def i4_array(addr, n):  # noqa: F811
+        return _at(ctypes.c_int32, addr, n)
