@@ -199,7 +199,8 @@ def run(
     rec = _recorder(scn, path, [""], connect=connect, outputs=outputs) if want else None
 
     try:
-        res = simulate(scn, kind, progress=progress, recorder=rec)
+        store = Path(out) if out is not None else None  # the signals go to the run's folder as it runs
+        res = simulate(scn, kind, progress=progress, recorder=rec, store_dir=store)
     except RunInterrupted as exc:  # the run so far is written, then the interruption goes on
         if out is not None:
             write_run(exc.result, Path(out), figures=figures, outputs=outputs)
@@ -250,7 +251,10 @@ def compare(
             if outputs is not None and out is not None and figures:
                 outputs.prepare_figures(scn, kind)
             try:
-                results[kind] = simulate(scn, kind, progress=progress, recorder=rec, root=f"{kind}/", sinks=(sink,))
+                store = Path(out) / kind if out is not None else None
+                results[kind] = simulate(
+                    scn, kind, progress=progress, recorder=rec, root=f"{kind}/", sinks=(sink,), store_dir=store
+                )
             except RunInterrupted as exc:  # the run so far is written, then the interruption goes on
                 if out is not None:
                     write_run(exc.result, Path(out) / kind, figures=figures, outputs=outputs)

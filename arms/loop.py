@@ -10,11 +10,13 @@ Per control sample t_k = k·dt, for all agents at once:
 6. the plant advances to t_{k+1} with u held: RK4 of an analytic right-hand side, or the
    engine's own step (MuJoCo's ``mj_step``, called from compiled code).
 
-:func:`sample` is steps 2–5 and the checks; :func:`run_chunk` loops over samples with the
-plant inside.  Both are compiled once for every plant, controller and network model: those
-arrive as function pointers with their packed arrays (:class:`Controller`, :class:`Network`,
-:class:`arms.plants.CompiledPlant`).  A value beyond its bound (or NaN) stops the chunk at that sample with a
-failure code; the caller (:mod:`arms.simulate`) turns it into a :class:`arms.simulate.Failure`.
+:func:`sample` is steps 2–5 and the checks, :func:`measured_sample` step 1 and them;
+:func:`run_chunk` loops over samples with the plant inside, and a plant written in Python is
+stepped between calls of :func:`sample_row` (the same sample) instead.  They are compiled once
+for every plant, controller and network model: those arrive as function pointers with their
+packed arrays (:class:`Controller`, :class:`Network`, :class:`arms.core.contracts.CompiledPlant`).
+A value beyond its bound (or NaN) stops the chunk at that sample with a failure code; the caller
+(:mod:`arms.simulate`) turns it into a :class:`arms.simulate.Failure`.
 """
 
 from __future__ import annotations
@@ -39,6 +41,8 @@ __all__ = [
     "Chunk",
     "initialise",
     "sample",
+    "measured_sample",
+    "sample_row",
     "run_chunk",
     "LOOP_SIGNALS",
     "BOUNDS",
@@ -215,6 +219,27 @@ def initialise(ctrl, work, nbr_index, y0, y0dot, width):
     ctrl.step(ctrl.P, ctrl.IP, ctrl.S, 0.0, work.meas, work.recv, work.age, work.w, work.b, work.lead, u_d, rec, 1)
 
 
+@law(inline="always")
+def measured_sample(ctrl, net, act, work, ch, j, k, dt, noise, noisy):
+    """Sample k (row j of the chunk) from the plant state in ``ch.x[j]``: step 1, the measurement
+    (y_i with sensor noise when ``noisy``), then steps 2–5 (:func:`sample`).  Returns its code."""
+    t = k * dt
+    x = ch.x[j]
+    work.meas[:, :] = x
+    for i in range(x.shape[0]):
+        ch.y[j, i] = x[i, 0]
+        if noisy:
+            work.meas[i, 0] = x[i, 0] + noise[j, i]
+    ch.time[j] = t
+    return sample(ctrl, net, act, work, ch, j, k, t)
+
+
+@law
+def sample_row(ctrl, net, act, work, ch, j, k, dt, noise, noisy):
+    """:func:`measured_sample` called from Python (the stepwise loop around a plant written in Python)."""
+    return measured_sample(ctrl, net, act, work, ch, j, k, dt, noise, noisy)
+
+
 @law(nogil=True)
 def run_chunk(ctrl, net, act, plant, work, ch, k0, rows, dt, noise, noisy):
     """``rows`` samples from sample k0 with the plant in the loop.
@@ -236,18 +261,11 @@ def run_chunk(ctrl, net, act, plant, work, ch, k0, rows, dt, noise, noisy):
     for j in range(rows):
         k = k0 + j
         t = k * dt
-        x = ch.x[j]
         if plant.mode == ANALYTIC:
-            x[:, :] = plant.x
+            ch.x[j, :, :] = plant.x
         else:
-            plant.measure(plant.PP, plant.IPP, plant.PS, t, x)
-        work.meas[:, :] = x
-        for i in range(N):
-            ch.y[j, i] = x[i, 0]
-            if noisy:
-                work.meas[i, 0] = x[i, 0] + noise[j, i]
-        ch.time[j] = t
-        code = sample(ctrl, net, act, work, ch, j, k, t)
+            plant.measure(plant.PP, plant.IPP, plant.PS, t, ch.x[j])
+        code = measured_sample(ctrl, net, act, work, ch, j, k, dt, noise, noisy)
         if code != 0:
             return j + 1, code, 0
         if work.flags[FLAGS.engine_warning] != 0:  # the engine warned on the previous step

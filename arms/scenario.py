@@ -606,6 +606,18 @@ def load_scenario(name_or_path: str, overrides: list[str] | tuple = (), **direct
     )
 
 
+def _tagged(raw: dict, section: str, tag: str, default: str, registry):
+    """(the table, the name its ``tag`` key gives, the registered plug-in) of a section whose kind is
+    chosen by one of its keys (``controller.kind``, ``network.model``)."""
+    table = raw.get(section, {})
+    if not isinstance(table, dict):
+        raise ScenarioError(f"{section} = {table!r}: expected a table")
+    name = table.get(tag, default)
+    if not isinstance(name, str):
+        raise ScenarioError(f"{section}.{tag} = {name!r}: expected a string")
+    return table, name, _lookup(registry, name, f"{section}.{tag}")
+
+
 def build_scenario(
     raw: dict,
     *,
@@ -624,20 +636,8 @@ def build_scenario(
     if not isinstance(model_name, str):
         raise ScenarioError(f"plant.model = {model_name!r}: expected a string")
     model = _lookup(PLANTS, model_name, "plant.model")
-    ctrl_raw = raw.get("controller", {})
-    if not isinstance(ctrl_raw, dict):
-        raise ScenarioError(f"controller = {ctrl_raw!r}: expected a table")
-    kind_name = ctrl_raw.get("kind", "paper")
-    if not isinstance(kind_name, str):
-        raise ScenarioError(f"controller.kind = {kind_name!r}: expected a string")
-    kind = _lookup(CONTROLLERS, kind_name, "controller.kind")
-    net_raw = raw.get("network", {})
-    if not isinstance(net_raw, dict):
-        raise ScenarioError(f"network = {net_raw!r}: expected a table")
-    net_name = net_raw.get("model", "standard")
-    if not isinstance(net_name, str):
-        raise ScenarioError(f"network.model = {net_name!r}: expected a string")
-    net_model = _lookup(NETWORKS, net_name, "network.model")
+    ctrl_raw, kind_name, kind = _tagged(raw, "controller", "kind", "paper", CONTROLLERS)
+    net_raw, net_name, net_model = _tagged(raw, "network", "model", "standard", NETWORKS)
     keys = known_keys_for(model, kind, net_model)
     for key in flatten_keys(raw):
         if key not in keys:
@@ -681,22 +681,13 @@ def build_scenario(
     try:
         scn = Scenario(
             **top,
-            plant=sections["plant"],
-            model_params=params,
-            leader=sections["leader"],
+            **{name: sec for name, sec in sections.items() if name != "graph"},
             graph_spec=sections["graph"],
-            hysteresis=sections["hysteresis"],
+            model_params=params,
             controller=controller,
             controller_ref=kind_name,
-            initial=sections["initial"],
-            simulation=sections["simulation"],
-            recording=sections["recording"],
-            mujoco=sections["mujoco"],
-            reality=sections["reality"],
             network=network,
             network_ref=net_name,
-            bounds=sections["bounds"],
-            validate=sections["validate"],
             source=source,
             graph_path=graph_path,
         )

@@ -10,8 +10,13 @@
   many samples it did, the controller's or the actuator's failure code of the last one (0: none)
   and the plant's warnings; the loop decodes them into one :class:`Failure` (or None).
 - Each chunk goes to the sinks: the running metrics (every sample), the stored signals
-  (:class:`Storage`, every ``simulation.store_every``-th sample), the recorder, and any sink the
-  caller adds (``compare`` diffs its two plants at full rate this way).
+  (:mod:`arms.storage`, every ``simulation.store_every``-th sample, in memory or streamed to the
+  run's folder), the recorder, and any sink the caller adds (``compare`` diffs its two plants at
+  full rate this way).
+
+Nothing is allocated for the whole run: the leader's signal is computed chunk by chunk, the
+metrics and the figures' envelopes are of fixed size, and the stored signals grow only with what
+is stored (on disk, with ``store_dir``): a run's memory does not depend on its length.
 
 Only numerical failures (a value beyond its bound or NaN, an engine warning, a numerical method
 that fails) end a run as "diverged"; a programming error raises.
@@ -25,9 +30,9 @@ import signal
 import sys
 import threading
 import time
-import zipfile
 from contextlib import contextmanager, nullcontext
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -53,13 +58,14 @@ from .loop import (
     Work,
     initialise,
     run_chunk,
-    sample,
+    sample_row,
 )
 from .metrics import LoopEnvelopes, MetricsAccumulator, compute_metrics
 from .progress import progress_bar
 from .scenario import Scenario
+from .storage import DiskStore, MemoryStore, save_npz
 
-__all__ = ["RunResult", "Failure", "RunInterrupted", "simulate", "prepare", "make_plant", "save_npz"]
+__all__ = ["RunResult", "Failure", "RunInterrupted", "simulate", "prepare", "make_plant"]
 
 INVERSE_MODES = {"exact": INV_EXACT, "euler": INV_EULER, "none": INV_NONE}
 
@@ -122,19 +128,12 @@ class RunResult:
         return self.signals[name]
 
     def save_signals(self, path) -> None:
-        """Write ``signals.npz`` byte for byte reproducibly (fixed zip timestamps)."""
+        """Write ``signals.npz`` byte for byte reproducibly (fixed zip timestamps); a run streamed to
+        that file (``simulate(..., store_dir=...)``) has written it already."""
+        written = self.paths.get("signals")
+        if written is not None and Path(written).resolve() == Path(path).resolve():
+            return
         save_npz(path, self.signals)
-
-
-def save_npz(path, arrays: dict[str, np.ndarray]) -> None:
-    """Like ``np.savez`` but deterministic: same arrays, same bytes (zip entries carry a fixed date
-    instead of the current time).  Readable by ``np.load``."""
-
-    with zipfile.ZipFile(path, "w", compression=zipfile.ZIP_STORED, allowZip64=True) as zf:
-        for name, arr in arrays.items():
-            info = zipfile.ZipInfo(f"{name}.npy", date_time=(1980, 1, 1, 0, 0, 0))
-            with zf.open(info, "w", force_zip64=True) as fh:
-                np.lib.format.write_array(fh, np.asanyarray(arr), allow_pickle=False)
 
 
 def make_plant(scn: Scenario, kind: str | None = None):
@@ -157,10 +156,9 @@ class Prepared:
     net: Network
     act: Actuator
     work: Work
-    Y0: np.ndarray
-    Y0D: np.ndarray
     n_samples: int
     chunk_rows: int
+    dt: float
     noise_std: float
     noise_rng: np.random.Generator
 
@@ -194,7 +192,6 @@ def prepare(scn: Scenario, plant_kind: str | None = None, chunk_steps: int = 200
     sim = scn.simulation
     dt, T = sim.dt, sim.duration
     K = int(round(T / dt))
-    Y0, Y0D = scn.leader_signal(np.arange(K) * dt)
 
     plant = scn.plant_model.make(kind, scn, N)
     rng = np.random.default_rng(sim.seed)
@@ -245,7 +242,8 @@ def prepare(scn: Scenario, plant_kind: str | None = None, chunk_steps: int = 200
     )
     # the first messages (t0) reach every receiver; the controller initialises on them (ᾱ(0) = α(0))
     plant.state(work.meas)
-    initialise(ctrl, work, np.ascontiguousarray(network.nbr_index, np.int64), Y0[0], Y0D[0], built.width)
+    y0, y0dot = scn.leader_signal(np.zeros(1))
+    initialise(ctrl, work, np.ascontiguousarray(network.nbr_index, np.int64), y0[0], y0dot[0], built.width)
     noise_std = scn.reality.sensor_noise_std if kind == "mujoco" else 0.0
     return Prepared(
         scn,
@@ -257,10 +255,9 @@ def prepare(scn: Scenario, plant_kind: str | None = None, chunk_steps: int = 200
         net,
         act,
         work,
-        Y0,
-        Y0D,
         K,
         rows,
+        dt,
         noise_std,
         np.random.default_rng([sim.seed, 1]),
     )
@@ -365,16 +362,12 @@ class StepwiseBackend:
         p, ch = self.prep, self.chunks.ch
         dt = p.scn.simulation.dt
         plant, work = p.plant, p.work
+        noisy = p.noise_std > 0
         for j in range(rows):
             k = k0 + j
             t = k * dt
-            x = plant.state(ch.x[j])
-            ch.y[j] = x[:, 0]
-            work.meas[...] = x
-            if p.noise_std > 0:
-                work.meas[:, 0] += noise[j]
-            ch.time[j] = t
-            code = sample(p.ctrl, p.net, p.act, work, ch, j, k, t)
+            plant.state(ch.x[j])
+            code = sample_row(p.ctrl, p.net, p.act, work, ch, j, k, dt, noise, noisy)
             if code:
                 return j + 1, int(code), 0
             w = plant.warnings()
@@ -401,42 +394,6 @@ def choose_backend(prep: Prepared, chunks: Chunks):
 
 
 # ---------------------------------------------------------------------------------------------
-class Storage:
-    """The stored signals: every ``stride``-th sample, in ``dtype`` (time always float64).
-
-    Arrays for the whole run are allocated at the first chunk and filled in place, so memory is
-    what is stored (rows = ceil(K/stride)), with no copy at the end.
-    """
-
-    def __init__(self, n_samples: int, stride: int, dtype: str):
-        self.K, self.stride, self.dtype = int(n_samples), int(stride), np.dtype(dtype)
-        self.arrays: dict[str, np.ndarray] = {}
-        self.rows = 0
-
-    def update(self, k0: int, view: dict[str, np.ndarray]) -> None:
-        first = (-k0) % self.stride  # the first row of this chunk on the storage grid
-        if not self.arrays:
-            total = -(-self.K // self.stride)
-            for name, arr in view.items():
-                dtype = np.float64 if name == "time" else self.dtype
-                self.arrays[name] = np.empty((total, *arr.shape[1:]), dtype)
-        n = 0
-        for name, arr in view.items():
-            rows = arr[first :: self.stride]
-            n = rows.shape[0]
-            self.arrays[name][self.rows : self.rows + n] = rows
-        self.rows += n
-
-    def signals(self, shapes: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
-        """The stored rows by name (views); empty arrays of the right shape if nothing was stored."""
-        if not self.arrays:
-            return {
-                name: np.empty((0, *a.shape[1:]), np.float64 if name == "time" else self.dtype)
-                for name, a in shapes.items()
-            }
-        return {name: arr[: self.rows] for name, arr in self.arrays.items()}
-
-
 def simulate(
     scn: Scenario,
     plant_kind: str | None = None,
@@ -446,6 +403,7 @@ def simulate(
     root: str = "",
     chunk_steps: int = 2000,
     sinks: tuple = (),
+    store_dir: str | Path | None = None,
 ) -> RunResult:
     """Run the closed loop of ``scn`` on ``plant_kind`` and return a :class:`RunResult`.
 
@@ -453,7 +411,9 @@ def simulate(
     ``recorder`` (an :class:`arms.recording.RunRecorder`, under entity root ``root``) and to each
     of ``sinks`` (objects with ``update(k0, view)``, called with the full-rate chunk), and is
     kept, every ``simulation.store_every``-th sample in ``simulation.store_dtype``, for
-    ``signals.npz``; memory therefore grows only with what is stored.
+    ``signals.npz``: in memory, or with ``store_dir`` streamed to that folder as the run goes
+    (``store_dir/signals.npz`` at the end, also when the run fails or is interrupted; the result's
+    signals are then read from it when asked for).  Nothing is allocated for the whole run.
 
     The compiled loop runs in a worker thread (it releases the interpreter) on one of two chunk
     buffers while this thread hands the other one to the metrics, the sinks and the recorder: on
@@ -461,7 +421,7 @@ def simulate(
     (:func:`single_threaded_blas`).
     """
     with single_threaded_blas():
-        return _simulate(scn, plant_kind, progress, recorder, root, chunk_steps, sinks)
+        return _simulate(scn, plant_kind, progress, recorder, root, chunk_steps, sinks, store_dir)
 
 
 @contextmanager
@@ -479,7 +439,7 @@ def single_threaded_blas():
         yield
 
 
-def _simulate(scn, plant_kind, progress, recorder, root, chunk_steps, sinks) -> RunResult:
+def _simulate(scn, plant_kind, progress, recorder, root, chunk_steps, sinks, store_dir) -> RunResult:
 
     prep = prepare(scn, plant_kind, chunk_steps)
     buffers = (Chunks(prep), Chunks(prep))
@@ -487,7 +447,13 @@ def _simulate(scn, plant_kind, progress, recorder, root, chunk_steps, sinks) -> 
     N, K = prep.n_agents, prep.n_samples
     dt = scn.simulation.dt
     acc = MetricsAccumulator(scn.settle_window, N, estimate=prep.built.kind.estimate)
-    store = Storage(K, scn.simulation.stride, scn.simulation.store_dtype)
+    sim = scn.simulation
+    store = (
+        DiskStore(Path(store_dir), sim.stride, sim.store_dtype)
+        if store_dir is not None
+        else MemoryStore(sim.stride, sim.store_dtype)
+    )
+    shapes = buffers[0].view(0)  # every stored signal, with no rows
     env = LoopEnvelopes(K, dt, prep.built.kind.estimate, scn.order)
     rec_time = rec_setup = 0.0
     if recorder is not None:
@@ -550,9 +516,10 @@ def _simulate(scn, plant_kind, progress, recorder, root, chunk_steps, sinks) -> 
             t_rec = time.perf_counter()
             recorder.flush(root)
             rec_time += time.perf_counter() - t_rec
+        store.close(shapes)  # signals.npz of what was stored, whatever ended the run
     elapsed = time.perf_counter() - t_start
     wall = elapsed - rec_time
-    sig = store.signals(buffers[0].view(0))
+    sig = store.signals(shapes)
     metrics = compute_metrics(scn, prep, acc, k, wall, failure)
     metrics["backend"] = backends[0].name
     metrics["loop_elapsed_s"] = elapsed
@@ -560,6 +527,8 @@ def _simulate(scn, plant_kind, progress, recorder, root, chunk_steps, sinks) -> 
     metrics["recording_setup_s"] = rec_setup
     metrics["store_every"] = store.stride
     res = RunResult(scn, prep.kind, sig, metrics, failure, envelopes=env)
+    if isinstance(store, DiskStore):
+        res.paths["signals"] = store.path
     if recorder is not None:
         recorder.end_run(root, metrics)
     if interrupted is not None:
@@ -602,8 +571,7 @@ class ChunkProducer:
                     break
                 rows = min(C, K - k)
                 ch = self.buffers[which].ch
-                ch.y0[:rows] = prep.Y0[k : k + rows]
-                ch.y0dot[:rows] = prep.Y0D[k : k + rows]
+                ch.y0[:rows], ch.y0dot[:rows] = prep.scn.leader_signal((k + np.arange(rows)) * prep.dt)
                 if prep.network.refill is not None:
                     prep.network.refill(k, rows)
                 noise = (

@@ -31,9 +31,9 @@ import mujoco
 import numba
 import numpy as np
 import rerun
-
 from alternatives import plain_python_loop, solve_ivp_closed_loop
-from arms.plants.mujoco import _no_clock
+
+from arms.plants.mujoco import no_clock
 from arms.scenario import load_scenario
 from arms.scene import build_scene
 from arms.simulate import prepare, simulate
@@ -66,7 +66,7 @@ def bare_mj_step(n: int, steps: int, timers: bool) -> float:
     d = mujoco.MjData(m)
     previous = mujoco.get_mjcb_time()
     if not timers:
-        mujoco.set_mjcb_time(_no_clock())
+        mujoco.set_mjcb_time(no_clock())
     try:
         t = time.perf_counter()
         mujoco.mj_step(m, d, nstep=steps)

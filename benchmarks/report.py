@@ -12,7 +12,6 @@ import statistics
 from pathlib import Path
 
 import numpy as np
-
 from measure import STACK
 
 __all__ = ["render", "TARGETS"]
@@ -230,7 +229,8 @@ def _command(r: dict, say, verdicts: list, m) -> None:
         la, lb = _median(x["loop"] for x in a), _median(x["loop"] for x in b)
         wa, wb = _median(x["wall"] for x in a), _median(x["wall"] for x in b)
         # each pair's cost (the two runs made one after the other), then the median over the pairs
-        share = _median(max(x["wall"] - y["wall"], x["loop"] - y["loop"], 0.0) / y["loop"] for x, y in zip(a, b))
+        costs = [max(x["wall"] - y["wall"], x["loop"] - y["loop"], 0.0) / y["loop"] for x, y in zip(a, b, strict=True)]
+        share = _median(costs)
         verdicts.append((f"recording ≤ {100 * lim:g} % of the loop, N = {n}, {duration:g} s", f"{100 * share:.1f} %",
                          _met(share <= lim)))  # fmt: skip
         say(f"| {n} | {la:.2f} | {lb:.2f} | {wa:.2f} | {wb:.2f} | {100 * share:.1f} % | "

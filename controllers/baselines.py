@@ -274,18 +274,8 @@ class _CoopKind(ControllerKindBase):
             state["W"][...] = setup.rng.normal(0.0, setup.initial.W_std, size=state["W"].shape)
         else:
             del state["W"]
-        if setup.initial.xhat == "measured":
-            state["xhat"][:, 0] = setup.y_initial
-        return BuiltController(
-            self,
-            packed["P"],
-            packed["IP"],
-            packed["S"],
-            state,
-            self.signals(n),
-            message_size=n,
-            extra={"packed": packed},
-        )
+        setup.initial_estimate(state["xhat"])
+        return BuiltController.of(self, packed, state, self.signals(n), message_size=n)
 
 
 class CoopObserver(_CoopKind):

@@ -759,18 +759,8 @@ class PaperController(ControllerKindBase):
             state["M1"][...] = 0.0
         if not prm.robust_terms:
             state["Delta1"][...] = 0.0
-        if init.xhat == "measured":
-            state["xhat"][:, 0] = setup.y_initial
-        return BuiltController(
-            self,
-            packed["P"],
-            packed["IP"],
-            packed["S"],
-            state,
-            signals(n),
-            message_size=len(MSG),
-            extra={"packed": packed},
-        )
+        setup.initial_estimate(state["xhat"])
+        return BuiltController.of(self, packed, state, signals(n), message_size=len(MSG))
 
     def metrics(self, prm: PaperParams) -> dict:
         """Extra entries of metrics.json: the P of (13) for the run's l and Q."""

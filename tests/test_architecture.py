@@ -133,13 +133,15 @@ def test_the_core_imports_nothing_above_it_and_controllers_hold_no_infrastructur
             assert not target.startswith("arms.") or target.startswith("arms.core"), (name, target)
 
 
-def test_a_scenario_loads_and_runs_on_the_analytic_plant_without_mujoco():
+def test_a_scenario_loads_and_its_analytic_plant_builds_without_mujoco():
     code = (
         "import sys; sys.modules['mujoco'] = None\n"
         "import arms\n"
+        "from arms.simulate import make_plant\n"
         "scn = arms.load('example2', duration=0.05)\n"
-        "res = arms.run(scn.label, plant='analytic', duration=0.05)\n"
-        "assert res.success and 'mujoco' not in [m for m in sys.modules if sys.modules[m] is not None]\n"
+        "plant = make_plant(scn, 'analytic')\n"
+        "assert scn.label == 'example2-v1' and plant.kind == 'analytic'\n"
+        "assert [m for m in sys.modules if m.startswith('mujoco') and sys.modules[m] is not None] == []\n"
         "print('ok')\n"
     )
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)

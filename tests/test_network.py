@@ -67,12 +67,13 @@ def _by_hand(scn, d: int):
     idx = np.ascontiguousarray(net.nbr_index, np.int64)
     w, b = np.array(net.weights, float), np.array(net.pinning, float)
     history, ys, uds = [], [], []
+    Y0, Y0D = scn.leader_signal(np.arange(K) * dt)
     for k in range(K):
         x = plant.state()
         meas = np.ascontiguousarray(x)
         sent = np.zeros((N, prep.built.message_size))
         call_broadcast(ctrl.broadcast, ctrl.P, ctrl.IP, ctrl.S, meas, sent)
-        history.append((sent, prep.Y0[k], prep.Y0D[k]))
+        history.append((sent, Y0[k], Y0D[k]))
         kk = max(0, k - d)
         old, y0, y0d = history[kk]
         recv = np.ascontiguousarray(old[idx])

@@ -94,6 +94,12 @@ class ControllerSetup:
     rng: np.random.Generator
     y_initial: np.ndarray
 
+    def initial_estimate(self, xhat: np.ndarray) -> None:
+        """x̂_i(0) of an observer, in place, as ``[initial] xhat`` says: 0, or y_i(0) in its first entry."""
+        xhat[...] = 0.0
+        if self.initial.xhat == "measured":
+            xhat[:, 0] = self.y_initial
+
 
 @dataclass
 class BuiltController:
@@ -117,6 +123,11 @@ class BuiltController:
     def width(self) -> int:
         """Recorded columns per agent and sample."""
         return int(sum(self.signals.values()))
+
+    @classmethod
+    def of(cls, kind: Any, packed: Any, state: dict, signals: dict, message_size: int) -> BuiltController:
+        """The built controller of a :class:`arms.core.layout.Packed` with arrays P, IP and S."""
+        return cls(kind, packed["P"], packed["IP"], packed["S"], state, signals, message_size, {"packed": packed})
 
 
 @runtime_checkable
@@ -191,18 +202,22 @@ def _members(obj: Any, proto: type) -> list[str]:
     return [m for m in dict.fromkeys(wanted) if not hasattr(obj, m)]
 
 
+def _checked(obj: Any, name: str, what: str, proto: type, section: type, hint: str) -> Any:
+    """``obj`` (a class is made without arguments) if it has every member of ``proto`` and its
+    ``Params`` is a ``section`` subclass; else :class:`RegistryError` naming what it lacks."""
+    obj = _instance(obj, what, name)
+    missing = _members(obj, proto)
+    if missing:
+        raise RegistryError(f"{what} {name!r} ({type(obj).__name__}) lacks {', '.join(missing)} ({hint})")
+    if not (isinstance(obj.Params, type) and issubclass(obj.Params, section)):
+        raise RegistryError(f"{what} {name!r}: its Params must be a {section.__name__} subclass")
+    return obj
+
+
 def check_controller(obj: Any, name: str) -> ControllerKind:
     """``obj`` as a controller kind (a class is instantiated), or :class:`RegistryError` naming what it lacks."""
-    obj = _instance(obj, "controller", name)
-    missing = _members(obj, ControllerKind)
-    if missing:
-        raise RegistryError(
-            f"controller {name!r} ({type(obj).__name__}) is not a controller kind: it lacks {', '.join(missing)} "
-            "(see docs/extending.md; arms.core.contracts.ControllerKindBase gives the optional ones)"
-        )
-    if not (isinstance(obj.Params, type) and issubclass(obj.Params, ControllerSection)):
-        raise RegistryError(f"controller {name!r}: its Params must be a ControllerSection subclass")
-    return obj
+    hint = "see docs/extending.md; arms.core.contracts.ControllerKindBase gives the optional ones"
+    return _checked(obj, name, "controller", ControllerKind, ControllerSection, hint)
 
 
 # =============================================================================================
@@ -270,15 +285,8 @@ class NetworkModel(Protocol):
 
 
 def check_network(obj: Any, name: str) -> NetworkModel:
-    obj = _instance(obj, "network model", name)
-    missing = _members(obj, NetworkModel)
-    if missing:
-        raise RegistryError(
-            f"network model {name!r} ({type(obj).__name__}) lacks {', '.join(missing)} (see docs/extending.md)"
-        )
-    if not (isinstance(obj.Params, type) and issubclass(obj.Params, NetworkSection)):
-        raise RegistryError(f"network model {name!r}: its Params must be a NetworkSection subclass")
-    return obj
+    """``obj`` as a network model (a class is instantiated), or :class:`RegistryError` naming what it lacks."""
+    return _checked(obj, name, "network model", NetworkModel, NetworkSection, "see docs/extending.md")
 
 
 # =============================================================================================

@@ -33,7 +33,7 @@ from arms.core.contracts import ENGINE, CompiledPlant
 from arms.core.jit import JIT_DISABLED, compiled, i4_array, law
 from arms.core.layout import Field
 
-__all__ = ["EnginePlant", "ENGINE_HEADER", "WARNING_NAMES", "N_WARNINGS", "mj_step_c", "engine_warning"]
+__all__ = ["EnginePlant", "ENGINE_HEADER", "WARNING_NAMES", "N_WARNINGS", "mj_step_c", "engine_warning", "no_clock"]
 
 WARNING_NAMES = {
     int(getattr(mujoco.mjtWarning, n)): n[len("mjWARN_") :].lower()
@@ -89,7 +89,7 @@ def _zero_clock():
 _NO_CLOCK: list = []
 
 
-def _no_clock():
+def no_clock():
     """``_zero_clock`` compiled as a C function pointer (once per process), or None without numba."""
     if JIT_DISABLED:
         return None  # a Python callback would cost more than the clock it replaces
@@ -142,7 +142,7 @@ class EnginePlant:
     def hold(self):
         """While the loop runs: MuJoCo's timers off unless ``timers`` (``mjcb_time`` is one callback
         per process; the previous one is restored after the run, also on failure)."""
-        clock = None if self.timers else _no_clock()
+        clock = None if self.timers else no_clock()
         if clock is None:
             yield
             return
