@@ -11,7 +11,6 @@ keeps).
 from __future__ import annotations
 
 import numpy as np
-from scipy.sparse.csgraph import shortest_path
 
 from arms.core.section import flatten_keys
 
@@ -52,6 +51,8 @@ def pad(i: int, n: int) -> str:
 def graph_layout(graph) -> dict[str, tuple[float, float]]:
     """Node positions: the leader on the left, each follower in the column of its depth (hops from
     the leader), spread vertically; readable for the graphs of this testbed (up to a few dozen)."""
+    from scipy.sparse.csgraph import shortest_path  # (arms.core.lazy: not in the output process)
+
     N = graph.n_agents
     aug = np.zeros((N + 1, N + 1))
     aug[0, 1:] = graph.pinning > 0

@@ -516,8 +516,8 @@ def _simulate(scn, plant_kind, progress, recorder, root, chunk_steps, sinks, sto
             t_rec = time.perf_counter()
             recorder.flush(root)
             rec_time += time.perf_counter() - t_rec
+        elapsed = time.perf_counter() - t_start  # the loop's time: signals.npz is written after it
         store.close(shapes)  # signals.npz of what was stored, whatever ended the run
-    elapsed = time.perf_counter() - t_start
     wall = elapsed - rec_time
     sig = store.signals(shapes)
     metrics = compute_metrics(scn, prep, acc, k, wall, failure)

@@ -25,6 +25,7 @@ THIRD_PARTY: dict[str, str] = {
     "optuna": "arms tune",
     "pyarrow": "the campaign tables as Parquet",
     "scipy.stats": "bootstrap intervals of the campaign tables",
+    "scipy.sparse.csgraph": "a recording's graph layout, made in the command: the output process never imports it",
     "scipy.integrate": "solve_ivp: the Bouc–Wen flow for exponents without a closed form, the benchmark's ODE",
     "playwright": "the web viewer's browser test",
 }
