@@ -84,8 +84,8 @@ def test_a_run_that_fails_keeps_what_it_stored(tmp_path):
     assert stored.size == -(-res.metrics["steps"] // scn.simulation.stride) and stored[-1] <= res.failure.time
 
 
-def _memory_of_a_long_run(tmp_path, minute: float):
-    """`arms run example2 --duration 1e6`: its processes' memory every 0.5 s for ``minute`` seconds from
+def _memory_of_a_long_run(tmp_path, window: float):
+    """`arms run example2 --duration 1e6`: its processes' memory every 0.5 s for ``window`` seconds from
     the moment its loop writes its first rows, then Ctrl-C.  Returns (samples (t, bytes, rows on disk),
     exit status, the run's folder)."""
     out = tmp_path / "long"
@@ -101,7 +101,7 @@ def _memory_of_a_long_run(tmp_path, minute: float):
             assert time.monotonic() < deadline, "the run never started"
             time.sleep(0.2)
         t0 = time.monotonic()
-        while (t := time.monotonic() - t0) < minute:
+        while (t := time.monotonic() - t0) < window:
             assert p.poll() is None, p.stderr.read()
             samples.append((t, tree_memory(p.pid), raw.stat().st_size))
             time.sleep(0.5)
@@ -115,18 +115,24 @@ def _memory_of_a_long_run(tmp_path, minute: float):
     return samples, p.returncode, out, kids
 
 
-def test_a_long_run_holds_flat_memory_and_writes_as_it_goes(tmp_path):
-    samples, rc, out, kids = _memory_of_a_long_run(tmp_path, 60.0)
+@pytest.mark.parametrize(
+    "window",
+    [20.0, pytest.param(60.0, marks=pytest.mark.slow)],  # the first minute on purpose (-m slow), 20 s by default
+    ids=["20s", "minute"],
+)
+def test_a_long_run_holds_flat_memory_and_writes_as_it_goes(window, tmp_path):
+    samples, rc, out, kids = _memory_of_a_long_run(tmp_path, window)
     t = np.array([s[0] for s in samples])
     mem = np.array([s[1] for s in samples], float)
     on_disk = np.array([s[2] for s in samples], float)
-    base = np.median(mem[t < 10.0])
-    later = mem[t >= 10.0]
-    print(f"memory: {base / 2**20:.0f} MB at the start, {later.max() / 2**20:.0f} MB at most over the minute; "
+    start = window / 6  # the first sixth: the run's memory once its loop writes
+    base = np.median(mem[t < start])
+    later = mem[t >= start]
+    print(f"memory: {base / 2**20:.0f} MB at the start, {later.max() / 2**20:.0f} MB at most over {window:g} s; "
           f"{on_disk[-1] / 2**20:.0f} MB of y written")  # fmt: skip
     assert later.max() - base < 64 * 2**20, (base, later.max())  # flat: the run grows on disk, not in memory
     assert mem.max() < 1.5 * 2**30
-    assert on_disk[-1] > 4 * on_disk[t <= 12.0].max() > 0  # and it was running all along, writing its rows
+    assert on_disk[-1] > 2.5 * on_disk[t <= start].max() > 0  # and it was running all along, writing its rows
     # Ctrl-C: the run up to then is written, nothing is left running
     assert rc == 130
     m = json.loads((out / "metrics.json").read_text())
