@@ -475,15 +475,18 @@ def known_keys(model: str = "robot_arm", kind: str = "paper", network: str = "st
     return list(known_keys_for(PLANTS.get(model), CONTROLLERS.get(kind), NETWORKS.get(network)))
 
 
-def _unknown(key: str, keys: list[str]) -> ScenarioError:
+def _unknown(key: str, keys: list[str], chosen: dict[str, str] | None = None) -> ScenarioError:
     """'unknown key' with the closest known key: first among the keys of the same section, matching the
-    last part (controller.epsilon -> controller.eps), then among all keys."""
+    last part (controller.epsilon -> controller.eps), then among all keys.  ``chosen`` names what the
+    tagged sections are ({"network": "network.model = 'ideal'"}): their keys are that choice's."""
     head, _, leaf = key.rpartition(".")
     same = {k.rpartition(".")[2]: k for k in keys if k.rpartition(".")[0] == head}
     close = [same[m] for m in difflib.get_close_matches(leaf, list(same), n=1, cutoff=0.5)] if head else []
     close = close or difflib.get_close_matches(key, keys, n=1)
     hint = f" (did you mean '{close[0]}'?)" if close else ""
-    return ScenarioError(f"unknown key '{key}'{hint}")
+    section = key.partition(".")[0]
+    whose = f" of {chosen[section]}" if chosen and section in chosen else ""
+    return ScenarioError(f"unknown key '{key}'{whose}{hint}")
 
 
 def parse_override(text: str) -> tuple[str, Any]:
@@ -641,7 +644,8 @@ def build_scenario(
     keys = known_keys_for(model, kind, net_model)
     for key in flatten_keys(raw):
         if key not in keys:
-            raise _unknown(key, keys)
+            raise _unknown(key, keys, {"controller": f"controller.kind = {kind_name!r}",
+                                       "network": f"network.model = {net_name!r}"})  # fmt: skip
     # defaults that follow the plant model: its example's gains and validation limits
     tag = kind.Params.__struct_config__.tag
     defaults = model.controller_defaults.get(getattr(kind, "defaults_from", None) or tag, {})
