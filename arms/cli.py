@@ -140,7 +140,6 @@ def _check_engine(args) -> None:
 
 
 def build_parser() -> argparse.ArgumentParser:
-
     ap = _Parser(prog="arms", description="Distributed adaptive NN consensus tracking testbed")
     ap.add_argument("--version", action="version", version=f"arms {__version__}")
     sub = ap.add_subparsers(dest="command", parser_class=_Parser)
@@ -201,7 +200,6 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def _load(args):
-
     full = ["simulation.store_every=1", "simulation.store_dtype=float64"] if getattr(args, "full_rate", False) else []
     return load(args.scenario, *full, *args.overrides, duration=args.duration, dt=args.dt, seed=args.seed)
 
@@ -254,7 +252,6 @@ def _outputs(args):
 
 
 def cmd_run(args) -> int:
-
     outputs = _outputs(args)
     scn = _load(args)
     kind = scn.check_plant(args.plant)
@@ -279,7 +276,6 @@ def cmd_run(args) -> int:
 
 
 def cmd_compare(args) -> int:
-
     outputs = _outputs(args)
     scn = _load(args)
     scn.check_plant("mujoco")
@@ -296,7 +292,6 @@ def cmd_compare(args) -> int:
 
 
 def cmd_validate(args) -> int:
-
     outputs = _outputs(args)
     scn = _load(args)
     kind = scn.check_plant(args.plant)
@@ -330,7 +325,6 @@ def cmd_figures(args) -> int:
 
 
 def cmd_sweep(args) -> int:
-
     seeds = parse_seeds(args.seeds)
     topologies = [parse_topology(t) for t in (args.topology or [None])]
     grid = parse_grid(args.grid)
@@ -365,7 +359,6 @@ def cmd_sweep(args) -> int:
 
 
 def cmd_league(args) -> int:
-
     _check_engine(args)
     _check_out(args.out)
     s = league(
@@ -389,14 +382,12 @@ def cmd_league(args) -> int:
 
 
 def cmd_analyze(args) -> int:
-
     report = analyze(load(args.scenario, *args.overrides))
     print(json.dumps(report, indent=2) if args.json else table(report))
     return EXIT_OK
 
 
 def cmd_tune(args) -> int:
-
     _check_engine(args)
     if args.graph is not None and not args.graph.is_file():
         raise ScenarioError(f"--graph {args.graph}: no such file")

@@ -57,7 +57,7 @@ LOOP_SIGNALS = ("u_d", "v", "u", "x", "inverse")
 SIG = columns("LoopSignal", *LOOP_SIGNALS)
 CTRL0 = 8
 BOUNDS = columns("Bounds", "max_abs_state", "max_abs_control", "max_abs_weight")  # Work.bounds, as in [bounds]
-FLAGS = columns("Flags", "engine_warning", "spare")  # Work.flags: [engine_warning] an engine warning is pending
+FLAGS = columns("Flags", "engine_warning")  # Work.flags: [engine_warning] an engine warning is pending
 
 
 class Controller(NamedTuple):

@@ -9,7 +9,7 @@ from importlib.metadata import version
 import numpy as np
 
 from . import __version__
-from .envelopes import ENVELOPE_BUCKETS, Envelopes, signal_names
+from .envelopes import Envelopes, signal_names
 from .kernels import ACC, bucket_extremes, envelope_chunk, metrics_chunk
 
 __all__ = ["MetricsAccumulator", "LoopEnvelopes", "ColumnEnvelopes", "compute_metrics"]
@@ -36,8 +36,6 @@ class MetricsAccumulator:
         self.last_ud = np.zeros(n_agents)
         self.acc = np.zeros(len(ACC))  # the kernel's running values (columns ACC)
         self.acc[ACC.finite] = 1.0
-        for f in self.FIELDS:
-            self.acc[getattr(ACC, f)] = 0.0
         self.max_w = 0.0
         self.sent = self.arrived = 0.0
         self.age_sum, self.age_n, self.age_max = 0.0, 0, 0.0
@@ -110,27 +108,16 @@ class LoopEnvelopes(Envelopes):
         )  # fmt: skip
         self.reached = max(self.reached, int(b1) + 1)
 
-    @classmethod
-    def from_signals(cls, signals: dict, estimate: str | None, order: int, buckets: int = ENVELOPE_BUCKETS):
-        """The envelopes of stored signals (of the stored rows only)."""
-        t = signals["time"]
-        dt = float(t[1] - t[0]) if t.size > 1 else 1.0
-        env = cls(t.size, dt, estimate, order, buckets)
-        env.update(0, signals)
-        return env
-
 
 class ColumnEnvelopes(Envelopes):
-    """Envelopes of given columns (``update(k0, time, {name: (rows,) or (rows, C)})``), e.g. the
+    """Envelopes of given columns (``update(k0, {name: (rows,) or (rows, C)})``), e.g. the
     gap between two plants of ``arms compare``; one compiled pass per column block
     (:func:`arms.kernels.bucket_extremes`)."""
 
     def update(self, k0: int, columns: dict[str, np.ndarray]) -> None:
-        rows = 0
         for name, a in columns.items():
             a = np.ascontiguousarray(a, dtype=np.float64).reshape(a.shape[0], -1)
-            rows = a.shape[0]
-            if rows == 0:
+            if a.shape[0] == 0:
                 return
             if name not in self.lo:
                 B = self.edges.size - 1

@@ -24,7 +24,6 @@ class _Bar:
     """``update(done)`` with the absolute count (tqdm counts increments)."""
 
     def __init__(self, total: int, label: str, unit: str, delay: float):
-
         self._bar = tqdm(
             total=total,
             desc=label,

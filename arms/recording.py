@@ -533,7 +533,6 @@ def grpc_url(host: str, port: int) -> str:
 
 
 def _wait_for_viewer(child, port: int, timeout: float, host: str) -> None:
-
     deadline = time.time() + timeout
     while not port_open(host, port):
         if not child.alive():

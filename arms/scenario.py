@@ -356,7 +356,6 @@ class Scenario(msgspec.Struct, frozen=True, kw_only=True, dict=True):
         return _drop_none(out)
 
     def to_toml(self, header: str = "") -> str:
-
         lines = "".join(f"# {line}\n" for line in header.splitlines())
         return lines + tomli_w.dumps(self.as_dict())
 
@@ -460,7 +459,6 @@ def _hints(tp) -> dict:
 
 
 def _section_type(tp, name: str):
-
     h = _hints(tp).get(name)
     if typing.get_origin(h) is Annotated:
         h = typing.get_args(h)[0]
@@ -736,7 +734,6 @@ def known_keys_for(model, kind, network) -> list[str]:
 # Documentation generated from the types
 # ---------------------------------------------------------------------------------------------
 def _rows(tp, prefix: str) -> list[tuple[str, str, str, str, str]]:
-
     rows = []
     info = mi.type_info(tp)
     for f in info.fields:
@@ -773,7 +770,6 @@ def _rows(tp, prefix: str) -> list[tuple[str, str, str, str, str]]:
 
 
 def _type_name(t) -> str:
-
     if isinstance(t, mi.FloatType):
         return "float"
     if isinstance(t, mi.IntType):

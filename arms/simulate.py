@@ -47,6 +47,7 @@ from controllers.hysteresis import NumericalError
 from .loop import (
     BOUNDS,
     CTRL0,
+    FLAGS,
     INV_EULER,
     INV_EXACT,
     INV_NONE,
@@ -158,7 +159,6 @@ class Prepared:
     work: Work
     n_samples: int
     chunk_rows: int
-    dt: float
     noise_std: float
     noise_rng: np.random.Generator
 
@@ -237,7 +237,7 @@ def prepare(scn: Scenario, plant_kind: str | None = None, chunk_steps: int = 200
         np.zeros((N, 3)),
         np.zeros(2),
         np.zeros(N),
-        np.zeros(2, np.int64),
+        np.zeros(len(FLAGS), np.int64),
         np.array([getattr(scn.bounds, name) for name in BOUNDS._fields]),
     )
     # the first messages (t0) reach every receiver; the controller initialises on them (ᾱ(0) = α(0))
@@ -257,7 +257,6 @@ def prepare(scn: Scenario, plant_kind: str | None = None, chunk_steps: int = 200
         work,
         K,
         rows,
-        dt,
         noise_std,
         np.random.default_rng([sim.seed, 1]),
     )
@@ -440,7 +439,6 @@ def single_threaded_blas():
 
 
 def _simulate(scn, plant_kind, progress, recorder, root, chunk_steps, sinks, store_dir) -> RunResult:
-
     prep = prepare(scn, plant_kind, chunk_steps)
     buffers = (Chunks(prep), Chunks(prep))
     backends = [choose_backend(prep, b) for b in buffers]
@@ -571,7 +569,7 @@ class ChunkProducer:
                     break
                 rows = min(C, K - k)
                 ch = self.buffers[which].ch
-                ch.y0[:rows], ch.y0dot[:rows] = prep.scn.leader_signal((k + np.arange(rows)) * prep.dt)
+                ch.y0[:rows], ch.y0dot[:rows] = prep.scn.leader_signal((k + np.arange(rows)) * prep.scn.simulation.dt)
                 if prep.network.refill is not None:
                     prep.network.refill(k, rows)
                 noise = (

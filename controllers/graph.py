@@ -140,7 +140,6 @@ class Graph:
 
     @classmethod
     def from_toml(cls, path: str | Path) -> Graph:
-
         with open(path, "rb") as fh:
             data = tomllib.load(fh)
         n = int(data["n_agents"])

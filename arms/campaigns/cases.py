@@ -166,7 +166,6 @@ def graph_payload(g: Graph) -> dict:
 
 
 def _toml_literal(v: Any) -> str:
-
     return tomli_w.dumps({"v": v}).split("=", 1)[1].strip()
 
 

@@ -231,11 +231,6 @@ class NetworkSection(Section, frozen=True, tag_field="model"):
         """The registry name of this network model (the section's msgspec tag)."""
         return type(self).__struct_config__.tag
 
-    def effects_off(self, dt: float) -> bool:
-        """True when the section asks for nothing beyond the ideal network (the run is then the
-        ideal network's, bit for bit)."""
-        return False
-
 
 @dataclass
 class BuiltNetwork:

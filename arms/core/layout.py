@@ -244,7 +244,6 @@ class Packing:
         if given:
             raise LayoutError(f"{self.name}: {sorted(given)[0]!r} is not a header field")
         tables = np.zeros(self.table_end - len(self.head), np.int64)
-        ints_lay = self.layouts.get(self.int_array)
         int_base = self.table_end
         arrays: dict[str, np.ndarray] = {}
         for key, lay in self.layouts.items():
@@ -258,7 +257,7 @@ class Packing:
                 continue
             dtype = np.int64 if key == self.int_array else np.float64
             arrays[key] = self._fill(key, lay, dims, offs - base, dtype, dict(values.get(key) or {}), source)
-        ints = arrays.pop(self.int_array, np.zeros(0, np.int64)) if ints_lay is not None else np.zeros(0, np.int64)
+        ints = arrays.pop(self.int_array, np.zeros(0, np.int64))
         arrays[self.int_array] = np.concatenate([head, tables, ints]).astype(np.int64)
         return Packed(self, dims, arrays)
 

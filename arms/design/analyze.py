@@ -120,7 +120,6 @@ def conditions_45(g: Graph, rho, tau, Q_diag) -> dict:  # (45)
 
 
 def reference_campaign() -> Path:
-
     return asset_dir() / "campaigns" / "random_graphs.csv"
 
 
@@ -141,7 +140,6 @@ def _percentile_of(x: float, sample: np.ndarray) -> float:
 
 @lru_cache(maxsize=8)
 def _random_class(n: int, count: int) -> dict[str, np.ndarray]:
-
     rows = [graph_quantities(random_topology(n, s)) for s in range(count)]
     return {k: np.array([r[k] for r in rows], float) for k in KEYS}
 

@@ -80,7 +80,6 @@ def _controller(scn):
 
 
 def _cases(spec: TuneSpec, sets: list[str], seeds: range, tag: str):
-
     over = [*spec.overrides, *sets]
     if spec.graph is not None:
         over.append(f'graph.file="{Path(spec.graph).resolve()}"')

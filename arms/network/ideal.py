@@ -15,9 +15,6 @@ __all__ = ["Ideal", "IdealNetwork", "ideal_network", "deliver_ideal", "PACKING"]
 class IdealNetwork(NetworkSection, frozen=True, tag="ideal"):
     """``[network]`` of ``model = "ideal"``: every message, at once, over the fixed graph (no other keys)."""
 
-    def effects_off(self, dt: float) -> bool:
-        return True
-
 
 PACKING = Packing(
     "ideal_network",

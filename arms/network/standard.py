@@ -241,7 +241,9 @@ def deliver_standard(NP, INP, NS, k, t, sent, lead_sent, recv, age, w, b, lead, 
         if seg_start[s] <= kk:
             seg = s
     broadcast = (k % period) == 0
-    per_link = INP[H.Lstat] > 0
+    per_link = INP[H.Lstat] > 0  # per link: the age of its newest packet, its weight now (0 while it is
+    link_age, link_weight = part(stats, INP, TF.link_age), part(stats, INP, TF.link_weight)  # down), and the
+    link_sent, link_arrived = part(stats, INP, TF.link_sent), part(stats, INP, TF.link_arrived)  # packets so far
     n_sent = 0.0
     n_arrived = 0.0
     for ln in range(L):
@@ -329,11 +331,11 @@ def deliver_standard(NP, INP, NS, k, t, sent, lead_sent, recv, age, w, b, lead, 
             for c in range(nv):
                 recv[i, slot[ln], c] = held[ln, c]
             age[i, slot[ln]] = a_s
-        if per_link:  # per link: the age of its newest packet, its weight now (0 while it is down),
-            part(stats, INP, TF.link_age)[ln] = a_s  # and the packets sent and arrived on it so far
-            part(stats, INP, TF.link_weight)[ln] = weight
-            part(stats, INP, TF.link_sent)[ln] = n_link_sent[ln]
-            part(stats, INP, TF.link_arrived)[ln] = n_link_arrived[ln]
+        if per_link:
+            link_age[ln] = a_s
+            link_weight[ln] = weight
+            link_sent[ln] = n_link_sent[ln]
+            link_arrived[ln] = n_link_arrived[ln]
     mean_a = 0.0
     max_a = 0.0
     for ln in range(L):
