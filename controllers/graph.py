@@ -127,26 +127,64 @@ class Graph:
     def from_edges(cls, n: int, edges, pinning, name: str = "") -> Graph:
         """Build from ``edges = [(from_j, to_i, weight), ...]`` with 1-based agents."""
         a = np.zeros((n, n))
+        seen = set()
         for e in edges:
-            if len(e) != 3:
+            if not isinstance(e, (list, tuple)) or len(e) != 3:
                 raise GraphError(f"edge {e!r} must be [from, to, weight]")
+            if any(isinstance(v, bool) or not isinstance(v, (int, float, np.integer, np.floating)) for v in e):
+                raise GraphError(f"edge {list(e)!r} must be [from, to, weight] of numbers")
+            if int(e[0]) != e[0] or int(e[1]) != e[1]:
+                raise GraphError(f"edge {list(e)!r}: agents are numbered by integers 1..{n}")
             j, i, w = int(e[0]), int(e[1]), float(e[2])
             if not (1 <= i <= n and 1 <= j <= n):
-                raise GraphError(f"edge {e!r} names an agent outside 1..{n}")
+                raise GraphError(f"edge {list(e)!r} names an agent outside 1..{n}")
             if i == j:
-                raise GraphError(f"edge {e!r} is a self-loop at agent {i}")
+                raise GraphError(f"edge {list(e)!r} is a self-loop at agent {i}")
+            if (j, i) in seen:
+                raise GraphError(f"edge {list(e)!r}: the link {j} -> {i} is given twice")
+            seen.add((j, i))
             a[i - 1, j - 1] = w
         return cls(a, np.asarray(pinning, dtype=float), name)
 
+    FILE_KEYS = ("name", "n_agents", "pinning", "edges")
+
     @classmethod
     def from_toml(cls, path: str | Path) -> Graph:
+        """Read a graph file (docs/scenarios.md): every rule checked, a :class:`GraphError` naming the key."""
         with open(path, "rb") as fh:
             data = tomllib.load(fh)
-        n = int(data["n_agents"])
+        return cls.from_dict(data, Path(path).stem)
+
+    @classmethod
+    def from_dict(cls, data: dict, default_name: str = "") -> Graph:
+        """A graph from the tables of a graph file (``n_agents``, ``pinning``, ``edges``, ``name``)."""
+        unknown = sorted(set(data) - set(cls.FILE_KEYS))
+        if unknown:
+            raise GraphError(f"unknown key {unknown[0]!r} (a graph file has {', '.join(cls.FILE_KEYS)})")
+        n = data.get("n_agents")
+        if isinstance(n, bool) or not isinstance(n, int) or n < 1:
+            raise GraphError(f"n_agents = {n!r}: expected an integer >= 1")
+        name = data.get("name", default_name)
+        if not isinstance(name, str):
+            raise GraphError(f"name = {name!r}: expected a string")
+        pins = data.get("pinning", {})
+        if not isinstance(pins, dict):
+            raise GraphError(f"pinning = {pins!r}: expected a table {{ agent = weight }}, e.g. {{ 1 = 4.0 }}")
         pin = np.zeros(n)
-        for i, w in data.get("pinning", {}).items():
-            pin[int(i) - 1] = float(w)
-        return cls.from_edges(n, data["edges"], pin, data.get("name", Path(path).stem))
+        for key, w in pins.items():
+            try:
+                i = int(key)
+            except ValueError:
+                raise GraphError(f"pinning key {key!r}: expected an agent number 1..{n}") from None
+            if not 1 <= i <= n:
+                raise GraphError(f"pinning {{ {key} = {w!r} }}: agent {i} is outside 1..{n}")
+            if isinstance(w, bool) or not isinstance(w, (int, float)):
+                raise GraphError(f"pinning {{ {key} = {w!r} }}: expected a number")
+            pin[i - 1] = float(w)
+        edges = data.get("edges")
+        if not isinstance(edges, list):
+            raise GraphError(f"edges = {edges!r}: expected a list of [from, to, weight]")
+        return cls.from_edges(n, edges, pin, name)
 
     def to_toml(self, path: str | Path, comment: str = "") -> None:
         """Write in the format of :meth:`from_toml` (1-based agents, exact float repr)."""
