@@ -5,8 +5,10 @@ package, by dotted path and by entry point."""
 import json
 import os
 import re
+import shutil
 import subprocess
 import sys
+import tomllib
 from pathlib import Path
 
 import numpy as np
@@ -17,24 +19,98 @@ from arms.plants import PLANTS
 from controllers import CONTROLLERS
 
 DOC = Path(__file__).resolve().parents[1] / "docs" / "extending.md"
+ARMS = Path(sys.executable).with_name("arms")  # the console script, as a user runs it
 
 
-def _blocks() -> list[str]:
-    return re.findall(r"```python\n(.*?)```", DOC.read_text(), flags=re.S)
+def _blocks(lang: str | None = None) -> list[tuple[str, str]]:
+    """(language, code) of every fenced block of the page, in order."""
+    found = re.findall(r"```(\w+)\n(.*?)```", DOC.read_text(), flags=re.S)
+    return [(la, code) for la, code in found if lang is None or la == lang]
+
+
+def _file_of(code: str) -> str | None:
+    """The file a block is (its first line ``# path``), or None for a session or a shell."""
+    first = code.splitlines()[0] if code.strip() else ""
+    m = re.fullmatch(r"# ([\w./-]+\.(?:py|toml))", first.strip())
+    return m.group(1) if m else None
+
+
+def _shell_commands() -> list[list[str]]:
+    return [line.split()[1:] for la, code in _blocks("sh") for line in code.splitlines() if line.startswith("arms ")]
 
 
 @pytest.fixture(scope="module")
 def namespace(tmp_path_factory):
+    """The page followed as written: its files written into a folder, its sessions run there in order."""
     folder = tmp_path_factory.mktemp("extending")
     here = os.getcwd()
     os.chdir(folder)
+    sys.path.insert(0, str(folder))
     ns: dict = {"__folder__": folder}
     try:
-        for code in _blocks():
-            exec(compile(code, str(DOC), "exec"), ns)  # noqa: S102 - the documentation is the test
+        for lang, code in _blocks():
+            name = _file_of(code)
+            if name is not None:
+                (folder / name).parent.mkdir(parents=True, exist_ok=True)
+                (folder / name).write_text(code)
+                init = folder / name.split("/")[0] / "__init__.py"
+                if "/" in name and not init.exists():
+                    init.write_text("")
+            elif lang == "python":
+                exec(compile(code, str(DOC), "exec"), ns)  # noqa: S102 - the documentation is the test
     finally:
         os.chdir(here)
+        sys.path.remove(str(folder))
     return ns
+
+
+def test_every_block_is_a_file_a_session_or_a_command():
+    blocks = _blocks()
+    files = [_file_of(code) for _, code in blocks]
+    assert {"mypkg/plants.py", "mypkg/control.py", "mypkg/net.py", "mypkg/carts.py", "di.toml", "carts.toml"} <= {
+        f for f in files if f
+    }
+    assert len(_shell_commands()) >= 2
+    for (lang, code), f in zip(blocks, files, strict=True):  # a block the test would not run is a doc bug
+        assert f is not None or lang in ("python", "sh") or "entry-points" in code, code[:80]
+
+
+def test_the_page_commands_run_on_the_command_line(namespace):
+    """Each ``arms ...`` line of the page, with the console script, in the page's folder: the plug-ins are
+    found by their dotted paths, the run's figures are drawn by the output process."""
+    folder = namespace["__folder__"]
+    env = {k: v for k, v in os.environ.items() if k != "PYTHONPATH"}
+    for argv in _shell_commands():
+        r = subprocess.run([str(ARMS), *argv, "--no-progress", "--no-rrd"], cwd=folder, env=env,
+                           capture_output=True, text=True, timeout=600)  # fmt: skip
+        assert r.returncode == 0, (argv, r.stderr)
+        out = folder / argv[argv.index("--out") + 1]
+        m = json.loads((out / "metrics.json").read_text())
+        assert m["success"] and m["status"] == "completed"
+        assert (out / "outputs.png").is_file()
+        which = dict(a.split("=", 1) for a in argv[argv.index("--set") + 1 :: 2] if "=" in a)
+        if "controller.kind" in which:
+            assert m["controller"] == which["controller.kind"]
+        if "network.model" in which:
+            assert m["network"]["model"] == which["network.model"] and m["network"]["delivered_fraction"] == 1.0
+
+
+@pytest.mark.parametrize(
+    "value, says",
+    [
+        ("os:system", "lacks name, Params"),
+        ("mypkg.control:PDParams", "lacks"),
+        ("mypkg.nothere:X", "cannot import it"),
+        ("mypkg.control:Nothing", "has no attribute"),
+    ],
+)
+def test_a_wrong_dotted_path_is_one_line(namespace, value, says):
+    folder = namespace["__folder__"]
+    r = subprocess.run([str(ARMS), "run", "di.toml", "--set", f"controller.kind={value}", "--out", "x"],
+                       cwd=folder, capture_output=True, text=True, timeout=300)  # fmt: skip
+    assert r.returncode == 2
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("arms: error: controller.kind") and says in lines[0], r.stderr
 
 
 def test_the_worked_network_model_runs_and_counts(namespace):
@@ -73,7 +149,7 @@ def test_the_worked_mujoco_plant_is_its_analytic_twin(namespace):
 def test_the_worked_examples_run(namespace):
     assert "double_integrator" in PLANTS.names() and "pd_consensus" in CONTROLLERS.names()
     paper, pd = namespace["paper"], namespace["pd"]
-    assert paper.metrics["controller"] == "paper" and pd.metrics["controller"] == "pd_consensus"
+    assert paper.metrics["controller"] == "paper" and pd.metrics["controller"] == "mypkg.control:PDConsensus"
     assert paper.metrics["backend"] == "compiled"  # the plug-in's right-hand side runs in the compiled loop
     # both track the leader (the PD law without an observer is the worse of the two here)
     assert paper.metrics["rms_tracking_error_settled"] < 0.05
@@ -112,44 +188,61 @@ def test_the_command_line_runs_the_plug_ins(namespace, tmp_path, capsys):
     assert "did you mean 'pd_consensus'" in capsys.readouterr().err
 
 
-def _plugin_package(folder: Path) -> None:
-    """A package outside the project holding the plant and the controller of the doc."""
-    blocks = _blocks()
-    pkg = folder / "toyplug"
-    pkg.mkdir()
-    (pkg / "__init__.py").write_text("")
-    (pkg / "plants.py").write_text(blocks[0] + '\nMODEL = PLANTS.get("double_integrator")\n')
-    (pkg / "control.py").write_text(blocks[1] + '\nKIND = CONTROLLERS.get("pd_consensus")\n')
-    (folder / "s.toml").write_text(
-        'name = "plug"\n[plant]\nmodel = "PLANT"\n[double_integrator]\nc = 0.8\n[controller]\nkind = "KIND"\n'
-        "[simulation]\nduration = 2.0\n"
+def test_plug_ins_by_their_entry_points(namespace, tmp_path):
+    """The page's entry points, declared by an installed distribution: the short names work in a fresh
+    process that never imported the package."""
+    folder = namespace["__folder__"]
+    shutil.copytree(folder / "mypkg", tmp_path / "mypkg")
+    points = tomllib.loads(next(code for la, code in _blocks("toml") if "entry-points" in code))
+    dist = tmp_path / "mypkg-0.1.dist-info"
+    dist.mkdir()
+    (dist / "METADATA").write_text("Metadata-Version: 2.1\nName: mypkg\nVersion: 0.1\n")
+    groups = points["project"]["entry-points"]
+    (dist / "entry_points.txt").write_text(
+        "".join(f"[{g}]\n" + "".join(f"{k} = {v}\n" for k, v in eps.items()) + "\n" for g, eps in groups.items())
     )
-
-
-@pytest.mark.parametrize("how", ["dotted", "entry point"])
-def test_plug_ins_from_outside_the_package(how, tmp_path):
-    _plugin_package(tmp_path)
-    text = (tmp_path / "s.toml").read_text()
-    if how == "dotted":
-        text = text.replace('"PLANT"', '"toyplug.plants:MODEL"').replace('"KIND"', '"toyplug.control:KIND"')
-    else:
-        dist = tmp_path / "toyplug-0.1.dist-info"
-        dist.mkdir()
-        (dist / "METADATA").write_text("Metadata-Version: 2.1\nName: toyplug\nVersion: 0.1\n")
-        (dist / "entry_points.txt").write_text(
-            "[arms.plants]\ntoy_di = toyplug.plants:MODEL\n\n[arms.controllers]\ntoy_pd = toyplug.control:KIND\n"
-        )
-        text = text.replace('"PLANT"', '"toy_di"').replace('"KIND"', '"toy_pd"')
-    (tmp_path / "s.toml").write_text(text)
+    (tmp_path / "s.toml").write_text(
+        'name = "plug"\n[plant]\nmodel = "double_integrator"\n[double_integrator]\nc = 0.8\n'
+        '[controller]\nkind = "pd_consensus"\n[network]\nmodel = "tdma"\n[simulation]\nduration = 2.0\n'
+    )
     env = {**os.environ, "PYTHONPATH": str(tmp_path)}
-    r = subprocess.run(
-        [sys.executable, "-m", "arms.cli", "run", "s.toml", "--out", "o", "--no-rrd", "--no-progress"],
-        cwd=tmp_path,
-        env=env,
-        capture_output=True,
-        text=True,
-        timeout=600,
-    )
+    r = subprocess.run([str(ARMS), "run", "s.toml", "--out", "o", "--no-rrd", "--no-progress"], cwd=tmp_path,
+                       env=env, capture_output=True, text=True, timeout=600)  # fmt: skip
     assert r.returncode == 0, r.stderr
     m = json.loads((tmp_path / "o" / "metrics.json").read_text())
-    assert m["success"] and m["steps"] == 2000
+    assert m["success"] and m["steps"] == 2000 and m["controller"] == "pd_consensus"
+    assert m["network"]["model"] == "tdma"
+
+
+CAMPAIGN = """
+import sys
+import arms.campaigns as campaigns
+import mypkg.control  # registers "pd_consensus" in this process only
+
+if __name__ == "__main__":
+    rows, s = campaigns.sweep("di.toml", seeds=range(2), overrides=["controller.kind=pd_consensus",
+                              "simulation.duration=1.0"], out="sweep", jobs=1, progress=False)
+    print(len(rows), s["succeeded"], s["failed"])
+"""
+
+
+def test_a_campaign_worker_imports_the_module_that_registered_a_plug_in(namespace):
+    """A name registered at run time (not a dotted path) reaches a campaign's Dask worker: the worker
+    imports the module that registered it; one registered in ``__main__`` is refused in one line."""
+    folder = namespace["__folder__"]
+    (folder / "campaign.py").write_text(CAMPAIGN)
+    env = {k: v for k, v in os.environ.items() if k != "PYTHONPATH"}
+    r = subprocess.run([sys.executable, "campaign.py"], cwd=folder, env=env, capture_output=True, text=True,
+                       timeout=600)  # fmt: skip
+    assert r.returncode == 0, r.stderr
+    assert r.stdout.split()[-3:] == ["2", "2", "0"], (r.stdout, r.stderr)
+    main_reg = CAMPAIGN.replace(
+        "import mypkg.control  # registers",
+        "from mypkg.control import PDConsensus, CONTROLLERS\nCONTROLLERS.register('pd_main', PDConsensus)  #",
+    )
+    (folder / "campaign_main.py").write_text(
+        main_reg.replace("kind=pd_consensus", "kind=pd_main").replace('"sweep"', '"sweep2"')
+    )
+    r = subprocess.run([sys.executable, "campaign_main.py"], cwd=folder, env=env, capture_output=True, text=True,
+                       timeout=600)  # fmt: skip
+    assert r.returncode != 0 and "registered in __main__" in r.stderr.strip().splitlines()[-1], r.stderr

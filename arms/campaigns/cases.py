@@ -16,10 +16,12 @@ test (the graphs' hashes for a few seeds), so that results on it stay comparable
 from __future__ import annotations
 
 import hashlib
+import importlib
 import itertools
 import json
 import os
 import shutil
+import sys
 import tempfile
 import tomllib
 from dataclasses import dataclass, field
@@ -49,10 +51,19 @@ class Case:
     graph: dict  # {"name", "adjacency", "pinning"}
     grid: dict = field(default_factory=dict)  # {dotted key: value} of its grid point
     files: dict = field(default_factory=dict)  # {dotted key: {file name: text}}, the first name the key's file
+    # the modules that registered the plug-ins it names at run time (imported first where it runs)
+    plugins: tuple[str, ...] | None = None
+
+    def __post_init__(self) -> None:
+        if self.plugins is None:
+            object.__setattr__(self, "plugins", plugin_modules(self.raw))
 
     def scenario(self) -> Scenario:
         """The case's scenario, built from its values alone (its files written where this process runs)."""
 
+        for module in self.plugins or ():
+            if module not in sys.modules:  # a worker: the plug-in registers itself on import
+                importlib.import_module(module)
         g = Graph(
             np.asarray(self.graph["adjacency"], float),
             np.asarray(self.graph["pinning"], float),
@@ -65,6 +76,24 @@ class Case:
                 sec, _, leaf = key.partition(".")
                 raw[sec][leaf] = str(_materialise(texts))
         return build_scenario(raw, source=f"campaign case {self.key}", graph=g)
+
+
+def plugin_modules(raw: dict) -> tuple[str, ...]:
+    """The modules that registered, in this process, the plant model, controller kind and network model
+    ``raw`` names (none for built-in ones, entry points and dotted paths: every process finds those)."""
+
+    from arms.network import NETWORKS
+    from arms.plants import PLANTS
+    from controllers import CONTROLLERS
+
+    out = []
+    for registry, sec, tag in ((PLANTS, "plant", "model"), (CONTROLLERS, "controller", "kind"),
+                               (NETWORKS, "network", "model")):  # fmt: skip
+        name = raw.get(sec, {}).get(tag) if isinstance(raw.get(sec), dict) else None
+        origin = registry.origin(name) if isinstance(name, str) else None
+        if origin and origin not in out:
+            out.append(origin)
+    return tuple(out)
 
 
 def _materialise(texts: dict[str, str]) -> Path:

@@ -39,6 +39,7 @@ import itertools
 import os
 import signal
 import socket
+import sys
 import time
 from collections.abc import Callable
 
@@ -47,6 +48,7 @@ from arms.core.registry import RegistryError
 from arms.core.section import FieldError
 from controllers.graph import GraphError
 
+from ..api import validation_rows
 from ..simulate import simulate
 from .cases import Case
 from .table import METRIC_COLUMNS
@@ -70,7 +72,8 @@ def run_case(case: Case) -> dict:
         res = simulate(scn, case.plant, progress=False)
         for k in METRIC_COLUMNS:
             row[k] = res.metrics.get(k, float("nan"))
-        row["success"] = res.success
+        row["success"] = res.success  # the run completed (did not diverge)
+        row["criteria_met"] = all(ok for *_, ok in validation_rows(scn, res))  # and met [validate], as arms validate
         row["message"] = res.message
     except (ScenarioError, RegistryError, GraphError, FieldError) as exc:  # a case the scenario's rules refuse
         # (a numerical failure is the run's own result, not an exception; anything else is a bug: it raises)
@@ -133,6 +136,38 @@ def _warm() -> int:
     return os.getpid()
 
 
+def _hide_main() -> dict:
+    """Hide the calling script from the worker processes the local cluster starts, until
+    :func:`_restore_main`.
+
+    Dask starts them with multiprocessing's ``spawn``, which imports the parent's ``__main__`` script
+    in each child (as ``__mp_main__``): a script that runs a campaign at its top level, without an
+    ``if __name__ == "__main__":`` guard, would start a campaign in every worker, and Dask would fail
+    with "Nanny failed to start".  The workers need nothing of the script (a case travels by value;
+    a plug-in's module is imported by name, :attr:`Case.plugins`), so while the engine lives the main
+    module has no ``__file__`` and no ``__spec__``, as in an interactive session, whose workers start
+    the same way.  Returns what was hidden."""
+    main = sys.modules.get("__main__")
+    saved = {}
+    if main is None:
+        return saved
+    for name in ("__file__", "__spec__"):
+        if name in vars(main):
+            saved[name] = vars(main)[name]
+    if saved.get("__spec__") is not None or "__file__" in saved:
+        main.__spec__ = None
+        if "__file__" in saved:
+            del main.__file__
+    return saved
+
+
+def _restore_main(saved: dict) -> None:
+    main = sys.modules.get("__main__")
+    if main is not None:
+        for name, value in saved.items():
+            setattr(main, name, value)
+
+
 def task_key(case: Case) -> tuple[str, str]:
     """The Dask key of a case's task.  A tuple: Dask groups tasks by a key's first part, so every case
     is in the group ``case`` (a string key such as ``case-abcdefabcdefabcd`` would be a group of its
@@ -173,25 +208,31 @@ class DaskEngine(Engine):
                 _die_with_parent()
 
         self.cluster = None
+        self._main = None
         t0 = time.perf_counter()
         if scheduler is None:
             self.name = "local"
+            self._main = _hide_main()  # the workers do not run the calling script again (no __main__ guard needed)
             config = {
                 "distributed.scheduler.allowed-failures": 0,  # a case that kills its worker is not retried
                 "distributed.scheduler.worker-saturation": 1.0,  # one case per worker at a time, none queued on it
                 "distributed.worker.daemon": False,
                 "distributed.admin.tick.limit": "60s",
             }
-            with dask.config.set(config):
-                self.cluster = LocalCluster(
-                    n_workers=jobs,
-                    threads_per_worker=1,
-                    processes=True,
-                    host="127.0.0.1",
-                    dashboard_address="127.0.0.1:0",  # its HTTP endpoints on a free local port
-                    worker_dashboard_address=None,
-                    silence_logs=50,
-                )
+            try:
+                with dask.config.set(config):
+                    self.cluster = LocalCluster(
+                        n_workers=jobs,
+                        threads_per_worker=1,
+                        processes=True,
+                        host="127.0.0.1",
+                        dashboard_address="127.0.0.1:0",  # its HTTP endpoints on a free local port
+                        worker_dashboard_address=None,
+                        silence_logs=50,
+                    )
+            except BaseException:
+                _restore_main(self._main)
+                raise
             self.client = Client(self.cluster)
             self.client.register_plugin(DieWithParent())
         else:
@@ -230,6 +271,11 @@ class DaskEngine(Engine):
 
         from distributed import as_completed
 
+        if any("__main__" in (c.plugins or ()) for c in cases):
+            raise ScenarioError(
+                "a plug-in of this campaign is registered in __main__ (this script or notebook): the workers "
+                "cannot import it; register it in a module of its own, or run with serial=True (--serial)"
+            )
         pending = iter(cases)
         futures = {}
         ac = as_completed()
@@ -296,6 +342,9 @@ class DaskEngine(Engine):
             except Exception:  # noqa: BLE001
                 pass
             self.cluster = None
+        if self._main is not None:
+            _restore_main(self._main)
+            self._main = None
 
     def worker_pids(self) -> list[int]:
         return list(self.client.run(os.getpid).values())

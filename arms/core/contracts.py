@@ -356,6 +356,8 @@ class PlantModel:
     section : name of its parameter section in a scenario (e.g. ``"arm"``), or None.
     params : the Section type of that section.
     output_unit : unit of y (shown on figures and in validation rows).
+    input_name, input_unit : what the actuator input u is and its unit, for figures and tables
+        (``"torque"``, ``"N·m"`` for the arm; a dimensionless model's is ``"input"``, ``""``).
     controller_defaults : ``{kind: {key: value}}``, the gains a scenario of this model takes
         where it gives none (the paper's example values).
     validate_defaults : limits of ``[validate]`` where a scenario gives none.
@@ -370,6 +372,8 @@ class PlantModel:
     section: str | None = None
     params: Any = None
     output_unit: str = ""
+    input_name: str = "input"
+    input_unit: str = ""
     controller_defaults: dict = field(default_factory=dict)
     validate_defaults: dict = field(default_factory=dict)
     has_arms: bool = False

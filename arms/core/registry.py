@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import difflib
 import importlib
+import sys
 from collections.abc import Callable
 from importlib.metadata import entry_points
 from typing import Any, Generic, TypeVar
@@ -39,21 +40,40 @@ class Registry(Generic[T]):
         self._items: dict[str, T] = {}
         self._factories: dict[str, Callable[[], T]] = {}
         self._builtin: list[str] = []
+        self._origins: dict[str, str] = {}  # name -> the module that registered it (at run time)
 
-    def register(self, name: str, item: T | None = None, *, lazy: Callable[[], T] | None = None, builtin: bool = False):
+    def register(
+        self,
+        name: str,
+        item: T | None = None,
+        *,
+        lazy: Callable[[], T] | None = None,
+        builtin: bool = False,
+        _origin: str | None = None,
+    ):
         """Register ``item`` under ``name`` (or a zero-argument ``lazy`` factory); usable as a decorator.
 
-        ``builtin`` marks the project's own entries (those the generated docs describe).
+        ``builtin`` marks the project's own entries (those the generated docs describe).  The module
+        that registers a plug-in is remembered (:meth:`origin`): a process that runs a case of it
+        elsewhere (a campaign's worker) imports that module first.
         """
+        origin = _origin or sys._getframe(1).f_globals.get("__name__", "")
         if item is None and lazy is None:
-            return lambda obj: self.register(name, obj, builtin=builtin) or obj
+            return lambda obj: self.register(name, obj, builtin=builtin, _origin=origin) or obj
         if builtin:
             self._builtin.append(name)
+        else:
+            self._origins[name] = origin
         if lazy is not None:
             self._factories[name] = lazy
         else:
             self._items[name] = self._checked(item, name)
         return item
+
+    def origin(self, name: str) -> str | None:
+        """The module that registered ``name`` at run time (``"__main__"`` for a script or a notebook),
+        or None: a built-in entry, an entry point or a dotted path, which any process finds by itself."""
+        return None if ":" in name else self._origins.get(name)
 
     def names(self) -> list[str]:
         return sorted({*self._items, *self._factories})

@@ -70,6 +70,8 @@ PLANTS.register(
         section="arm",
         params=RobotArm,
         output_unit="rad",
+        input_name="torque",
+        input_unit="N·m",
         controller_defaults={
             "paper": PAPER_EXAMPLE2_GAINS,
             "coop-observer": COOP_OBSERVER_EXAMPLE2_GAINS,
