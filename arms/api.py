@@ -24,12 +24,12 @@ import numpy as np
 from . import __version__
 from .metrics import ColumnEnvelopes
 from .processes import port_open
-from .scenario import Scenario, ScenarioError, load_scenario
+from .scenario import SHORT_KEYS, Scenario, ScenarioError, load_scenario
 from .simulate import RunInterrupted, simulate
 
 __all__ = ["load", "run", "compare", "validate", "write_run", "finish_command", "Validation"]
 
-_SHORT = {"duration": "simulation.duration", "dt": "simulation.dt", "seed": "simulation.seed"}
+_SHORT = SHORT_KEYS
 
 
 def load(name_or_path: str | Path | Scenario = "example2", *sets: str, **overrides: Any) -> Scenario:
@@ -37,12 +37,12 @@ def load(name_or_path: str | Path | Scenario = "example2", *sets: str, **overrid
 
     ``sets`` are ``"dotted.key=value"`` strings as on the command line; keyword overrides use
     ``__`` for the dots (``controller__eps=0.05``), and ``duration``, ``dt``, ``seed`` are short
-    for the ``simulation`` keys.  Raises :class:`arms.ScenarioError` with one line on bad input.
+    for the ``simulation`` keys; lists may be numpy arrays.  A loaded :class:`arms.Scenario` with
+    overrides is :meth:`arms.Scenario.replace`'s.  Raises :class:`arms.ScenarioError` with one line
+    on bad input.
     """
     if isinstance(name_or_path, Scenario):
-        if sets or overrides:
-            raise ScenarioError("overrides need a scenario name or file, not a loaded Scenario")
-        return name_or_path
+        return name_or_path.replace(*sets, **overrides) if (sets or overrides) else name_or_path
     direct = {_SHORT.get(k, k.replace("__", ".")): v for k, v in overrides.items()}
     return load_scenario(str(name_or_path), list(sets), **direct)
 
@@ -392,4 +392,15 @@ def validate(
 ) -> Validation:
     """Run ``scenario`` on ``plant`` (default: the scenario's) and check its ``[validate]`` criteria."""
     res = run(scenario, plant, out=out, record=record, progress=progress, connect=connect, outputs=outputs, **overrides)
-    return Validation(res, validation_rows(res.scenario, res))
+    val = Validation(res, validation_rows(res.scenario, res))
+    m = res.metrics
+    m["validation"] = {
+        "criteria_met": val.ok,
+        "failed": val.failed,
+        "rows": [{"criterion": c, "measured": v, "limit": lim, "holds": ok} for c, v, lim, ok in val.rows],
+    }
+    if res.status == "completed" and not val.ok:
+        m["status"] = "failed_validation"
+    if out is not None:
+        write_json(Path(out) / "metrics.json", m)
+    return val

@@ -1,8 +1,10 @@
 """The command line, a thin layer over the Python API (:mod:`arms.api`).
 
-Exit status: 0 success; 1 a validation criterion failed (for ``sweep``: a case failed); 2 bad
+Exit status: 0 completed; 1 a validation criterion failed (for ``sweep``: a case failed); 2 bad
 input (one line on standard error naming what is wrong); 3 the run diverged (outputs up to
-then are still written); 130 interrupted.
+then are still written); 130 interrupted (Ctrl-C or SIGTERM; outputs up to then are written).
+``metrics.json``'s ``status`` says the same: ``completed``, ``failed_validation``, ``diverged``,
+``interrupted``.
 """
 
 from __future__ import annotations
@@ -196,6 +198,9 @@ def build_parser() -> argparse.ArgumentParser:
     f = sub.add_parser("figures", help="draw reference figures")
     f.add_argument("which", choices=("hysteresis",), help="hysteresis: the paper's Figs. 1-3")
     f.add_argument("--out", type=Path, required=True, help="output folder")
+    for p in sub.choices.values():  # every command takes it, also those that show no progress
+        if not any("--no-progress" in a.option_strings for a in p._actions):
+            p.add_argument("--no-progress", action="store_true", help="no progress bar (this command shows none)")
     return ap
 
 
@@ -212,8 +217,10 @@ def _summary(res) -> str:
     m = res.metrics
     unit = res.scenario.plant_model.output_unit
     u = f" {unit}" if unit else ""
+    planned = int(round(m["duration"] / m["dt"]))
+    steps = f"{m['steps']} steps" if m["steps"] == planned else f"{m['steps']} of {planned} steps ({m['status']})"
     return (
-        f"{m['scenario']} on {m['plant']}: {m['steps']} steps; tracking error (RMS over the settled window "
+        f"{m['scenario']} on {m['plant']}: {steps}; tracking error (RMS over the settled window "
         f"[{m['settle_window'][0]:g}, {m['settle_window'][1]:g}] s, worst agent) "
         f"{m['rms_tracking_error_settled']:.4g}{u}; "
         f"max |u_d| {m['max_abs_control']:.3g}; inverse error {m['hysteresis_inverse_max_error']:.2g}; "
@@ -229,6 +236,10 @@ def _summary(res) -> str:
 def _check_out(out: Path) -> Path:
     if out.exists() and not out.is_dir():
         raise ScenarioError(f"--out {str(out)!r} is a file: give a folder (it is created if missing)")
+    previous = [n for n in ("metrics.json", "comparison.json", "signals.npz") if (out / n).exists()]
+    if previous:
+        print(f"arms: note: --out {out} holds an earlier run ({', '.join(previous)}): its files are replaced",
+              file=sys.stderr)  # fmt: skip
     return out
 
 
@@ -269,9 +280,18 @@ def cmd_run(args) -> int:
     finish_command(outputs, STARTED, [res], [out])
     print(_summary(res))
     print(f"outputs written to {out}")
-    if not res.success:
-        print(f"arms: {res.message}", file=sys.stderr)
-        return EXIT_DIVERGED
+    return _status(res)
+
+
+def _status(*results) -> int:
+    """The exit status of a command's runs (the first that did not complete says why, on standard error):
+    0 completed, 3 diverged (130, interrupted, is raised before this)."""
+    for res in results:
+        if res.status != "completed":
+            print(f"arms: {res.message}", file=sys.stderr)
+            if res.metrics.get("settle_note"):
+                print(f"arms: {res.metrics['settle_note']}", file=sys.stderr)
+            return EXIT_DIVERGED
     return EXIT_OK
 
 
@@ -288,7 +308,7 @@ def cmd_compare(args) -> int:
         print(_summary(c[kind]))
     print(f"max |y_mujoco - y_analytic| = {c['max_abs_output_difference']:.3g} {scn.plant_model.output_unit}".rstrip())
     print(f"outputs written to {out}")
-    return EXIT_OK if c["analytic"].success and c["mujoco"].success else EXIT_DIVERGED
+    return _status(c["analytic"], c["mujoco"])
 
 
 def cmd_validate(args) -> int:
@@ -308,6 +328,9 @@ def cmd_validate(args) -> int:
     for name, val_, lim, ok in rows:
         print(f"{name:<{w}}  {val_:>12.4g}  {lim:>12.4g}  {'PASS' if ok else 'FAIL'}")
     print(f"outputs written to {out}")
+    if res.status != "completed":  # diverged: exit 3, not a failed criterion
+        print(f"FAILED: {res.status}")
+        return _status(res)
     if not val.ok:
         print(f"FAILED: {'; '.join(val.failed)}")
         return EXIT_FAILED
@@ -340,16 +363,30 @@ def cmd_sweep(args) -> int:
         out=args.out,
         **_engine_options(args),
     )
-    q = summary["rms_tracking_error_settled"]
     resumed = f" ({summary['resumed_from']} already done)" if summary["resumed_from"] else ""
-    print(f"{summary['cases']} cases{resumed}, {summary['succeeded']} succeeded, {summary['failed']} failed")
-    if summary["succeeded"]:
+    print(
+        f"{summary['cases']} cases{resumed}: {summary['succeeded']} completed without diverging "
+        f"({summary['criteria_met']} of them met the scenario's validation criteria), {summary['failed']} diverged"
+        " or failed"
+    )
+    u = _unit(summary)
+    groups = summary["groups"]
+    if len(groups) > 1:  # one line per grid point and topology: a median over all of them means nothing
+        print("RMS tracking error over the settled window, worst agent of each case, per group:")
+    for g in groups if len(groups) > 1 else [summary]:
+        q = g["rms_tracking_error_settled"]
+        where = (
+            ", ".join([g["topology"], *(f"{k}={v}" for k, v in g.get("grid", {}).items())]) if g is not summary else ""
+        )
+        head = f"  {where}: " if where else "RMS tracking error over the settled window, worst agent of each case: "
+        if not g["succeeded"]:
+            print(f"{head}no case completed ({g['failed']} of {g['cases']} failed)")
+            continue
         lo, hi = q["median_ci95"]
         ci = f"95% CI {lo:.4g}-{hi:.4g}" if lo == lo else "no CI: fewer than 3 cases"
-        u = _unit(summary)
         print(
-            f"RMS tracking error over the settled window, worst agent of each case: median {q['median']:.4g}{u} "
-            f"({ci}), p90 {q['p90']:.4g}{u}, max {q['max']:.4g}{u}"
+            f"{head}median {q['median']:.4g}{u} ({ci}), p90 {q['p90']:.4g}{u}, max {q['max']:.4g}{u}; "
+            f"{g['criteria_met']} of {g['cases']} met the criteria"
         )
     for f in summary["failures"][:10]:
         where = ", ".join([f"seed {f['seed']}", f["topology"], *(f"{k}={v}" for k, v in f.get("grid", {}).items())])
@@ -510,6 +547,8 @@ def _finish_interrupted(args, exc: BaseException) -> None:
         outputs.abort()
     if isinstance(exc, RunInterrupted):
         print(f"arms: {exc.result.message}; the run up to then is written", file=sys.stderr)
+        if exc.result.metrics.get("settle_note"):
+            print(f"arms: {exc.result.metrics['settle_note']}", file=sys.stderr)
 
 
 def _failure(exc: Exception) -> int:
@@ -535,6 +574,8 @@ def entry() -> None:
     otherwise wait for, so the process ends without it (``os._exit``).
     """
 
+    if os.getcwd() not in sys.path:  # plug-ins named by a dotted path are found here, as with `python -m`
+        sys.path.insert(0, os.getcwd())
     try:
         code = main()
     except SystemExit as exc:  # argparse's --help, --version

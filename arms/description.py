@@ -22,20 +22,25 @@ SCALAR_SIGNALS = ("y", "u_d", "v", "u", "theta")  # every run; the controller's 
 class RunInfo:
     """What the figures need to know of a run besides its signals (plain data, cheap to send)."""
 
-    def __init__(self, label, plant, n_agents, duration, output_unit, estimate, order):
+    def __init__(self, label, plant, n_agents, duration, output_unit, estimate, order, input_name="input",
+                 input_unit=""):  # fmt: skip
         self.label, self.plant, self.n_agents, self.duration = label, plant, int(n_agents), float(duration)
         self.output_unit, self.estimate, self.order = output_unit, estimate, int(order)
+        self.input_name, self.input_unit = input_name, input_unit
 
     @classmethod
     def of(cls, scn, plant: str) -> RunInfo:
+        pm = scn.plant_model
         return cls(
             scn.label,
             plant,
             scn.graph().n_agents,
             scn.simulation.duration,
-            scn.plant_model.output_unit,
+            pm.output_unit,
             scn.controller_kind.estimate,
             scn.order,
+            pm.input_name,
+            pm.input_unit,
         )
 
     @property

@@ -26,7 +26,7 @@ from matplotlib.ticker import FuncFormatter, MaxNLocator  # noqa: E402
 
 from .description import RunInfo  # noqa: E402
 
-__all__ = ["RunFigures", "run_figures", "comparison_figures", "save", "log_nonzero"]
+__all__ = ["RunFigures", "run_figures", "comparison_figures", "save", "log_nonzero", "legend_beside", "agent_style"]
 
 DETAIL_AGENTS = 24  # up to this many agents, one line each; beyond, a band, the median and the worst
 DPI = 110
@@ -40,11 +40,21 @@ def _info(result) -> RunInfo:
 
 
 def _units(info: RunInfo) -> tuple[str, str, str]:
-    """(unit of y, unit of ẏ, unit of u) of the run's plant model, as ' [rad]' or ''."""
-    u = info.output_unit
-    if not u:
-        return "", "", ""
-    return f" [{u}]", f" [{u}/s]", " [N·m]"
+    """(unit of y, unit of ẏ, unit of u) of the run's plant model, as ' [rad]' or '' (dimensionless)."""
+    u, ui = info.output_unit, getattr(info, "input_unit", "")
+    return (f" [{u}]" if u else ""), (f" [{u}/s]" if u else ""), (f" [{ui}]" if ui else "")
+
+
+# Paul Tol's "muted" qualitative scheme (colour-blind safe, distinct in grey too), then the same
+# colours dashed and dotted: no two of up to 27 agents share a colour and a line style
+AGENT_COLOURS = ("#CC6677", "#332288", "#DDCC77", "#117733", "#88CCEE", "#882255", "#44AA99", "#999933", "#AA4499")
+AGENT_STYLES = ("-", "--", ":")
+
+
+def agent_style(i: int) -> tuple[str, str]:
+    """(colour, line style) of agent i (0-based) in every figure."""
+    n = len(AGENT_COLOURS)
+    return AGENT_COLOURS[i % n], AGENT_STYLES[(i // n) % len(AGENT_STYLES)]
 
 
 def _symlog(ax, linthresh: float = 10.0) -> None:
@@ -63,8 +73,27 @@ def log_nonzero(ax, t, y, label: str, what: str, *style, **kw) -> None:
                 transform=ax.transAxes, fontsize=8)  # fmt: skip
 
 
-def _legend(ax, n: int) -> None:
-    ax.legend(ncol=min(n, 7), fontsize=7, loc="upper right", framealpha=0.7)
+LEGEND_WIDTH = 1.5  # [in] the right margin that holds the legends, beside the axes (never over the data)
+
+
+def legend_beside(ax, n: int) -> None:
+    """The axes' legend right of it, in the margin :func:`save` leaves (``n`` entries)."""
+    ax.legend(ncol=1 if n <= 14 else 2, fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0),
+              borderaxespad=0.0, framealpha=0.9, handlelength=2.2)  # fmt: skip
+
+
+def mark_stop(axes, metrics: dict) -> None:
+    """A run that did not complete: a line where it stopped, and why, on every axes."""
+    status = metrics.get("status", "completed")
+    if status in ("completed", "failed_validation"):
+        return
+    t = float(metrics.get("simulated_time", 0.0))
+    for k, ax in enumerate(axes):
+        ax.axvline(t, color="k", lw=1.0, ls="-.", zorder=5)
+        if k == 0:
+            ax.text(t, 0.98, f"{status} at t = {t:g} s ", transform=ax.get_xaxis_transform(), ha="right",
+                    va="top", fontsize=8, color="k", zorder=6,
+                    bbox={"facecolor": "white", "edgecolor": "none", "alpha": 0.8, "pad": 1.0})  # fmt: skip
 
 
 def _layout(fig, top: float = 0.94, left: float = 0.9, bottom: float = 0.55) -> None:
@@ -72,7 +101,9 @@ def _layout(fig, top: float = 0.94, left: float = 0.9, bottom: float = 0.55) -> 
     height; the left and bottom margins in inches (room for the tick labels and the axis label
     whatever the figure's size), the top one a fraction."""
     w, h = fig.get_size_inches()
-    fig.subplots_adjust(left=left / w, right=1.0 - 0.2 / w, bottom=bottom / h, top=top, hspace=0.12)
+    room = getattr(fig, "_legend_room", False) or any(ax.get_legend() is not None for ax in fig.axes)
+    right = LEGEND_WIDTH if room else 0.2
+    fig.subplots_adjust(left=left / w, right=1.0 - right / w, bottom=bottom / h, top=top, hspace=0.12)
     for ax in fig.axes:
         if ax.get_title():  # placed at a fixed height: matplotlib would measure every tick label for it
             ax.set_title(ax.get_title(), y=1.0, pad=4, fontsize=9)
@@ -98,10 +129,10 @@ class _Panel:
         self.detail = n_agents <= DETAIL_AGENTS
         self.band = None
         if self.detail:
-            cmap = plt.get_cmap("tab20")
-            self.lines = [
-                ax.plot([], [], lw=lw, color=cmap(i % 20), label=f"{prefix}{i + 1}")[0] for i in range(n_agents)
-            ]
+            self.lines = []
+            for i in range(n_agents):
+                colour, style = agent_style(i)
+                self.lines.append(ax.plot([], [], lw=lw, color=colour, ls=style, label=f"{prefix}{i + 1}")[0])
         else:
             self.band_label = f"all {n_agents} agents (min to max)"
             self.band = ax.fill_between(
@@ -147,7 +178,7 @@ class RunFigures:
         detail = N <= DETAIL_AGENTS
         self.figs: list[tuple[str, object, float]] = []
         # outputs and tracking errors
-        fig, axes = plt.subplots(2, 1, figsize=(9, 6.5), sharex=True)
+        fig, axes = plt.subplots(2, 1, figsize=(10.5, 6.5), sharex=True)
         self.y = _Panel(axes[0], "y", N)
         self.y0 = axes[0].plot([], [], "k--", lw=1.6, label="y0")[0]
         axes[0].set_ylabel(f"output y_i, leader y0{uy}")
@@ -163,7 +194,7 @@ class RunFigures:
         self.obs = []
         if self.estimate is not None:
             n = info.order
-            fig, axes = plt.subplots(n, 1, figsize=(9, 2.3 * n + 0.6), sharex=True)
+            fig, axes = plt.subplots(n, 1, figsize=(10.5, 2.3 * n + 0.6), sharex=True)
             units = [uy, udy] + [""] * n  # angle and angular velocity of the arms; Example 1 has no units
             for k in range(n):
                 self.obs.append(_Panel(axes[k], "agent ", N))
@@ -173,9 +204,10 @@ class RunFigures:
             axes[-1].set_xlabel("t [s]")
             self.figs.append(("observer_errors.png", fig, 1.0 - 0.35 / (2.3 * n + 0.6)))
         # control signals
-        fig, axes = plt.subplots(2, 1, figsize=(9, 6), sharex=True)
+        fig, axes = plt.subplots(2, 1, figsize=(10.5, 6), sharex=True)
         self.u = _Panel(axes[0], "u", N)
-        axes[0].set_ylabel(f"torque u_i = H(v_i){uu}")
+        what = getattr(info, "input_name", "input")
+        axes[0].set_ylabel(f"{what} u_i = H(v_i){uu}")
         _symlog(axes[0])
         axes[0].set_title(f"{name} on {plant}: control signals (symlog scale, linear within ±10)")
         self.v = _Panel(axes[1], "v", N)
@@ -187,12 +219,13 @@ class RunFigures:
         self.detail = detail
         for _, f, top in self.figs:
             f.set_dpi(DPI)  # laid out at the dpi it is saved at
+            f._legend_room = True  # the legends go right of the axes
             _layout(f, top)
             for ax in f.axes:
                 ax.set_xlim(0.0, self.duration)
         if detail:  # one line per agent: the legends are known now
             for ax, n in self.legends:
-                _legend(ax, n)
+                legend_beside(ax, n)
 
     def fill(self, env, metrics: dict) -> bool:
         """Put the run in: its :class:`arms.envelopes.Envelopes` and metrics; False if there is nothing to draw."""
@@ -208,7 +241,12 @@ class RunFigures:
             panel.fill(env, f"obs{k + 1}", worst)
         self.u.fill(env, "u", worst)
         self.v.fill(env, "v", worst)
-        t_end = float(env.K * env.dt) if env.reached == env.edges.size - 1 else float(t[-1])
+        complete = int(env.edges[env.reached]) >= env.K and metrics.get("status") in (
+            None,
+            "completed",
+            "failed_validation",
+        )
+        t_end = float(env.K * env.dt) if complete else float(metrics.get("simulated_time") or t[-1])
         for _, fig, _ in self.figs:
             for ax in fig.axes:
                 ax.set_xlim(0.0, max(t_end, float(t[0]) + env.dt))
@@ -216,14 +254,16 @@ class RunFigures:
                 ax.autoscale_view(scalex=False)
         if not self.detail:  # the worst agent's label is known only now
             for ax, n in self.legends:
-                _legend(ax, n)
-        t0, _ = window
+                legend_beside(ax, n)
+        t0, t1 = window
         lim = 4 * max(metrics["max_abs_tracking_error_settled"], 1e-3)
         if np.isfinite(lim):
             ax = self.err_ax
             ax.set_ylim(-lim, lim)
-            ax.axvspan(t0, t_end, color="0.9", zorder=0)
+            ax.axvspan(t0, min(t1, t_end), color="0.9", zorder=0)
             ax.text(t0, -lim * 0.9, " settled window (scale: 4 × its max |error|)", fontsize=8, va="bottom")
+        for _, fig, _ in self.figs:
+            mark_stop(fig.axes, metrics)
         return True
 
     def save(self, out: Path, *, parallel: bool = False) -> list[Path]:
@@ -285,26 +325,26 @@ def comparison_figures(res_a, res_b, out: Path, difference=None) -> list[Path]:
     out = Path(out)
     info = _info(res_a)
     uy, _, uu = _units(info)
-    fig, axes = plt.subplots(3, 1, figsize=(9, 8.5), sharex=True)
+    fig, axes = plt.subplots(3, 1, figsize=(10.5, 8.5), sharex=True)
     for res, style, lw in ((res_a, "-", 1.4), (res_b, "--", 0.9)):
         env = res.envelopes
         if env.reached == 0:
             continue
-        axes[0].plot(*env.line("rms_e", agent=0), style, lw=lw, label=f"{res.plant} plant")
-        axes[1].plot(*env.line("u", agent=0), style, lw=lw, label=f"{res.plant} plant, agent 1")
-    label = f"max over agents of |y_i({res_a.plant}) − y_i({res_b.plant})|"
+        axes[0].plot(*env.line("rms_e", agent=0), style, lw=lw, label=res.plant)
+        axes[1].plot(*env.line("u", agent=0), style, lw=lw, label=f"{res.plant}, agent 1")
+    label = f"max_i |y_i({res_a.plant}) − y_i({res_b.plant})|"
     if difference is not None and difference.reached:
         tt, dd = difference.line("dy", agent=0)
         log_nonzero(axes[2], tt, dd, label, "points", lw=0.9)
     axes[0].set_ylabel(f"RMS over agents of y_i − y0{uy}")
     axes[0].set_yscale("log")
-    axes[0].legend(fontsize=8)
+    legend_beside(axes[0], 2)
     axes[0].set_title(f"{info.label}: {res_a.plant} plant (solid) vs {res_b.plant} plant (dashed)")
-    axes[1].set_ylabel(f"torque u_1{uu}")
+    axes[1].set_ylabel(f"{getattr(info, 'input_name', 'input')} u_1{uu}")
     _symlog(axes[1])
-    axes[1].legend(fontsize=8)
-    axes[2].set_ylabel(f"plant difference{uy}")
+    legend_beside(axes[1], 2)
+    axes[2].set_ylabel(f"{label}{uy}")
     axes[2].set_xlabel("t [s]")
-    if axes[2].lines:
-        axes[2].legend(fontsize=8)
+    for res in (res_a, res_b):
+        mark_stop(axes, res.metrics)
     return [save(fig, out / "comparison.png")]

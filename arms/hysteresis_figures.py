@@ -8,7 +8,7 @@ import numpy as np
 
 from controllers.hysteresis import BoucWenParams, bouc_wen_step, initial_state, inverse_step
 
-from .figures import log_nonzero, plt, save
+from .figures import legend_beside, log_nonzero, plt, save
 
 __all__ = ["hysteresis_figures"]
 
@@ -27,13 +27,13 @@ def hysteresis_figures(out: Path, p=None, samples: int = 4000) -> list[Path]:
         st, uk = bouc_wen_step(p, st, np.array([vk]))
         u[k] = uk[0]
     paths = []
-    fig, ax = plt.subplots(figsize=(5.5, 4.5))
+    fig, ax = plt.subplots(figsize=(7.0, 4.5))
     ax.plot(v, u, lw=1.0, label="u = H(v)")
     ax.plot(v, p.rho1 * v, "k:", lw=0.8, label="ρ1·v (linear part)")
     ax.set_xlabel("actuator input v")
     ax.set_ylabel("actuator output u = H(v)")
     ax.set_title(f"Fig. 1  Bouc–Wen hysteresis\n{prm}", fontsize=8)
-    ax.legend(fontsize=8)
+    legend_beside(ax, 2)
     paths.append(save(fig, out / "fig1_hysteresis.png", top=0.9))
 
     ud = 3.0 * np.sin(t) + 1.5 * np.sin(3.3 * t)
@@ -43,26 +43,25 @@ def hysteresis_figures(out: Path, p=None, samples: int = 4000) -> list[Path]:
         inv, vk = inverse_step(p, inv, np.array([x]))
         act, uk = bouc_wen_step(p, act, vk)
         vv[k], uu[k] = vk[0], uk[0]
-    fig, ax = plt.subplots(figsize=(5.5, 4.5))
+    fig, ax = plt.subplots(figsize=(7.0, 4.5))
     ax.plot(ud, vv, lw=1.0, label="v = H^I(u_d)")
     ax.plot(ud, ud / p.rho1, "k:", lw=0.8, label="u_d/ρ1 (no hysteresis)")
     ax.set_xlabel("designed control u_d")
     ax.set_ylabel("actuator input v = H^I(u_d)")
     ax.set_title(f"Fig. 2  Right inverse of the Bouc–Wen hysteresis\n{prm}", fontsize=8)
-    ax.legend(fontsize=8)
+    legend_beside(ax, 2)
     paths.append(save(fig, out / "fig2_inverse.png", top=0.9))
 
-    fig, axes = plt.subplots(2, 1, figsize=(7.5, 5.5), sharex=True)
+    fig, axes = plt.subplots(2, 1, figsize=(9.0, 5.5), sharex=True)
     axes[0].plot(t, ud, lw=2.5, alpha=0.5, label="u_d")
     axes[0].plot(t, uu, "k--", lw=1.0, label="u = H(H^I(u_d))")
     axes[0].plot(t, vv, lw=0.8, label="v = H^I(u_d)")
-    axes[0].legend(fontsize=8)
+    legend_beside(axes[0], 3)
     axes[0].set_ylabel("signal")
     axes[0].set_title(f"Fig. 3  Control signal through the inverse and the hysteresis\n{prm}", fontsize=8)
     err = np.abs(uu - ud)
-    log_nonzero(axes[1], t, err, "|H(H^I(u_d)) − u_d| (non-zero samples)", "samples", ".", ms=2)
-    axes[1].set_ylabel("|H(H^I(u_d)) − u_d|")
+    log_nonzero(axes[1], t, err, "|H(H^I(u_d)) − u_d|", "samples", ".", ms=2)
+    axes[1].set_ylabel("|H(H^I(u_d)) − u_d| (non-zero samples)")
     axes[1].set_xlabel("t (path parameter)")
-    axes[1].legend(fontsize=8, loc="upper right")
     paths.append(save(fig, out / "fig3_inverse_identity.png", top=0.92))
     return paths

@@ -17,13 +17,14 @@ import numpy as np
 from arms.core.jit import law
 from arms.core.layout import columns
 
-__all__ = ["envelope_chunk", "metrics_chunk", "bucket_extremes", "ACC"]
+__all__ = ["envelope_chunk", "metrics_chunk", "bucket_extremes", "ACC", "BUCKET"]
 
 # the running values of metrics_chunk, in its ``acc`` array
 ACC = columns(
     "MetricsAcc", "finite", "n_win", "max_win", "obs_win", "max_u_win", "max_applied_win", "max_ud", "max_u",
     "max_inv", "max_x", "has_last",
 )  # fmt: skip
+BUCKET = columns("MetricsBucket", "e", "obs", "u", "applied", "ud")  # the maxima per bucket of metrics_chunk
 _MAXIMA = (ACC.max_win, ACC.obs_win, ACC.max_u_win, ACC.max_applied_win, ACC.max_ud, ACC.max_u, ACC.max_inv, ACC.max_x)
 
 
@@ -107,13 +108,44 @@ def _finite2(a):
 
 
 @law(nogil=True)
-def metrics_chunk(time, y, y0, x, ud, u, v, theta, applied, est, n_est, t0, t1, acc, sq_tot, sq_win, tv, last_ud):
+def metrics_chunk(
+    time,
+    y,
+    y0,
+    x,
+    ud,
+    u,
+    v,
+    theta,
+    applied,
+    est,
+    n_est,
+    t0,
+    t1,
+    acc,
+    sq_tot,
+    sq_win,
+    tv,
+    last_ud,
+    k0,
+    edges,
+    sq_b,
+    n_b,
+    max_b,
+    max_agent,
+):
     """One chunk into the running metrics of :class:`arms.metrics.MetricsAccumulator`, in place.
 
     ``acc`` holds the running values (columns :data:`ACC`); each maximum is taken over the chunk first
     and kept only if larger (a NaN in
     the chunk leaves it as it was, as Python's ``max(old, nan)`` does; ``finite`` records it); the
     sums over the chunk's rows are added once per chunk, in row order (as numpy's axis-0 sums).
+
+    Per bucket of samples (``edges``: the first sample of each, then the run's end; this chunk starts at
+    sample ``k0``): the sums of squared errors per agent ``sq_b`` (B, N), the samples ``n_b`` (B,) and the
+    maxima per agent ``max_b`` (B, N, 5) of |e|, |x − x̂|, |u|, |applied| and |u_d| (columns :data:`BUCKET`),
+    from which a run that stops early takes its settled window over what ran.  ``max_agent`` (N, 5): the
+    same maxima per agent over the settled window ``[t0, t1]`` (|u_d| over the whole run).
     """
     rows, N = y.shape
     n = x.shape[2]
@@ -141,7 +173,13 @@ def metrics_chunk(time, y, y0, x, ud, u, v, theta, applied, est, n_est, t0, t1, 
     part_tot = np.zeros(N)
     part_win = np.zeros(N)
     part_tv = np.zeros(N)
+    b = 0
+    while edges[b + 1] <= k0 and b + 2 < edges.size:
+        b += 1
     for j in range(rows):
+        while edges[b + 1] <= k0 + j and b + 2 < edges.size:
+            b += 1
+        n_b[b] += 1.0
         w = time[j] >= t0 and time[j] <= t1
         if w:
             any_win = True
@@ -150,12 +188,38 @@ def metrics_chunk(time, y, y0, x, ud, u, v, theta, applied, est, n_est, t0, t1, 
         for i in range(N):
             e = y[j, i] - r
             part_tot[i] += e * e
+            sq_b[b, i] += e * e
+            a_e, a_app = abs(e), abs(applied[j, i])
             a_ud, a_u = abs(ud[j, i]), abs(u[j, i])
+            d_obs = 0.0
+            for c in range(n_est):
+                d_obs = max(d_obs, abs(x[j, i, c] - est[j, i, c]))
+            if a_e > max_b[b, i, BUCKET.e]:
+                max_b[b, i, BUCKET.e] = a_e
+            if a_u > max_b[b, i, BUCKET.u]:
+                max_b[b, i, BUCKET.u] = a_u
+            if a_app > max_b[b, i, BUCKET.applied]:
+                max_b[b, i, BUCKET.applied] = a_app
+            if d_obs > max_b[b, i, BUCKET.obs]:
+                max_b[b, i, BUCKET.obs] = d_obs
+            if a_ud > max_b[b, i, BUCKET.ud]:
+                max_b[b, i, BUCKET.ud] = a_ud
             m_ud = _upper(m_ud, a_ud)
             m_u = _upper(m_u, a_u)
             m_inv = _upper(m_inv, abs(u[j, i] - ud[j, i]))
             for c in range(n):
                 m_x = _upper(m_x, abs(x[j, i, c]))
+            if w:
+                if a_e > max_agent[i, BUCKET.e]:
+                    max_agent[i, BUCKET.e] = a_e
+                if a_u > max_agent[i, BUCKET.u]:
+                    max_agent[i, BUCKET.u] = a_u
+                if a_app > max_agent[i, BUCKET.applied]:
+                    max_agent[i, BUCKET.applied] = a_app
+                if d_obs > max_agent[i, BUCKET.obs]:
+                    max_agent[i, BUCKET.obs] = d_obs
+            if a_ud > max_agent[i, BUCKET.ud]:
+                max_agent[i, BUCKET.ud] = a_ud
             if w:
                 part_win[i] += e * e
                 m_win = _upper(m_win, abs(e))

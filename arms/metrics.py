@@ -10,7 +10,7 @@ import numpy as np
 
 from . import __version__
 from .envelopes import Envelopes, signal_names
-from .kernels import ACC, bucket_extremes, envelope_chunk, metrics_chunk
+from .kernels import ACC, BUCKET, bucket_extremes, envelope_chunk, metrics_chunk
 
 __all__ = ["MetricsAccumulator", "LoopEnvelopes", "ColumnEnvelopes", "compute_metrics"]
 
@@ -27,9 +27,20 @@ class MetricsAccumulator:
     KERNEL = ("time", "y", "y0", "x", "u_d", "u", "v", "theta", "applied")  # what metrics_chunk reads
     FIELDS = ("max_win", "obs_win", "max_u_win", "max_applied_win", "max_ud", "max_u", "max_inv", "max_x")
 
-    def __init__(self, window: tuple[float, float], n_agents: int, estimate: str | None = "xhat"):
+    BUCKETS = 500  # spans of the planned run over which the settled window of an early stop is taken
+
+    def __init__(
+        self, window: tuple[float, float], n_agents: int, estimate: str | None = "xhat", n_samples: int | None = None
+    ):
         self.t0, self.t1 = window
         self.estimate = estimate
+        K = int(n_samples) if n_samples else 2**62
+        B = max(1, min(self.BUCKETS, K))
+        self.edges = np.linspace(0, K, B + 1).astype(np.int64) if n_samples else np.array([0, K], np.int64)
+        B = self.edges.size - 1
+        self.sq_b, self.n_b = np.zeros((B, n_agents)), np.zeros(B)
+        self.max_b = np.zeros((B, n_agents, len(BUCKET)))  # per bucket and agent (columns BUCKET)
+        self.max_agent = np.zeros((n_agents, len(BUCKET)))  # per agent over the settled window
         self.sq_win, self.n_win = np.zeros(n_agents), 0
         self.sq_tot, self.n_tot = np.zeros(n_agents), 0
         self.tv = np.zeros(n_agents)
@@ -44,6 +55,19 @@ class MetricsAccumulator:
         if name in MetricsAccumulator.FIELDS:  # the maxima the kernel keeps
             return float(self.acc[getattr(ACC, name)])
         raise AttributeError(name)
+
+    def tail(self, k_start: int) -> dict:
+        """The settled statistics per agent over the buckets from the first one starting at or after
+        sample ``k_start`` to the last sample taken: the window of a run that stopped early (exact in
+        its samples; its start is that bucket's first sample)."""
+        b = int(np.searchsorted(self.edges[:-1], k_start, side="left"))
+        used = slice(b, self.edges.size - 1)
+        n = float(self.n_b[used].sum())
+        out = {"start_sample": int(self.edges[min(b, self.edges.size - 1)]), "samples": int(n)}
+        if n:
+            out["rms"] = np.sqrt(self.sq_b[used].sum(axis=0) / n)
+            out["max"] = self.max_b[used].max(axis=0)  # (N, BUCKET)
+        return out
 
     @property
     def finite(self) -> bool:
@@ -62,6 +86,7 @@ class MetricsAccumulator:
         metrics_chunk(
             f64["time"], f64["y"], f64["y0"], x, f64["u_d"], f64["u"], f64["v"], f64["theta"], f64["applied"],
             est, n_est, self.t0, self.t1, self.acc, self.sq_tot, self.sq_win, self.tv, self.last_ud,
+            self.n_tot, self.edges, self.sq_b, self.n_b, self.max_b, self.max_agent,
         )  # fmt: skip
         self.n_tot += rows
         self.n_win = int(self.acc[ACC.n_win])
@@ -127,13 +152,68 @@ class ColumnEnvelopes(Envelopes):
             self.reached = max(self.reached, int(b1) + 1)
 
 
-def compute_metrics(scn, prep, acc: MetricsAccumulator, steps: int, wall: float, failure) -> dict:
-    """The metrics of ``metrics.json`` (see docs/cli.md)."""
+def settled(scn, acc: MetricsAccumulator, steps: int, planned: int) -> dict:
+    """The settled window's statistics per agent: the planned window's (from the kernel) for a run that
+    reached its end; for one that stopped early (diverged, interrupted), the window the scenario's rule
+    gives for the time reached: ``simulation.settle_start`` on, if it was reached (the kernel's, exact),
+    else the second half of what ran, from the first of the :attr:`MetricsAccumulator.BUCKETS` spans of
+    the planned run that starts in it.  Returns the window, ``rms`` (N,), ``max`` (N, BUCKET), the
+    samples and a note saying which window an early stop took."""
+
+    dt = scn.simulation.dt
+    N = acc.sq_win.size
+    t0 = scn.simulation.settle_start
+    reached = steps * dt
+    nan = np.full(N, np.nan)
+    if steps >= planned or (0.0 <= t0 < reached):  # the kernel's window (cut at the time reached)
+        win = acc.n_win > 0
+        mx = acc.max_agent.copy()
+        if not acc.estimate:
+            mx[:, BUCKET.obs] = np.nan
+        out = {
+            "window": [acc.t0, min(acc.t1, reached)],
+            "rms": np.sqrt(acc.sq_win / acc.n_win) if win else nan,
+            "max": mx if win else np.full(mx.shape, np.nan),
+            "samples": acc.n_win,
+        }
+        if steps < planned:
+            out["note"] = f"the run stopped at t = {reached:g} s: settled metrics over [{acc.t0:g}, {reached:g}] s"
+        return out
+    tail = acc.tail((steps + 1) // 2)
+    if not tail["samples"]:
+        return {"window": [reached, reached], "rms": nan, "max": np.full((N, len(BUCKET)), np.nan), "samples": 0,
+                "note": "the run stopped before its first sample"}  # fmt: skip
+    start = tail["start_sample"] * dt
+    mx = tail["max"].copy()
+    if not acc.estimate:
+        mx[:, BUCKET.obs] = np.nan
+    return {
+        "window": [start, reached],
+        "rms": tail["rms"],
+        "max": mx,
+        "samples": tail["samples"],
+        "note": (
+            f"the run stopped at t = {reached:g} s, before the end of its planned settled window [{acc.t0:g}, "
+            f"{acc.t1:g}] s: settled metrics over [{start:g}, {reached:g}] s, the second half of what ran"
+        ),
+    }
+
+
+def compute_metrics(scn, prep, acc: MetricsAccumulator, steps: int, wall: float, failure, interruption=None) -> dict:
+    """The metrics of ``metrics.json`` (see docs/cli.md); ``failure`` a divergence, ``interruption`` a
+    Ctrl-C or SIGTERM (or None)."""
     dt, T = scn.simulation.dt, scn.simulation.duration
     nan = float("nan")
     sim_time = steps * dt
     have = steps > 0
-    win = acc.n_win > 0
+    st = settled(scn, acc, steps, prep.n_samples)
+    win = st["samples"] > 0
+    rms, mx = st["rms"], st["max"]
+
+    def worst(a) -> float:
+        return float(np.nanmax(a)) if win and np.any(np.isfinite(a)) else nan
+
+    status = "interrupted" if interruption is not None else "diverged" if failure is not None else "completed"
     out = {
         "scenario": scn.name,
         "scenario_file": scn.source,
@@ -146,21 +226,35 @@ def compute_metrics(scn, prep, acc: MetricsAccumulator, steps: int, wall: float,
         "simulated_time": sim_time,
         "n_agents": int(acc.sq_tot.size),
         "order": scn.order,
-        "settle_window": [acc.t0, acc.t1],
-        "rms_tracking_error_settled": float(np.max(np.sqrt(acc.sq_win / acc.n_win))) if win else nan,
-        "worst_agent": int(np.argmax(acc.sq_win if win else acc.sq_tot)) + 1 if have else None,
-        "max_abs_tracking_error_settled": acc.max_win if win else nan,
+        "status": status,
+        "settle_window": st["window"],
+        "settle_window_planned": [acc.t0, acc.t1],
+        "settle_note": st.get("note"),
+        "rms_tracking_error_settled": float(np.max(rms)) if win else nan,
+        "worst_agent": int(np.argmax(rms if win else acc.sq_tot)) + 1 if have else None,
+        "max_abs_tracking_error_settled": worst(mx[:, BUCKET.e]),
         "rms_tracking_error_total": float(np.max(np.sqrt(acc.sq_tot / acc.n_tot))) if have else nan,
-        "max_observer_error_settled": acc.obs_win if (win and acc.estimate) else nan,
+        "max_observer_error_settled": worst(mx[:, BUCKET.obs]),
         "max_abs_control": acc.max_ud if have else nan,
         "max_abs_torque": acc.max_u if have else nan,
-        "max_abs_torque_settled": acc.max_u_win if win else nan,
-        "max_abs_applied_torque_settled": acc.max_applied_win if win else nan,
+        "max_abs_torque_settled": worst(mx[:, BUCKET.u]),
+        "max_abs_applied_torque_settled": worst(mx[:, BUCKET.applied]),
         "control_total_variation_per_s": float(np.max(acc.tv)) / sim_time if have else nan,
         "hysteresis_inverse_max_error": acc.max_inv if have else nan,
         "max_abs_state": acc.max_x if have else nan,
         "max_W_norm": acc.max_w if have else nan,
         "all_signals_finite": acc.finite,
+    }
+    tv = acc.tv / sim_time if have else np.full(acc.tv.size, nan)
+    out["metrics_per_agent"] = {  # each a list over agents 1..N; the metric above is its worst entry
+        "rms_tracking_error_settled": rms.tolist(),
+        "max_abs_tracking_error_settled": mx[:, BUCKET.e].tolist(),
+        "rms_tracking_error_total": (np.sqrt(acc.sq_tot / acc.n_tot) if have else tv).tolist(),
+        "max_observer_error_settled": mx[:, BUCKET.obs].tolist(),
+        "max_abs_control": acc.max_agent[:, BUCKET.ud].tolist() if have else tv.tolist(),
+        "max_abs_torque_settled": mx[:, BUCKET.u].tolist(),
+        "max_abs_applied_torque_settled": mx[:, BUCKET.applied].tolist(),
+        "control_total_variation_per_s": tv.tolist(),
     }
     model = prep.network.model
     ideal = model == "ideal"  # every message, at once: nothing to count
@@ -180,9 +274,12 @@ def compute_metrics(scn, prep, acc: MetricsAccumulator, steps: int, wall: float,
             "engine_warnings": prep.plant.warnings(),
             "wall_time_s": wall,
             "real_time_factor": sim_time / wall if wall > 0 else float("inf"),
-            "success": failure is None,
-            "message": "ok" if failure is None else failure.message,
+            "success": status == "completed",
+            "message": (
+                interruption.message if interruption is not None else "ok" if failure is None else failure.message
+            ),
             "failure": None if failure is None else failure.as_dict(),
+            "interruption": None if interruption is None else interruption.as_dict(),
             "versions": {
                 "arms": __version__,
                 "python": platform.python_version(),

@@ -212,7 +212,8 @@ class _Light:
         self.envelopes = res.envelopes.compact()
         self.signals = {"time": res.signals["time"][:0]}
         self.metrics = {
-            k: res.metrics.get(k) for k in ("settle_window", "max_abs_tracking_error_settled", "worst_agent")
+            k: res.metrics.get(k)
+            for k in ("settle_window", "max_abs_tracking_error_settled", "worst_agent", "status", "simulated_time")
         }
 
     @property

@@ -18,7 +18,6 @@ import socket
 import subprocess
 import tempfile
 import time
-from pathlib import Path
 
 __all__ = [
     "Child",
@@ -111,6 +110,10 @@ class Child:
             env=env,
             cwd=cwd,
         )
+        try:  # the child holds the file open; with no name left, nothing stays behind even after a SIGKILL
+            os.unlink(self._log.name)
+        except OSError:
+            pass
         if not detach:
             _CHILDREN.add(self)
 
@@ -123,9 +126,10 @@ class Child:
 
     def output(self) -> str:
         """Everything the child wrote so far (ANSI colours removed)."""
-        try:
-            return _ANSI.sub("", Path(self._log.name).read_text(errors="replace"))
-        except OSError:
+        try:  # pread: the child shares the file's offset, which a read here must not move
+            fd = self._log.fileno()
+            return _ANSI.sub("", os.pread(fd, os.fstat(fd).st_size, 0).decode(errors="replace"))
+        except (OSError, ValueError):
             return ""
 
     def reason(self) -> str:
@@ -156,10 +160,6 @@ class Child:
             self.proc.wait(timeout=grace)
         _wait_group_gone(self.proc.pid, grace)  # SIGKILL is asynchronous: a grandchild may still be dying
         self._log.close()
-        try:
-            os.unlink(self._log.name)
-        except OSError:
-            pass
 
     def __enter__(self) -> Child:
         return self

@@ -290,7 +290,7 @@ class Scenario(msgspec.Struct, frozen=True, kw_only=True, dict=True):
 
     def check_plant(self, kind: str | None) -> str:
         """The plant kind to run (``kind`` or the scenario's default), checked against the model."""
-        kind = kind or self.default_plant
+        kind = (kind or self.default_plant).strip().lower()  # --plant MuJoCo is mujoco
         model = self.plant_model
         if kind not in model.kinds:
             raise ScenarioError(
@@ -355,6 +355,30 @@ class Scenario(msgspec.Struct, frozen=True, kw_only=True, dict=True):
             out[key] = msgspec.to_builtins(getattr(self, key))
         return _drop_none(out)
 
+    def replace(self, *sets: str, **overrides: Any) -> Scenario:
+        """A new scenario: this one with ``sets`` (``"dotted.key=value"``) and keyword ``overrides`` applied
+        (``controller__eps=0.05``, ``duration=``, ``dt=``, ``seed=`` as in :func:`arms.load`), validated as
+        a loaded one is.  Lists may be numpy arrays.  The scenario itself is unchanged (it is frozen)."""
+        raw = self.as_dict()
+        pairs = [parse_override(t) for t in sets]
+        pairs += [(SHORT_KEYS.get(k, k.replace("__", ".")), v) for k, v in overrides.items() if v is not None]
+        for key, value in pairs:
+            _set_path(raw, key, plain(value))
+        given_graph = any(k == "graph.file" for k, _ in pairs)
+        return build_scenario(
+            raw,
+            source=self.source,
+            base=Path(self.source).parent if self.source else None,
+            graph=None if given_graph or self.graph_path else self.__dict__.get("_graph"),
+        )
+
+    def __repr__(self) -> str:
+        return (
+            f"Scenario({self.label!r}: plant.model = {self.plant.model!r}, controller.kind = {self.controller_ref!r}, "
+            f"network.model = {self.network_ref!r}, {self.graph().n_agents} agents, "
+            f"{self.simulation.duration:g} s at dt = {self.simulation.dt:g} s, seed {self.simulation.seed})"
+        )
+
     def to_toml(self, header: str = "") -> str:
         lines = "".join(f"# {line}\n" for line in header.splitlines())
         return lines + tomli_w.dumps(self.as_dict())
@@ -404,8 +428,11 @@ def resolve(name_or_path: str) -> Path:
     found = _bundled(name_or_path)
     if found is not None:
         return found
+    names = bundled_scenarios()
+    close = difflib.get_close_matches(name_or_path, names, n=1)
+    hint = f" (did you mean '{close[0]}'?)" if close else ""
     raise ScenarioError(
-        f"unknown scenario '{name_or_path}': give a bundled name ({', '.join(bundled_scenarios())}) or a .toml path"
+        f"unknown scenario '{name_or_path}'{hint}: give a bundled name ({', '.join(names)}) or a .toml path"
     )
 
 
@@ -480,11 +507,30 @@ def _unknown(key: str, keys: list[str], chosen: dict[str, str] | None = None) ->
     head, _, leaf = key.rpartition(".")
     same = {k.rpartition(".")[2]: k for k in keys if k.rpartition(".")[0] == head}
     close = [same[m] for m in difflib.get_close_matches(leaf, list(same), n=1, cutoff=0.5)] if head else []
+    if not head:  # a bare word: a top-level key, or the last part of any key (durration -> simulation.duration)
+        leaves = {k.rpartition(".")[2]: k for k in reversed(keys)}
+        close = [leaves[m] for m in difflib.get_close_matches(leaf, list(leaves), n=1, cutoff=0.75)]
     close = close or difflib.get_close_matches(key, keys, n=1)
     hint = f" (did you mean '{close[0]}'?)" if close else ""
     section = key.partition(".")[0]
     whose = f" of {chosen[section]}" if chosen and section in chosen else ""
     return ScenarioError(f"unknown key '{key}'{whose}{hint}")
+
+
+SHORT_KEYS = {"duration": "simulation.duration", "dt": "simulation.dt", "seed": "simulation.seed"}
+
+
+def plain(value: Any) -> Any:
+    """A value as TOML has it: numpy arrays and tuples as lists, numpy scalars as Python numbers."""
+    if isinstance(value, np.ndarray):
+        return plain(value.tolist())
+    if isinstance(value, (list, tuple)):
+        return [plain(v) for v in value]
+    if isinstance(value, np.generic):
+        return value.item()
+    if isinstance(value, dict):
+        return {k: plain(v) for k, v in value.items()}
+    return value
 
 
 def parse_override(text: str) -> tuple[str, Any]:
@@ -586,7 +632,7 @@ def load_scenario(name_or_path: str, overrides: list[str] | tuple = (), **direct
     raw = copy.deepcopy(raw)
     from_file_graph = _get(raw, ["graph", "file"])
     sets = [parse_override(t) for t in overrides]
-    sets += [(k, v) for k, v in direct.items() if v is not None]
+    sets += [(k, plain(v)) for k, v in direct.items() if v is not None]
     for key, value in sets:
         _set_path(raw, key, value)
     graph_from_cli = any(k == "graph.file" for k, _ in sets)
@@ -631,7 +677,7 @@ def build_scenario(
 
     ``graph`` gives the communication graph by value (then ``graph.file`` is only its name).
     """
-    raw = copy.deepcopy(raw)
+    raw = copy.deepcopy(plain(raw))
     plant_raw = raw.get("plant", {}) if isinstance(raw.get("plant", {}), dict) else {}
     model_name = plant_raw.get("model", PlantSection().model)
     if not isinstance(model_name, str):
@@ -673,9 +719,7 @@ def build_scenario(
     network = _convert("network", {**net_raw, "model": net_model.Params.__struct_config__.tag}, net_model.Params)
     graph_path = ""
     gfile = sections["graph"].file
-    if graph is not None:
-        pass
-    elif Path(gfile).suffix:
+    if Path(gfile).suffix:  # a file (also when the graph comes by value: where it was read from)
         gp = Path(gfile)
         if not gp.is_absolute() and graph_from_file and base is not None:
             gp = base / gp

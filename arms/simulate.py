@@ -62,11 +62,11 @@ from .loop import (
     sample_row,
 )
 from .metrics import LoopEnvelopes, MetricsAccumulator, compute_metrics
-from .progress import progress_bar
+from .progress import CompileNotice, progress_bar
 from .scenario import Scenario
 from .storage import DiskStore, MemoryStore, save_npz
 
-__all__ = ["RunResult", "Failure", "RunInterrupted", "simulate", "prepare", "make_plant"]
+__all__ = ["RunResult", "Failure", "Interruption", "RunInterrupted", "simulate", "prepare", "make_plant"]
 
 INVERSE_MODES = {"exact": INV_EXACT, "euler": INV_EULER, "none": INV_NONE}
 
@@ -97,29 +97,74 @@ class Failure:
         }
 
 
+@dataclass(frozen=True)
+class Interruption:
+    """A run stopped from outside (Ctrl-C, SIGTERM) at ``time`` [s] of ``planned`` [s]."""
+
+    time: float
+    planned: float
+    cause: str = "KeyboardInterrupt"
+
+    @property
+    def message(self) -> str:
+        return f"interrupted at t = {self.time:.4f} s of {self.planned:g} s ({self.cause})"
+
+    def as_dict(self) -> dict:
+        return {"time": self.time, "planned": self.planned, "cause": self.cause}
+
+
+STATUSES = ("completed", "diverged", "interrupted")
+
+
 @dataclass
 class RunResult:
     """One run: signals by name (time first, then agents), metrics, success and message.
 
     ``signals["y"][k, i]`` is agent i+1's output at ``time[k]``; see docs/cli.md for every name.
+    ``status`` is ``"completed"``, ``"diverged"`` (``failure`` says where) or ``"interrupted"``
+    (``interruption`` says when); the metrics of a run that stopped early are over what ran.
     ``paths`` holds the files written for the run (by :func:`arms.run`), by kind.
     """
 
     scenario: Scenario
     plant: str
-    signals: dict[str, np.ndarray]
-    metrics: dict
+    signals: dict[str, np.ndarray] = field(repr=False)
+    metrics: dict = field(repr=False)
     failure: Failure | None = None
-    paths: dict[str, Any] = field(default_factory=dict)
-    envelopes: Any = None  # arms.envelopes.Envelopes: what the figures draw, taken at every sample
+    paths: dict[str, Any] = field(default_factory=dict, repr=False)
+    envelopes: Any = field(default=None, repr=False)  # arms.envelopes.Envelopes: what the figures draw
+    interruption: Interruption | None = None
+
+    @property
+    def status(self) -> str:
+        """``"completed"``, ``"diverged"`` or ``"interrupted"``."""
+        return "interrupted" if self.interruption is not None else "diverged" if self.failure else "completed"
 
     @property
     def success(self) -> bool:
-        return self.failure is None
+        """The run reached its planned end without diverging."""
+        return self.status == "completed"
 
     @property
     def message(self) -> str:
+        if self.interruption is not None:
+            return self.interruption.message
         return "ok" if self.failure is None else self.failure.message
+
+    @property
+    def metrics_per_agent(self) -> dict[str, np.ndarray]:
+        """Each per-agent metric (``metrics.json``'s ``metrics_per_agent``) as an (N,) array."""
+        return {k: np.asarray(v, float) for k, v in self.metrics["metrics_per_agent"].items()}
+
+    def __repr__(self) -> str:
+        m = self.metrics
+        rms = m.get("rms_tracking_error_settled", float("nan"))
+        unit = self.scenario.plant_model.output_unit
+        return (
+            f"RunResult({self.scenario.label!r} on {self.plant}, {self.status}, {m.get('steps', 0)} steps, "
+            f"{m.get('n_agents', '?')} agents, settled RMS {rms:.4g}{' ' + unit if unit else ''}"
+            f"{'' if self.status == 'completed' else ': ' + self.message})"
+        )
 
     @property
     def time(self) -> np.ndarray:
@@ -439,12 +484,17 @@ def single_threaded_blas():
 
 
 def _simulate(scn, plant_kind, progress, recorder, root, chunk_steps, sinks, store_dir) -> RunResult:
-    prep = prepare(scn, plant_kind, chunk_steps)
+    notice = CompileNotice(progress)  # a word if compiling the loop (numba, the first run) takes a while
+    try:
+        prep = prepare(scn, plant_kind, chunk_steps)
+    except BaseException:
+        notice.done()
+        raise
     buffers = (Chunks(prep), Chunks(prep))
     backends = [choose_backend(prep, b) for b in buffers]
     N, K = prep.n_agents, prep.n_samples
     dt = scn.simulation.dt
-    acc = MetricsAccumulator(scn.settle_window, N, estimate=prep.built.kind.estimate)
+    acc = MetricsAccumulator(scn.settle_window, N, estimate=prep.built.kind.estimate, n_samples=K)
     sim = scn.simulation
     store = (
         DiskStore(Path(store_dir), sim.stride, sim.store_dtype)
@@ -459,12 +509,13 @@ def _simulate(scn, plant_kind, progress, recorder, root, chunk_steps, sinks, sto
         recorder.begin_run(root, scn, scn.graph(), prep.kind, network=prep.network.info)
         rec_setup = time.perf_counter() - t_rec
     failure: Failure | None = None
-    bar = progress_bar(K, f"{scn.name} on {prep.kind}", enabled=progress)
+    bar = None  # started at the first chunk, so that its rate and time left leave the compilation out
 
     k = 0
     hold = getattr(prep.plant, "hold", None)
     kept = 0  # samples every sink has taken
     interrupted: BaseException | None = None
+    interruption: Interruption | None = None
     t_start = time.perf_counter()
     loop = ChunkProducer(prep, buffers, backends)
     try:
@@ -496,6 +547,9 @@ def _simulate(scn, plant_kind, progress, recorder, root, chunk_steps, sinks, sto
                                 recorder.log_chunk(root, view)
                                 rec_time += time.perf_counter() - t_rec
                         kept = k
+                    if bar is None:
+                        notice.done()
+                        bar = progress_bar(K, f"{scn.name} on {prep.kind}", enabled=progress, initial=k)
                     bar.update(k)
                     loop.release(which)
                     if failure is not None:
@@ -507,9 +561,12 @@ def _simulate(scn, plant_kind, progress, recorder, root, chunk_steps, sinks, sto
     except KeyboardInterrupt as exc:  # Ctrl-C or SIGTERM: the run so far becomes the result, then it is raised
         interrupted = exc
         k = kept
-        failure = Failure(k * dt, "interrupted", None, float("nan"), f"interrupted ({type(exc).__name__})")
+        failure = None
+        interruption = Interruption(k * dt, K * dt, _cause(exc))
     finally:
-        bar.close()
+        notice.done()
+        if bar is not None:
+            bar.close()
         if recorder is not None:
             t_rec = time.perf_counter()
             recorder.flush(root)
@@ -518,13 +575,13 @@ def _simulate(scn, plant_kind, progress, recorder, root, chunk_steps, sinks, sto
         store.close(shapes)  # signals.npz of what was stored, whatever ended the run
     wall = elapsed - rec_time
     sig = store.signals(shapes)
-    metrics = compute_metrics(scn, prep, acc, k, wall, failure)
+    metrics = compute_metrics(scn, prep, acc, k, wall, failure, interruption)
     metrics["backend"] = backends[0].name
     metrics["loop_elapsed_s"] = elapsed
     metrics["recording_wall_time_s"] = rec_time + rec_setup
     metrics["recording_setup_s"] = rec_setup
     metrics["store_every"] = store.stride
-    res = RunResult(scn, prep.kind, sig, metrics, failure, envelopes=env)
+    res = RunResult(scn, prep.kind, sig, metrics, failure, envelopes=env, interruption=interruption)
     if isinstance(store, DiskStore):
         res.paths["signals"] = store.path
     if recorder is not None:
@@ -660,6 +717,13 @@ def deferred_interrupts():
                 handler(signum, None)  # e.g. KeyboardInterrupt, now that the chunk is whole
             elif handler == signal.SIG_DFL:
                 signal.raise_signal(signum)
+
+
+def _cause(exc: BaseException) -> str:
+    """What interrupted a run: the signal's name where :mod:`arms.processes` says it, else the exception's."""
+    if exc.args and str(exc.args[0]).startswith("SIG"):  # arms.processes.Interrupted("SIGTERM")
+        return str(exc.args[0])
+    return "SIGINT" if type(exc) is KeyboardInterrupt else type(exc).__name__
 
 
 class RunInterrupted(KeyboardInterrupt):

@@ -50,7 +50,7 @@ COLS = [
     ("settled RMS (median)", "settled RMS, median"),
     ("settled RMS (max)", "max"),
     ("settled torque (max)", "settled torque, max"),
-    ("chattering [/s] (median)", "chattering [/s]"),
+    ("chattering (median)", "chattering"),
     ("observer error (median)", "observer error"),
 ]
 
@@ -126,7 +126,8 @@ def main() -> None:
         "seeds agree to about 1e-6), so median and max coincide there.",
         "",
         "Columns: settled RMS tracking error (max over agents, window 10–20 s; median and max over the cases),",
-        "settled peak applied torque (max), control total variation per second (median), settled observer error",
+        "settled peak applied torque (max), chattering: the control total variation per second Σ|Δu_d|/T (median;",
+        "N·m/s for the arms, per second of the dimensionless input for Example 1), settled observer error",
         "(median). A failed case (diverged) is counted and left out of the other columns.",
         "",
     ]

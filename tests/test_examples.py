@@ -238,8 +238,8 @@ def test_the_metrics_kernel_is_numpy_on_the_chunks_of_a_run():
     sig = {n: a for n, a in full.signals.items()}
     N = sig["y"].shape[1]
     t0, t1 = window = full.scenario.settle_window
-    acc = MetricsAccumulator(window, N)
     K = sig["time"].size
+    acc = MetricsAccumulator(window, N, n_samples=K)
     for k0 in range(0, K, 1500):
         acc.update({name: a[k0 : k0 + 1500] for name, a in sig.items()})
     err = sig["y"] - sig["y0"][:, None]
@@ -256,6 +256,21 @@ def test_the_metrics_kernel_is_numpy_on_the_chunks_of_a_run():
     assert acc.max_u_win == np.max(np.abs(sig["u"][win]))
     assert acc.max_applied_win == np.max(np.abs(sig["applied"][win]))
     assert acc.max_w == np.max(sig["W_norm"]) and acc.finite
+    # per agent over the window, and over the buckets of a run stopped early (its second half)
+    from arms.kernels import BUCKET
+
+    np.testing.assert_array_equal(acc.max_agent[:, BUCKET.e], np.max(np.abs(err[win]), axis=0))
+    np.testing.assert_array_equal(acc.max_agent[:, BUCKET.u], np.max(np.abs(sig["u"][win]), axis=0))
+    np.testing.assert_array_equal(acc.max_agent[:, BUCKET.ud], np.max(np.abs(sig["u_d"]), axis=0))
+    np.testing.assert_array_equal(
+        acc.max_agent[:, BUCKET.obs], np.max(np.abs(sig["x"][win] - sig["xhat"][win]), axis=(0, 2))
+    )
+    tail = acc.tail(3001)
+    k = tail["start_sample"]
+    assert 3001 <= k < 3001 + K / acc.BUCKETS and tail["samples"] == K - k
+    np.testing.assert_allclose(tail["rms"], np.sqrt(np.mean(err[k:] ** 2, axis=0)), rtol=1e-12)
+    np.testing.assert_array_equal(tail["max"][:, BUCKET.e], np.max(np.abs(err[k:]), axis=0))
+    np.testing.assert_array_equal(tail["max"][:, BUCKET.applied], np.max(np.abs(sig["applied"][k:]), axis=0))
     for where in ("u", "W_norm"):  # a signal the kernel reads, and one it does not
         bad = {name: a[:200].copy() for name, a in sig.items()}
         bad[where][150, 1] = np.nan

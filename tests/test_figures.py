@@ -52,6 +52,19 @@ def problems(fig, units: bool) -> list[str]:
             if outside(t.get_window_extent(r)):
                 out.append(f"outside the figure: {t.get_text()!r}")
     legends = [ax.get_legend() for ax in fig.axes if ax.get_legend() is not None]
+    for lg in legends:  # a legend is never over the data: no drawn point of any curve lies under it
+        lb = lg.get_window_extent(r)
+        for ax in fig.axes:
+            for line in ax.get_lines():
+                xy = np.column_stack([line.get_xdata(), line.get_ydata()]).astype(float)
+                xy = xy[np.all(np.isfinite(xy), axis=1)]
+                if not xy.size:
+                    continue
+                px = ax.transData.transform(xy)
+                under = (px[:, 0] > lb.x0) & (px[:, 0] < lb.x1) & (px[:, 1] > lb.y0) & (px[:, 1] < lb.y1)
+                if under.any():
+                    out.append(f"a legend over the curve {line.get_label()!r} ({ax.get_ylabel()!r})")
+                    break
     for ax in fig.axes:
         if ax.get_label() == "<colorbar>":
             continue
@@ -94,6 +107,41 @@ def test_the_run_and_comparison_figures(drawn, tmp_path, scenario, units):
         assert len(drawn) == 4
     for fig in drawn:
         assert problems(fig, units) == [], fig.axes[0].get_title()
+
+
+def test_agents_are_told_apart_and_the_units_are_the_models(drawn, tmp_path):
+    """Twelve agents in twelve (colour, line style) pairs of a colour-blind-safe scheme; the input axis
+    named and in the unit of the plant model (torque in N·m for the arms, a dimensionless input for
+    Example 1)."""
+    for scenario, name, unit in (("example2", "torque", "[N·m]"), ("example1", "input", None)):
+        drawn.clear()
+        res = simulate(load_scenario(scenario, ["simulation.duration=0.5"]), "analytic", progress=False)
+        figures.run_figures(res, tmp_path)
+        outputs, controls = drawn[0], drawn[-1]
+        agents = [ln for ln in outputs.axes[0].get_lines() if ln.get_label().startswith("y") and ln.get_label() != "y0"]
+        assert len(agents) == 12
+        pairs = {(_colour(ln), ln.get_linestyle()) for ln in agents}
+        assert len(pairs) == 12
+        safe = {tuple(np.round(matplotlib.colors.to_rgba(c), 3)) for c in figures.AGENT_COLOURS}
+        assert {_colour(ln) for ln in agents} <= safe
+        label = controls.axes[0].get_ylabel()
+        assert label.startswith(name) and "torque" not in label.replace(name, "", 1)
+        assert (unit in label) if unit else ("[" not in label)
+
+
+def test_a_run_that_stopped_is_marked_where_it_stopped(drawn, tmp_path):
+    """A diverged run's figures end where it stopped, with a line and its status there."""
+    bad = simulate(load_scenario("example2", ["controller.inverse=euler", "simulation.duration=4.0"]), "analytic",
+                   progress=False)  # fmt: skip
+    assert bad.status == "diverged"
+    figures.run_figures(bad, tmp_path)
+    t = bad.metrics["simulated_time"]
+    for fig in drawn:
+        for ax in fig.axes:
+            assert ax.get_xlim()[1] == pytest.approx(t, rel=1e-6)
+            assert any(np.allclose(ln.get_xdata(), t) and ln.get_linestyle() == "-." for ln in ax.get_lines())
+        assert any(f"diverged at t = {t:g} s" in tx.get_text() for tx in fig.axes[0].texts)
+        assert problems(fig, units=True) == []
 
 
 def test_the_comparison_figure_draws_no_floor_for_identical_samples(drawn, tmp_path):
@@ -140,6 +188,10 @@ def test_the_campaign_figures(drawn, tmp_path):
     }
     figure(league, tmp_path / "league.png")
     assert len(drawn) == 2
+    ax = drawn[1].axes[0]
+    assert ax.get_yscale() == "log" and not ax.patches  # dots on a log axis, no bars (lengths mean nothing)
+    medians = next(c for c in ax.collections if c.get_label().startswith("median"))
+    np.testing.assert_allclose(medians.get_offsets()[:, 1], [0.01, 0.05])
     for fig in drawn:
         assert problems(fig, units=True) == []
     assert np.isfinite(s["rms_tracking_error_settled"]["median"])

@@ -74,8 +74,15 @@ def test_an_interrupted_run_keeps_what_it_did_and_ends_its_output_process(tmp_pa
     # the run up to the interruption: metrics, signals, figures, a complete recording
     out = tmp_path / "o"
     m = json.loads((out / "metrics.json").read_text())
-    assert m["success"] is False and m["failure"]["signal"] == "interrupted"
+    assert m["success"] is False and m["status"] == "interrupted" and m["failure"] is None
+    assert m["interruption"]["cause"] == sig.name and m["interruption"]["time"] == m["simulated_time"]
     assert 0 < m["steps"] < 200_000
+    # the settled metrics over what ran: the second half of it (snapped to a bucket of the planned run)
+    t0, t1 = m["settle_window"]
+    assert t1 == m["simulated_time"] and abs(t0 - t1 / 2) <= 200.0 / 500 + 1e-9
+    assert np.isfinite(m["rms_tracking_error_settled"]) and np.isfinite(m["max_abs_tracking_error_settled"])
+    assert "the second half of what ran" in m["settle_note"]
+    assert f"interrupted at t = {m['simulated_time']:.4f} s" in err
     assert np.load(out / "signals.npz")["y"].shape[0] == len(range(0, m["steps"], 10))
     assert (out / "outputs.png").is_file()
     ents = read_recording(out / "run.rrd")

@@ -136,7 +136,7 @@ def test_a_long_run_holds_flat_memory_and_writes_as_it_goes(window, tmp_path):
     # Ctrl-C: the run up to then is written, nothing is left running
     assert rc == 130
     m = json.loads((out / "metrics.json").read_text())
-    assert m["failure"]["signal"] == "interrupted" and m["steps"] > 0
+    assert m["status"] == "interrupted" and m["failure"] is None and m["steps"] > 0
     with np.load(out / "signals.npz") as z:
         assert z["y"].shape[0] == -(-m["steps"] // 10) and z["y"].dtype == np.float32
     assert not (out / PARTIAL).exists()

@@ -40,7 +40,7 @@ COLUMNS = (  # (metric, heading, aggregate over the cases)
     ("rms_tracking_error_total", "transient RMS (median)", "median"),
     ("max_abs_torque", "peak torque (max)", "max"),
     ("max_abs_applied_torque_settled", "settled torque (max)", "max"),
-    ("control_total_variation_per_s", "chattering [/s] (median)", "median"),
+    ("control_total_variation_per_s", "chattering (median)", "median"),
     ("max_observer_error_settled", "observer error (median)", "median"),
     ("wall_time_s", "loop time [s] (median)", "median"),
 )
@@ -218,7 +218,8 @@ def markdown(summary: dict) -> str:
 
 
 def figure(summary: dict, path: Path) -> Path:
-    """Median settled RMS per controller (bars, log scale), one panel per plant and grid point."""
+    """Median and max settled RMS per controller (dots on a log axis, the range between them a line: a
+    position on it is the value, unlike a bar's length on a log axis), one panel per plant and grid point."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -234,8 +235,9 @@ def figure(summary: dict, path: Path) -> Path:
         med = [g["settled RMS (median)"] or np.nan for g in gs]
         worst = [g["settled RMS (max)"] or np.nan for g in gs]
         x = np.arange(len(gs))
-        ax.bar(x, med, color="C0", label="median")
-        ax.scatter(x, worst, color="C3", marker="_", s=300, label="max", zorder=3)
+        ax.vlines(x, med, worst, color="0.6", lw=1.5, zorder=2)
+        ax.scatter(x, med, color="#332288", marker="o", s=36, label="median over the cases", zorder=3)
+        ax.scatter(x, worst, color="#CC6677", marker="^", s=36, label="max over the cases", zorder=3)
         for xi, g in zip(x, gs, strict=True):
             if g["failed"]:
                 ax.annotate(f"{g['failed']} failed", (xi, 1.0), xycoords=("data", "axes fraction"), ha="center",
@@ -247,7 +249,8 @@ def figure(summary: dict, path: Path) -> Path:
         unit = summary.get("output_unit") or ""
         ax.set_ylabel("settled RMS tracking error" + (f" [{unit}]" if unit else ""))
         ax.grid(axis="y", alpha=0.3, which="both")
-        ax.legend(fontsize=8)
+        ax.set_xlim(-0.6, len(gs) - 0.4)
+    axes[0, -1].legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.02, 1.0), borderaxespad=0.0)
     fig.suptitle(f"League: {summary['scenario']}", fontsize=11)
     fig.savefig(path, dpi=100)
     plt.close(fig)

@@ -35,7 +35,7 @@ METRIC_COLUMNS = (
     "wall_time_s",
 )
 BASE_COLUMNS = ("key", "seed", "topology", "n_agents", "plant", "controller")
-TAIL_COLUMNS = ("success", "message", "lemma2_min_real_part", *METRIC_COLUMNS, "case_wall_s", "worker")
+TAIL_COLUMNS = ("success", "criteria_met", "message", "lemma2_min_real_part", *METRIC_COLUMNS, "case_wall_s", "worker")
 
 
 class Table:
@@ -116,6 +116,11 @@ def _ok(r: dict) -> bool:
     return str(r.get("success")) == "True"
 
 
+def _met(r: dict) -> bool:
+    """The case met its scenario's validation criteria (``arms validate``'s), beyond not diverging."""
+    return str(r.get("criteria_met")) == "True"
+
+
 def _group_key(r: dict, grid_cols: list[str]) -> tuple:
     return (r["topology"], *(r[c] for c in grid_cols))
 
@@ -156,7 +161,8 @@ def summarise(rows: list[dict], grid_cols: list[str]) -> dict:
         med, lo, hi = _median_ci(e)
         return {
             "cases": len(rs),
-            "succeeded": len(ok),
+            "succeeded": len(ok),  # did not diverge
+            "criteria_met": sum(1 for r in rs if _met(r)),  # and met the scenario's [validate] criteria
             "failed": len(rs) - len(ok),
             "rms_tracking_error_settled": {
                 "median": med,

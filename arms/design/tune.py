@@ -310,7 +310,8 @@ def finish(study, spec: TuneSpec, base, kind, out: Path, command: str, engine) -
         "baseline_train": study.user_attrs.get("baseline"),
         "best": None,
     }
-    pareto_figure(study, out / "pareto.png", spec, unit=base.plant_model.output_unit)
+    pareto_figure(study, out / "pareto.png", spec, unit=base.plant_model.output_unit,
+                  input_unit=base.plant_model.input_unit)  # fmt: skip
     if best is None:
         (out / "report.md").write_text(f"# arms tune\n\n`{command}`\n\nNo feasible trial in {len(complete)}.\n")
         return summary
@@ -332,7 +333,7 @@ def finish(study, spec: TuneSpec, base, kind, out: Path, command: str, engine) -
         )
         summary["baseline_test"], summary["best"]["test"] = res["baseline_test"][0], res["best_test"][0]
     summary["importance"] = importances(study)
-    write_report(summary, out / "report.md", command, spec)
+    write_report(summary, out / "report.md", command, spec, base.plant_model.input_unit)
     return summary
 
 
@@ -356,9 +357,9 @@ def importances(study) -> dict[str, float] | None:
     return {k: float(v) for k, v in imp.items()}
 
 
-def pareto_figure(study, path: Path, spec: TuneSpec, unit: str = "") -> Path | None:
-    """Tracking against chattering for every finished trial, coloured by the settled peak torque
-    (``unit``: the plant's output unit, e.g. "rad"; the robot arm's torque is in N·m)."""
+def pareto_figure(study, path: Path, spec: TuneSpec, unit: str = "", input_unit: str = "") -> Path | None:
+    """Tracking against chattering for every finished trial, coloured by the settled peak input
+    (``unit``, ``input_unit``: the plant's output and input units, e.g. "rad" and "N·m")."""
     from optuna.trial import TrialState
 
     trials = study.get_trials(deepcopy=False, states=(TrialState.COMPLETE,))
@@ -373,7 +374,7 @@ def pareto_figure(study, path: Path, spec: TuneSpec, unit: str = "") -> Path | N
     y = np.array([t.user_attrs["score"]["chattering"] for t in trials])
     c = np.array([t.user_attrs["score"]["peak_torque_settled"] for t in trials])
     feas = np.array([all(v <= 0 for v in t.user_attrs["constraints"]) for t in trials])
-    fig, ax = plt.subplots(figsize=(7, 4.5), constrained_layout=True)
+    fig, ax = plt.subplots(figsize=(9.5, 4.5), constrained_layout=True)
     cf = np.where(np.isfinite(c), c, np.nan)
     from matplotlib.colors import LogNorm
 
@@ -398,19 +399,21 @@ def pareto_figure(study, path: Path, spec: TuneSpec, unit: str = "") -> Path | N
         )
     ax.set_xscale("log")
     ax.set_yscale("log")
-    uy, uu = (f" [{unit}]", "N·m") if unit else ("", "")
+    uy, uu = (f" [{unit}]" if unit else ""), input_unit
     ax.set_xlabel(f"{spec.score} settled RMS tracking error over the training graphs{uy}")
-    ax.set_ylabel(f"worst control total variation [{uu + '/s' if uu else 'per s'}]")
+    ax.set_ylabel(f"chattering: worst Σ|Δu_d|/T [{uu + '/s' if uu else '1/s'}]")
     if feas.any():
-        fig.colorbar(sc, ax=ax, label="settled peak applied torque" + (f" [{uu}]" if uu else ""))
-    ax.legend(fontsize=8, loc="best")
+        fig.colorbar(sc, ax=ax, label="settled peak applied input" + (f" [{uu}]" if uu else ""))
+    ax.legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.25, 1.0), borderaxespad=0.0)
     ax.set_title(f"arms tune: {len(trials)} trials", fontsize=10)
     fig.savefig(path, dpi=110)
     plt.close(fig)
     return path
 
 
-def write_report(summary: dict, path: Path, command: str, spec: TuneSpec) -> None:
+def write_report(summary: dict, path: Path, command: str, spec: TuneSpec, input_unit: str = "") -> None:
+    per_s = f"{input_unit}/s" if input_unit else "1/s"  # Σ|Δu_d| per second, in u_d's unit per second
+
     def row(name, s):
         if not s:
             return f"| {name} | - | - | - | - | - |"
@@ -429,7 +432,7 @@ def write_report(summary: dict, path: Path, command: str, spec: TuneSpec) -> Non
         f"Score: the {spec.score} settled RMS tracking error; a diverged case counts as 10^3 to 10^4 "
         "(later is better).",
         "",
-        "| gains, graphs | diverged | score RMS | median RMS | settled peak torque | chattering [/s] |",
+        f"| gains, graphs | diverged | score RMS | median RMS | settled peak torque | chattering [{per_s}] |",
         "|---|---|---|---|---|---|",
         row(
             f"scenario's own, training seeds {spec.train_seeds.start}:{spec.train_seeds.stop}",
