@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import sys
+import threading
+import time
 
 from tqdm import tqdm
 
@@ -64,9 +66,6 @@ class CompileNotice:
     how long it took when it is done.  ``enabled`` False: silent."""
 
     def __init__(self, enabled: bool, after: float = 2.0, file=None):
-        import threading
-        import time
-
         self._t0 = time.perf_counter()
         self._said = False
         self._lock = threading.Lock()
@@ -84,8 +83,6 @@ class CompileNotice:
 
     def done(self) -> float | None:
         """The first chunk is done: the seconds it took if the notice was shown, else None."""
-        import time
-
         if self._timer is None:
             return None
         self._timer.cancel()

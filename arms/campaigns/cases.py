@@ -32,8 +32,11 @@ import msgspec
 import numpy as np
 import tomli_w
 
+from controllers import CONTROLLERS
 from controllers.graph import Graph, random_digraph
 
+from ..network import NETWORKS
+from ..plants import PLANTS
 from ..scenario import FILE_KEYS, Scenario, ScenarioError, build_scenario, load_scenario
 
 __all__ = ["Case", "parse_seeds", "parse_topology", "parse_grid", "random_topology", "build_cases", "graph_payload"]
@@ -81,10 +84,6 @@ class Case:
 def plugin_modules(raw: dict) -> tuple[str, ...]:
     """The modules that registered, in this process, the plant model, controller kind and network model
     ``raw`` names (none for built-in ones, entry points and dotted paths: every process finds those)."""
-
-    from arms.network import NETWORKS
-    from arms.plants import PLANTS
-    from controllers import CONTROLLERS
 
     out = []
     for registry, sec, tag in ((PLANTS, "plant", "model"), (CONTROLLERS, "controller", "kind"),
