@@ -268,6 +268,8 @@ def compute_metrics(scn, prep, acc: MetricsAccumulator, steps: int, wall: float,
     }
     if prep.network.info.get("schedule"):
         out["network"]["schedule"] = prep.network.info["schedule"]
+    if prep.network.info.get("per_link"):  # the columns of the net_link_* signals: [from, to] (0: the leader)
+        out["network"]["links"] = [list(pair) for pair in prep.network.info["links"]]
     out.update(prep.built.kind.metrics(scn.controller))
     out.update(
         {

@@ -304,10 +304,19 @@ class Scenario(msgspec.Struct, frozen=True, kw_only=True, dict=True):
         return NETWORKS.get(self.network_ref)
 
     def build_network(self, graph: Graph, message_size: int, chunk_rows: int = 2000):
-        """The network of a run of this scenario over ``graph`` (its model's ``build``)."""
+        """The network of a run of this scenario over ``graph`` (its model's ``build``), with the leader's
+        links the controller hears (:meth:`ControllerSection.leader_pinning`: the oracle's, every agent)."""
+        graph = self.leader_graph(graph)
         built = self.network_model.build(graph, message_size, self.network, self, chunk_rows)
         built.model = built.model or self.network_ref
         return built
+
+    def leader_graph(self, graph: Graph) -> Graph:
+        """``graph`` with the pinning the controller hears the leader with (itself if that is the graph's)."""
+        pin = np.asarray(self.controller.leader_pinning(graph.pinning), float)
+        if pin is graph.pinning or np.array_equal(pin, graph.pinning):
+            return graph
+        return Graph(graph.adjacency, pin, name=graph.name)
 
     # -- rules across sections --------------------------------------------------------------
     def check(self) -> None:

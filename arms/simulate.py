@@ -62,6 +62,7 @@ from .loop import (
     sample_row,
 )
 from .metrics import LoopEnvelopes, MetricsAccumulator, compute_metrics
+from .network.floor import LagFloor
 from .progress import CompileNotice, progress_bar
 from .scenario import Scenario
 from .storage import DiskStore, MemoryStore, save_npz
@@ -501,7 +502,10 @@ def _simulate(scn, plant_kind, progress, recorder, root, chunk_steps, sinks, sto
         if store_dir is not None
         else MemoryStore(sim.stride, sim.store_dtype)
     )
+    floor = LagFloor.of(scn, prep, acc.edges)  # the ideal follower on this run's deliveries, beside the loop
     shapes = buffers[0].view(0)  # every stored signal, with no rows
+    if floor is not None:
+        shapes["y_floor"] = np.zeros((0, N))
     env = LoopEnvelopes(K, dt, prep.built.kind.estimate, scn.order)
     rec_time = rec_setup = 0.0
     if recorder is not None:
@@ -537,6 +541,8 @@ def _simulate(scn, plant_kind, progress, recorder, root, chunk_steps, sinks, sto
                     with deferred_interrupts():  # every sink takes the whole chunk, or none does
                         if done:
                             view = buffers[which].view(done)
+                            if floor is not None:
+                                floor.update(k0, view)  # adds view["y_floor"]
                             acc.update(view)
                             store.update(k0, view)
                             env.update(k0, view)
@@ -576,6 +582,13 @@ def _simulate(scn, plant_kind, progress, recorder, root, chunk_steps, sinks, sto
     wall = elapsed - rec_time
     sig = store.signals(shapes)
     metrics = compute_metrics(scn, prep, acc, k, wall, failure, interruption)
+    net = metrics["network"]
+    if floor is not None:
+        net.update(floor.report(metrics, dt, K))
+    elif net["model"] == "ideal":  # every message at once: the ideal follower is the leader
+        net.update({"lag_floor_rms": 0.0, "excess_over_floor": metrics["rms_tracking_error_settled"]})
+    else:  # a model that writes no per-link ages and weights
+        net.update({"lag_floor_rms": None, "excess_over_floor": None})
     metrics["backend"] = backends[0].name
     metrics["loop_elapsed_s"] = elapsed
     metrics["recording_wall_time_s"] = rec_time + rec_setup

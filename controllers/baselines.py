@@ -233,6 +233,10 @@ class _CoopKind(ControllerKindBase):
         """Each message is the sender's estimate x̂_j: n values."""
         return order
 
+    def message_derivatives(self, order: int) -> tuple[int, ...]:
+        """x̂_{j,k}'s derivative is x̂_{j,k+1} (the chain of integrators (9)); the last one's is not sent."""
+        return (*range(1, order), -1)
+
     def signals(self, order: int) -> dict[str, int]:
         return {f.name: f.size({"n": order}) for f in PACKING.layouts["rec"].fields}
 

@@ -111,7 +111,7 @@ class PaperParams(ControllerSection, tag="paper"):
         float,
         doc(
             "every agent hears the leader with this pinning weight instead of the graph's b_i (not distributed: "
-            "the oracle; needs network.model = ideal); 0 = off"
+            "the oracle; the leader's messages reach every agent through the network model); 0 = off"
         ),
         msgspec.Meta(ge=0),
     ] = 0.0
@@ -151,6 +151,10 @@ class PaperParams(ControllerSection, tag="paper"):
 
     def min_time_constant(self) -> float:
         return min(self.tau)
+
+    def leader_pinning(self, pinning: np.ndarray) -> np.ndarray:
+        """The oracle (``oracle_pinning`` > 0) hears the leader at every agent with that weight."""
+        return np.full(np.shape(pinning), self.oracle_pinning) if self.oracle_pinning > 0 else pinning
 
 
 # ---------------------------------------------------------------------------------------------
@@ -282,7 +286,6 @@ PACKING = Packing(
         Field("w1_adapts", doc="1: Ŵ_{i,1} follows the output_error law (``w1_law``); 0: it is held"),
         Field("lyapunov", doc="1: the z_{i,1} coefficient of (41) for n = 2 is (d_i + b_i) (``stepn_coupling``)"),
         Field("measured_state", doc="1: the laws and messages use the measured x (``state_source``)"),
-        Field("oracle", doc="1: every agent hears the leader with ``oracle_pinning``"),
         Field("neural_networks", doc="``neural_networks``: 0 holds M̂_{i,1} and every Ŵ_{i,k} at zero"),
         Field("robust_terms", doc="``robust_terms``: 0 holds Δ̂_{i,1} at zero and δ_{i,k,0} = 0"),
     ),
@@ -318,7 +321,6 @@ PACKING = Packing(
             Field("max_state", doc="bound on |x̂| (``bounds.max_abs_state``)"),
             Field("max_weight", doc="bound on the weights and Δ̂_{i,1} (``bounds.max_abs_weight``)"),
             Field("observer_input_limit", doc="0: the observer is driven by u_d, as in (12)"),
-            Field("oracle_pinning", doc="0: the graph's b_i"),
         ),
         "S": Layout(
             Field("xhat", "N", "n", doc="x̂_i of the observer (12)"),
@@ -519,7 +521,7 @@ def _sample(mode, P, IP, S, dS, t, meas, recv, w, b, lead, u_d, rec, init):
     once, here; the two modes differ only in what is done with it."""
     N, n, p = IP[H.N], IP[H.n], IP[H.p]
     w1_adapts, lyapunov = IP[H.w1_adapts] == 1, IP[H.lyapunov] == 1
-    measured, oracle = IP[H.measured_state] == 1, IP[H.oracle] == 1
+    measured = IP[H.measured_state] == 1
     nn_on, robust_on = IP[H.neural_networks] == 1, IP[H.robust_terms] == 1
     counts = part(IP, IP, IF.counts)
     pv = _gains(P, IP)
@@ -530,7 +532,7 @@ def _sample(mode, P, IP, S, dS, t, meas, recv, w, b, lead, u_d, rec, init):
     a_M1, c_M1 = item(P, IP, PF.a_M1), item(P, IP, PF.c_M1)
     a_D1, c_D1 = item(P, IP, PF.a_Delta1), item(P, IP, PF.c_Delta1)
     max_state, max_weight = item(P, IP, PF.max_state), item(P, IP, PF.max_weight)
-    limit, pin = item(P, IP, PF.observer_input_limit), item(P, IP, PF.oracle_pinning)
+    limit = item(P, IP, PF.observer_input_limit)
     xhat, W, M1, D1, abar = _state(S, IP)
     dxhat, dW, dM1, dD1, dabar = _state(dS, IP)
     work = _work(S, IP)
@@ -541,7 +543,7 @@ def _sample(mode, P, IP, S, dS, t, meas, recv, w, b, lead, u_d, rec, init):
         yi = meas[i, 0]
         xh, Wi = xhat[i], W[i]
         xl = meas[i] if measured else xh  # the state the laws use: x̂ (12), or x measured (an ablation)
-        bi = pin if oracle else b[i]  # the oracle hears the leader at every agent
+        bi = b[i]  # the network's pinning: the oracle's leader_pinning hears the leader at every agent
         ud, z1, db, th1 = agent_laws(
             i, yi, counts[i], recv, w[i], bi, lead[i], pv, xl, Wi, M1[i], D1[i], abar[i], lyapunov, init, work
         )
@@ -647,6 +649,12 @@ class PaperController(ControllerKindBase):
     def message_size(self, order: int) -> int:
         return len(MSG)  # (y_j, x̂_{j,2})
 
+    def message_derivatives(self, order: int) -> tuple[int, ...]:
+        """y_j's derivative is x̂_{j,2} (x_{j,2} = ẏ_j in the form (9)); x̂_{j,2}'s is not sent."""
+        out = [-1] * len(MSG)
+        out[MSG.y] = MSG.xhat2
+        return tuple(out)
+
     def signals(self, order: int) -> dict[str, int]:
         return signals(order)
 
@@ -720,7 +728,6 @@ class PaperController(ControllerKindBase):
                 "w1_adapts": prm.w1_law == "output_error",
                 "lyapunov": prm.stepn_coupling == "lyapunov",
                 "measured_state": prm.state_source == "measured",
-                "oracle": prm.oracle_pinning > 0,
             },
             P={
                 "delta0": list(prm.delta0) if prm.robust_terms else [0.0] * n,  # the no-robust ablation: δ0 = 0

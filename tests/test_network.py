@@ -25,7 +25,7 @@ def _run(*sets, plant="analytic", scenario="example2"):
     return simulate(load_scenario(scenario, [SHORT, *FULL, *sets]), plant, progress=False)
 
 
-def _same(a, b, skip=("net_",)):
+def _same(a, b, skip=("net_", "y_floor")):  # the network's statistics and its lag floor
     assert a.message == b.message
     for name, x in a.signals.items():
         if not any(name.startswith(p) for p in skip):

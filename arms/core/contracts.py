@@ -72,6 +72,11 @@ class ControllerSection(Section, frozen=True, tag_field="kind"):
         """The smallest time constant of the laws (the sample time may not exceed it), or None."""
         return None
 
+    def leader_pinning(self, pinning):
+        """The pinning weights b_i the controller hears the leader with, from the graph's (N,): the
+        network model delivers the leader's messages on exactly these links (default: the graph's)."""
+        return pinning
+
 
 @dataclass(frozen=True)
 class ControllerSetup:
@@ -184,6 +189,11 @@ class ControllerKindBase:
 
     def tuning_sets(self, values: dict, order: int) -> list[str]:
         return [f"controller.{k}={float(v)!r}" for k, v in values.items()]
+
+    def message_derivatives(self, order: int) -> tuple[int, ...]:
+        """For each entry of a message, the entry that holds its time derivative, or −1: what a
+        receiver-side predictor (``network.predictor``) extrapolates each entry by.  Default: none."""
+        return (-1,) * self.message_size(order)
 
 
 def _instance(obj: Any, what: str, name: str) -> Any:

@@ -27,7 +27,7 @@ import csv
 import math
 import tomllib
 from pathlib import Path
-from typing import Annotated
+from typing import Annotated, Literal
 
 import msgspec
 import numpy as np
@@ -98,6 +98,13 @@ class StandardNetwork(NetworkSection, frozen=True, tag="standard"):
     trace: Annotated[
         str, doc("a recorded trace to replay: CSV t_send,from,to,delay (delay in s or 'lost'; 0 = the leader)")
     ] = ""
+    predictor: Annotated[
+        Literal["none", "linear"],
+        doc(
+            "receiver side: each held message as it is (none), or extrapolated by its age with the message's own "
+            "derivative entries (linear: y_j + age·x̂_{j,2}, x̂_{j,k} + age·x̂_{j,k+1}, y0 + age·ẏ0)"
+        ),
+    ] = "none"
 
     def check(self) -> None:
         if self.loss_burst is not None:
@@ -146,6 +153,7 @@ PACKING = Packing(
         Field("trace_on", doc="1: a trace is replayed (``network.trace``)"),
         Field("failures_on", doc="1: random link failures (``network.link_mtbf``, ``link_mttr``)"),
         Field("repeat", doc="the switching schedule repeats every this many samples (0: it does not)"),
+        Field("predict", doc="1: the linear predictor (``network.predictor``)"),
     ),
     arrays={
         "NP": Layout(
@@ -198,6 +206,7 @@ PACKING = Packing(
         Field("trace_d", "ntr", doc="trace: delay in samples (−1: lost)"),
         Field("foff", "L + 1", doc="each link's first failure toggle"),
         Field("fail_k", "nfail", doc="the samples at which each link goes down, up, down, ..."),
+        Field("deriv", "M", doc="per message entry, the entry holding its derivative (−1: none), for the predictor"),
     ),
     int_array="INP",
 )
@@ -215,7 +224,7 @@ def deliver_standard(NP, INP, NS, k, t, sent, lead_sent, recv, age, w, b, lead, 
     """One sample of the standard network model (see the module docstring)."""
     N, m, M, L, cap, nseg = INP[H.N], INP[H.m], INP[H.M], INP[H.L], INP[H.cap], INP[H.nseg]
     period, loss_mode, repeat = INP[H.period_samples], INP[H.loss_mode], INP[H.repeat]
-    leader_net, delay0 = INP[H.leader] == 1, INP[H.delay_samples]
+    leader_net, delay0, predict = INP[H.leader] == 1, INP[H.delay_samples], INP[H.predict] == 1
     jitter_on, trace_on, fail_on = INP[H.jitter_on] == 1, INP[H.trace_on] == 1, INP[H.failures_on] == 1
     dt, qstep = item(NP, INP, NF.dt), item(NP, INP, NF.quantization)
     loss, jitter_s = item(NP, INP, NF.loss), item(NP, INP, NF.jitter)
@@ -224,6 +233,7 @@ def deliver_standard(NP, INP, NS, k, t, sent, lead_sent, recv, age, w, b, lead, 
     src, dst, slot = part(INP, INP, IF.src), part(INP, INP, IF.dst), part(INP, INP, IF.slot)
     seg_start, toff, foff = part(INP, INP, IF.seg_start), part(INP, INP, IF.toff), part(INP, INP, IF.foff)
     trace_k, trace_d, fail_k = part(INP, INP, IF.trace_k), part(INP, INP, IF.trace_d), part(INP, INP, IF.fail_k)
+    deriv = part(INP, INP, IF.deriv)
     held_k, ge_bad, up_now = part(NS, INP, SF.held_k), part(NS, INP, SF.ge_bad), part(NS, INP, SF.up)
     trace_ptr, fail_ptr = part(NS, INP, SF.trace_ptr), part(NS, INP, SF.fail_ptr)
     n_link_sent, n_link_arrived = part(NS, INP, SF.link_sent), part(NS, INP, SF.link_arrived)
@@ -323,13 +333,14 @@ def deliver_standard(NP, INP, NS, k, t, sent, lead_sent, recv, age, w, b, lead, 
                             held[ln, c] = ring_value[ln, r, c]
                     ring_arrive[ln, r] = -1.0
         a_s = (k - held_k[ln]) * dt
-        if is_leader:
-            lead[i, LEAD.y0] = held[ln, LEAD.y0]
+        if is_leader:  # the predictor: y0 + age·ẏ0
+            lead[i, LEAD.y0] = held[ln, LEAD.y0] + (a_s * held[ln, LEAD.y0dot] if predict else 0.0)
             lead[i, LEAD.y0dot] = held[ln, LEAD.y0dot]
             lead[i, LEAD.age] = a_s
         else:
-            for c in range(nv):
-                recv[i, slot[ln], c] = held[ln, c]
+            for c in range(nv):  # the predictor: each entry plus its age times the entry of its derivative
+                d = deriv[c]
+                recv[i, slot[ln], c] = held[ln, c] + (a_s * held[ln, d] if predict and d >= 0 else 0.0)
             age[i, slot[ln]] = a_s
         if per_link:
             link_age[ln] = a_s
@@ -503,8 +514,8 @@ def standard(graph: Graph, message_size: int, sec: StandardNetwork, scn, chunk_r
                 "network.schedule: the leader reaches no spanning tree even over the union of the graphs "
                 f"(agents {', '.join(map(str, schedule.union().unreachable()))} are never reached)"
             )
-        layout_graph = schedule.union()
-        graphs = schedule.graphs
+        graphs = [scn.leader_graph(g) for g in schedule.graphs]  # the leader's links the controller hears
+        layout_graph = Schedule(schedule.starts, graphs).union()
         starts = [int(round(t / dt)) for t in schedule.starts]
         repeat = int(round(schedule.repeat / dt)) if schedule.repeat else 0
     else:
@@ -576,12 +587,13 @@ def standard(graph: Graph, message_size: int, sec: StandardNetwork, scn, chunk_r
             "trace_on": bool(trace),
             "failures_on": any(fails),
             "repeat": repeat,
+            "predict": sec.predictor == "linear",
         },
         NP={"dt": dt, "seg_w": seg_w, "p_gb": p_gb, "p_bg": p_bg},
         NS={"ring_arrive": np.full((L, cap), -1.0)},
         INP={
             "src": src, "dst": dst, "slot": slot, "seg_start": starts, "toff": toff, "trace_k": tk, "trace_d": td,
-            "foff": foff, "fail_k": fk,
+            "foff": foff, "fail_k": fk, "deriv": _derivatives(scn, message_size, M),
         },
     )  # fmt: skip
     NS = packed["NS"]
@@ -623,6 +635,18 @@ def standard(graph: Graph, message_size: int, sec: StandardNetwork, scn, chunk_r
             "per_link": per_link,
         },
     )
+
+
+def _derivatives(scn, message_size: int, M: int) -> list[int]:
+    """The controller's message entries' derivative entries (−1: none), padded to M."""
+    declared = getattr(scn.controller_kind, "message_derivatives", None)
+    d = list(declared(scn.order)) if declared is not None else [-1] * message_size
+    if len(d) != message_size or any(not (-1 <= v < message_size) or v == c for c, v in enumerate(d)):
+        raise ScenarioError(
+            f"controller.kind = {scn.controller_ref!r}: message_derivatives {d} must give, for each of its "
+            f"{message_size} message entries, another entry or -1"
+        )
+    return d + [-1] * (M - message_size)
 
 
 class Standard:
