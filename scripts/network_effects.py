@@ -1,12 +1,18 @@
 """Measure what the network does to the scheme; write docs/network-effects.md and its figures.
 
-    python scripts/network_effects.py [--jobs 2] [--duration 20]
+    python scripts/network_effects.py [--jobs 2] [--duration 20] [--margin-duration 100]
 
 Each study is one campaign (`arms.campaigns.sweep` with a --grid over one network key) on the Fig. 4
 reconstruction, seed 0, for Example 2 on both plants and Example 1 on its analytic plant: constant
 delay, loss (independent and bursty), quantization, broadcast period, switching among three graphs
-that are each not spanning but jointly are, random link failures; then the delay margin of Example 2
-(the largest delay with settled RMS error <= 0.05 rad) by bisection on the delay in samples.
+that are each not spanning but jointly are, random link failures; every cell gives the settled error,
+the lag floor (an ideal follower on the run's own deliveries, arms/network/floor.py) and the excess
+over it.  Then the receiver-side predictor against no predictor, and the margins: for delay, burst
+loss, quantization and broadcast period, the largest value at which the closed loop stays bounded
+(it does not diverge within --margin-duration seconds, and its excess over the floor over the last
+fifth of the run is at most twice that over [0.4, 0.6] of it), by bisection on a grid, on Fig. 4
+(three seeds) and on ten random graphs of the class random:12, run as tasks on the campaign engine's
+Dask cluster.
 """
 
 from __future__ import annotations
@@ -23,6 +29,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 from arms.campaigns import sweep  # noqa: E402
+from arms.campaigns.cases import random_topology  # noqa: E402
 from arms.campaigns.engine import DaskEngine  # noqa: E402
 from arms.scenario import load_scenario  # noqa: E402
 from arms.simulate import simulate  # noqa: E402
@@ -93,118 +100,319 @@ def run_study(engine, name: str, duration: float) -> dict:
             )
             res = {}
             for r in rows:
-                err = float(r["rms_tracking_error_settled"]) if r["success"] == "True" else float("nan")
-                res[json.dumps(_value(r, key))] = (err, r["success"] == "True", r["message"])
+                ok = r["success"] == "True"
+                err = float(r["rms_tracking_error_settled"]) if ok else float("nan")
+                floor = float(r["network.lag_floor_rms"]) if ok else float("nan")
+                res[json.dumps(_value(r, key))] = (err, ok, r["message"], floor)
             out[f"{scenario} on {plant}"] = [res[json.dumps(v)] for v in grid_values]
     return {"key": key, "values": values, "label": label, "scale": scale, "extra": extra, "results": out}
 
 
-def delay_margin(plant: str, duration: float, limit: float = 0.05) -> tuple[float, list]:
-    """The largest delay (a whole number of samples) with settled RMS <= limit: bisection on [0, 200] ms."""
+PREDICTOR_DELAYS = [0.001, 0.002, 0.005, 0.01, 0.02, 0.05]
+PREDICTOR_RUNS = [("example2", "mujoco"), ("example2", "analytic"), ("example1", "analytic")]
+ROUGH = ["network.jitter=0.005", "network.loss=0.1"]  # the predictor with jitter and loss too (delay 10 ms)
 
-    def err(d: int) -> float:
-        res = simulate(
-            load_scenario("example2", [f"simulation.duration={duration}", f"network.delay={d * 1e-3}"]),
-            plant,
-            progress=False,
-        )
-        return res.metrics["rms_tracking_error_settled"] if res.success else float("inf")
+# the margins: effect -> (what is searched, the grid of values, fixed keys, label, shown as)
+MARGINS = {
+    "delay": ("network.delay", [float(d) * 1e-3 for d in np.unique(np.round(np.geomspace(1, 1000, 40)))], [],
+              "constant delay", "ms", 1e3),
+    "delay_followers": ("network.delay", [float(d) * 1e-3 for d in np.unique(np.round(np.geomspace(1, 1000, 40)))],
+                        ["network.leader=false"], "constant delay on the followers' links only (the leader's exact)",
+                        "ms", 1e3),
+    "burst_loss": ("network.loss", [float(v) for v in np.round(np.linspace(0.02, 0.9, 45), 4)],
+                   ["network.loss_burst=10.0"], "loss in bursts of 10 messages on average", "%", 100),
+    "quantization": ("network.quantization", [float(v) for v in np.geomspace(1e-3, 10.0, 41)], [],
+                     "quantization step", "", 1),
+    "period": ("network.period", [float(p) * 1e-3 for p in np.unique(np.round(np.geomspace(2, 1000, 40)))], [],
+               "broadcast period", "ms", 1e3),
+}  # fmt: skip
+MARGIN_RUNS = [  # (scenario, plant, effects)
+    ("example2", "analytic", ["delay", "delay_followers", "burst_loss", "quantization", "period"]),
+    ("example2", "mujoco", ["delay"]),
+    ("example1", "analytic", ["delay", "period"]),
+]
+FIG4_SEEDS = (0, 1, 2)
+RANDOM = (12, range(10))  # random:12, graph seeds 0..9 (each its own initial conditions too)
+GROWTH_FLOOR = 1e-3  # the excess over [0.4, 0.6] of the run counts as at least this when it is compared
 
-    lo, hi = 0, 200
-    seen = [(0, err(0)), (200, err(200))]
-    if seen[1][1] <= limit:
-        return float("inf"), seen
-    while hi - lo > 1:
-        mid = (lo + hi) // 2
-        e = err(mid)
-        seen.append((mid, e))
-        if e <= limit:
-            lo = mid
-        else:
-            hi = mid
-    return lo * 1e-3, sorted(seen)
+
+def excess(res, a: float, b: float) -> float:
+    """Settled-style RMS (worst agent) of y − y0 over [a, b) minus that of the lag floor, from the stored rows."""
+    t = res.time
+    w = (t >= a) & (t < b)
+    y0 = res["y0"][w].astype(float)[:, None]
+    e = float(np.max(np.sqrt(np.mean((res["y"][w].astype(float) - y0) ** 2, axis=0))))
+    yf = res.signals.get("y_floor") if "y_floor" in res.signals else None
+    f = float(np.max(np.sqrt(np.mean((yf[w].astype(float) - y0) ** 2, axis=0)))) if yf is not None else 0.0
+    return e - f
+
+
+def bounded(scenario: str, plant: str, sets: list[str], duration: float) -> tuple[bool, str]:
+    """Whether the closed loop stays bounded (see the module), and what was seen."""
+    res = simulate(load_scenario(scenario, [f"simulation.duration={duration}", *sets]), plant, progress=False)
+    if res.status != "completed":
+        return False, f"diverged at {res.failure.time:.3g} s" if res.failure else res.message
+    early, late = excess(res, 0.4 * duration, 0.6 * duration), excess(res, 0.8 * duration, duration)
+    grows = late > 2.0 * max(early, GROWTH_FLOOR)
+    return not grows, f"excess {early:.3g} then {late:.3g}"
+
+
+def margin_task(scenario: str, plant: str, effect: str, graph: str | None, seed: int, duration: float) -> dict:
+    """The largest bounded value of the effect's grid by bisection (the grid's order assumed monotone)."""
+    key, grid, extra, *_ = MARGINS[effect]
+    fixed = [f"simulation.seed={seed}", *extra, *([f'graph.file="{graph}"'] if graph else [])]
+    seen = {}
+
+    def ok(i: int) -> bool:
+        if i not in seen:
+            seen[i] = bounded(scenario, plant, [*fixed, f"{key}={grid[i]!r}"], duration)
+        return seen[i][0]
+
+    lo, hi = -1, len(grid)
+    if ok(len(grid) - 1):
+        lo = len(grid) - 1
+    elif not ok(0):
+        hi = 0
+    else:
+        lo, hi = 0, len(grid) - 1
+        while hi - lo > 1:
+            mid = (lo + hi) // 2
+            if ok(mid):
+                lo = mid
+            else:
+                hi = mid
+    return {
+        "scenario": scenario, "plant": plant, "effect": effect, "graph": graph or "fig4", "seed": seed,
+        "margin": grid[lo] if lo >= 0 else None, "first_unbounded": grid[hi] if hi < len(grid) else None,
+        "evaluated": {repr(grid[i]): v for i, v in sorted(seen.items())},
+    }  # fmt: skip
+
+
+def margins(engine, duration: float, folder: Path) -> list[dict]:
+    n, seeds = RANDOM
+    graphs = []
+    for s in seeds:
+        p = folder / f"random{n}_seed{s}.toml"
+        random_topology(n, s).to_toml(p)
+        graphs.append((str(p), s))
+    tasks = []
+    for scenario, plant, effects in MARGIN_RUNS:
+        for effect in effects:
+            for seed in FIG4_SEEDS:
+                tasks.append((scenario, plant, effect, None, seed, duration))
+            for g, seed in graphs:
+                tasks.append((scenario, plant, effect, g, seed, duration))
+    futures = [engine.client.submit(margin_task, *t, pure=False) for t in tasks]
+    return engine.client.gather(futures)
+
+
+def predictor_study(engine, duration: float) -> dict:
+    """Settled error and floor without and with network.predictor = linear, over delays, and with jitter and loss."""
+    out = {}
+    for scenario, plant in PREDICTOR_RUNS:
+        with tempfile.TemporaryDirectory() as tmp:
+            rows, _ = sweep(scenario, range(1), [f"simulation.duration={duration}"], [None],
+                            [("network.predictor", ["none", "linear"]), ("network.delay", PREDICTOR_DELAYS)], plant,
+                            out=Path(tmp) / "p", engine=engine, progress=False)  # fmt: skip
+            rough, _ = sweep(scenario, range(1), [f"simulation.duration={duration}", "network.delay=0.01", *ROUGH],
+                             [None], [("network.predictor", ["none", "linear"])], plant, out=Path(tmp) / "r",
+                             engine=engine, progress=False)  # fmt: skip
+        cell = {}
+        for r in [*rows, *rough]:
+            ok = r["success"] == "True"
+            d = _value(r, "network.delay") if "grid:network.delay" in r and r["grid:network.delay"] else "rough"
+            cell[(_value(r, "network.predictor"), json.dumps(d))] = (
+                float(r["rms_tracking_error_settled"]) if ok else float("nan"),
+                ok,
+                float(r["network.lag_floor_rms"]) if ok else float("nan"),
+            )
+        out[f"{scenario} on {plant}"] = cell
+    return out
 
 
 def figure(study: dict, path: Path) -> None:
-    fig, ax = plt.subplots(figsize=(6.4, 4.2))
+    fig, ax = plt.subplots(figsize=(8.4, 4.2))
     x = np.asarray(study["values"], float) * study["scale"]
-    for (run, vals), marker in zip(study["results"].items(), "os^", strict=False):
+    for (run, vals), marker, colour in zip(study["results"].items(), "os^", ("#332288", "#CC6677", "#117733"),
+                                           strict=False):  # fmt: skip
         e = np.array([v[0] for v in vals])
+        f = np.array([v[3] for v in vals])
         ok = np.isfinite(e)
-        ax.plot(x[ok], e[ok], marker + "-", label=run, ms=5)
+        ax.plot(x[ok], e[ok], marker + "-", color=colour, label=f"{run}: settled RMS", ms=5)
+        if np.isfinite(f).any() and np.nanmax(f) > 0:
+            ax.plot(x[ok], f[ok], marker + ":", color=colour, mfc="none", label=f"{run}: lag floor", ms=5)
         if (~ok).any():
             ax.plot(x[~ok], np.full((~ok).sum(), ax.get_ylim()[1] if ok.any() else 1.0), "x", color="red", ms=9)
-    ax.axhline(0.05, color="0.5", ls=":", lw=1, label="0.05 (the delay-margin criterion)")
     ax.set_yscale("log")
     ax.set_xlabel(study["label"])
     ax.set_ylabel("RMS tracking error, settled window,\nworst agent [rad; Example 1: dimensionless]")
-    ax.set_title("red ×: the run diverged", fontsize=8)
-    ax.legend(fontsize=7)
-    fig.tight_layout()
+    ax.set_title("solid: the run; dotted: its lag floor; red ×: the run diverged", fontsize=8)
+    ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.02, 1.0), borderaxespad=0.0)
+    fig.subplots_adjust(left=0.12, right=0.62, bottom=0.14, top=0.9)
     fig.savefig(path, dpi=100)
     plt.close(fig)
 
 
-def reading(studies: dict, ideal: dict, margins: dict) -> list[str]:
-    """What the tables say, in words; every number is taken from them (one seed: a trend, not a law)."""
-    ex2 = "example2 on mujoco"
-    out = []
-    m = margins["mujoco"][0] * 1e3
-    out.append(
-        f"- **Delay is what the scheme tolerates least.** The settled error of Example 2 grows about linearly "
-        f"with the delay and passes 0.05 rad at {m + 1:.0f} ms (margin {m:.0f} ms): the design assumes "
-        "(y_j, x̂_{j,2}) of this very sample, and with ε = 0.001 the tanh terms act as relays on stale "
-        "errors."
-    )
-    rel = [
-        abs(a - b) / b
-        for st in studies.values()
-        for (a, oka, _), (b, okb, _) in zip(st["results"][ex2], st["results"]["example2 on analytic"], strict=True)
-        if oka and okb and b > 0
+def _fmt(v: float) -> str:
+    return f"{v:.4g}" if np.isfinite(v) else "—"
+
+
+def margin_lines(found: list[dict]) -> list[str]:
+    lines = [
+        "| example, plant | effect | Fig. 4, seeds 0–2 | random:12, 10 graphs: median (min–max) | beyond the grid "
+        "| first unbounded (median) |",
+        "|---|---|---|---|---|---|",
     ]
-    out.append(
-        f"- **Both plants say the same**: over every cell above, the settled errors on MuJoCo and on the "
-        f"analytic twin differ by at most {100 * max(rel):.2g} % (the two plants agree to ~1e-8 rad in "
-        "outputs), so each conclusion holds for the physics engine."
-    )
-    loss = dict(zip(studies["loss"]["values"], (e for e, ok, _ in studies["loss"]["results"][ex2]), strict=True))
-    low = min((v for v in loss if v > 0), key=lambda v: loss[v])
-    if loss[low] < ideal[ex2]:
-        out.append(
-            f"- **Independent losses barely matter, and up to {100 * low:g} % they even lower the settled "
-            f"error a little** ({ideal[ex2]:.4g} → {loss[low]:.4g} rad): a lost message is replaced by the held "
-            "one of a sample or two before, which smooths the chattering neighbour signals the relay-like "
-            "tanh terms produce. This is one seed and one graph; the mechanism is not pinned down."
+    keys = []
+    for r in found:
+        k = (r["scenario"], r["plant"], r["effect"])
+        if k not in keys:
+            keys.append(k)
+    for scenario, plant, effect in keys:
+        _, grid, _, label, unit, scale = MARGINS[effect]
+        rs = [r for r in found if (r["scenario"], r["plant"], r["effect"]) == (scenario, plant, effect)]
+        show = lambda v: "< grid" if v is None else f"{v * scale:.3g}"  # noqa: E731
+        fig4 = ", ".join(show(r["margin"]) for r in rs if r["graph"] == "fig4")
+        rnd = [r for r in rs if r["graph"] != "fig4"]
+        vals = np.array([np.nan if r["margin"] is None else r["margin"] for r in rnd], float) * scale
+        top = sum(1 for r in rnd if r["first_unbounded"] is None)
+        firsts = np.array([np.nan if r["first_unbounded"] is None else r["first_unbounded"] for r in rnd]) * scale
+        med = (
+            f"{np.nanmedian(vals):.3g} ({np.nanmin(vals):.3g}–{np.nanmax(vals):.3g})"
+            if np.isfinite(vals).any()
+            else "—"
         )
-    bursty = dict(
-        zip(studies["loss_bursty"]["values"], (e for e, _, _ in studies["loss_bursty"]["results"][ex2]), strict=True)
-    )
-    out.append(
-        f"- **Bursts hurt more than the same mean loss**: at 20 % loss, {loss.get(0.2, float('nan')):.4g} rad "
-        f"independent against {bursty.get(0.2, float('nan')):.4g} rad in bursts of 5: a burst is a delay of "
-        "several samples."
-    )
-    sw = list(zip(studies["switching"]["values"], studies["switching"]["results"][ex2], strict=True))
-    ok_fast = [v for v, (e, ok, _) in sw if ok and e <= 0.05]
-    bad = [(v, e, ok) for v, (e, ok, _) in sw if not (ok and e <= 0.05)]
-    if bad:
-        first = bad[0][0] * 1e3
+        fmed = f"{np.nanmedian(firsts):.3g}" if np.isfinite(firsts).any() else "—"
+        u = f" [{unit}]" if unit else ""
+        lines.append(f"| {scenario} on {plant} | {label}{u} | {fig4} | {med} | {top} of {len(rnd)} | {fmed} |")
+    return lines
+
+
+def reading(studies: dict, pred: dict, found: list[dict]) -> list[str]:
+    """What the tables say, in words; every number is taken from them."""
+    out = []
+    ex2 = "example2 on mujoco"
+    d = dict(zip(studies["delay"]["values"], studies["delay"]["results"][ex2], strict=True))
+    long = [(v, c) for v, c in d.items() if v >= 0.01 and c[1]]
+    gaps = [abs(c[0] - c[3]) / c[0] for _, c in long]
+    if long:
         out.append(
-            f"- **Switching works only when it is fast.** Among three graphs that are each not spanning, "
-            f"dwells of {', '.join(f'{v * 1e3:g}' for v in ok_fast) or 'none'} ms keep the error at most 0.05 rad; "
-            f"from {first:g} ms on the scheme fails (diverged, or bounded with settled errors of "
-            f"{min((e for _, e, ok in bad if ok), default=float('nan')):.3g} to "
-            f"{max((e for _, e, ok in bad if ok), default=float('nan')):.3g} rad). Joint "
-            "connectivity is not enough for this controller: each follower must hear the leader's "
-            "information often compared with its own time constants."
+            f"- **Under a constant delay the error is the network's lag.** At delays of 10 ms and more the settled "
+            f"error of Example 2 on MuJoCo is within {100 * max(gaps):.2g} % of its lag floor (e.g. "
+            f"{long[0][1][0]:.4g} rad against a floor of {long[0][1][3]:.4g} rad at {long[0][0] * 1e3:g} ms): an ideal "
+            "follower that held every consensus error at zero on the same messages would do no better. The "
+            "growth of the error with the delay says how stale the messages are on this graph, not that the "
+            'scheme fails; the earlier reading of a 3 ms "delay margin" (where the error crosses 0.05 rad) is '
+            "withdrawn."
+        )
+    ex = {r: [c for c in studies["delay"]["results"][r] if c[1]] for r in studies["delay"]["results"]}
+    worst = {r: max((c[0] - c[3] for c in cs[1:]), default=float("nan")) for r, cs in ex.items()}
+    out.append(
+        "- **The excess over the floor stays small under delay**: at most "
+        + ", ".join(f"{v:.3g} ({r})" for r, v in worst.items())
+        + " over the delays of the table; it is negative where the scheme's own dynamics filter the "
+        "staleness a little (the ideal follower is not a lower bound for a dynamic controller)."
+    )
+    p = studies["period"]["results"][ex2]
+    pv = dict(zip(studies["period"]["values"], p, strict=True))
+    if 0.005 in pv and pv[0.005][1]:
+        e, f = pv[0.005][0], pv[0.005][3]
+        out.append(
+            f"- **A slower broadcast is not a delay.** At a 5 ms period the floor is {f:.3g} rad but the error "
+            f"{e:.3g} rad: the excess ({e - f:.3g} rad) is the scheme's own, its reaction to neighbour values "
+            "that jump every period."
+        )
+    for run, cell in pred.items():
+        if not run.startswith("example2"):
+            continue
+        base, lin = cell.get(("none", json.dumps(0.01))), cell.get(("linear", json.dumps(0.01)))
+        rb, rl = cell.get(("none", json.dumps("rough"))), cell.get(("linear", json.dumps("rough")))
+        if base and lin and base[1] and lin[1]:
+            out.append(
+                f"- **The linear predictor ({run}) at 10 ms**: {lin[0]:.3g} rad against {base[0]:.3g} without it "
+                f"({lin[0] / base[0]:.2f} ×); its floor {lin[2]:.3g} rad. With jitter 5 ms and 10 % loss on top: "
+                f"{_fmt(rl[0]) if rl and rl[1] else 'diverged'} against "
+                f"{_fmt(rb[0]) if rb and rb[1] else 'diverged'} rad."
+            )
+    for run, cell in pred.items():
+        bad = [
+            json.loads(k[1]) for k, v in cell.items() if k[0] == "linear" and not v[1] and k[1] != json.dumps("rough")
+        ]
+        if bad:
+            out.append(
+                f"- **The predictor has a limit of its own ({run})**: it diverges at "
+                f"{', '.join(f'{b * 1e3:g}' for b in sorted(bad))} ms, where the run "
+                "without it is bounded: extrapolating by x̂_{j,2} over a long age feeds the estimate's error back "
+                "around the graph's cycles. Use it for ages of a few samples to a few tens of ms."
+            )
+    d2 = [r for r in found if (r["scenario"], r["plant"], r["effect"]) == ("example2", "analytic", "delay")]
+    if d2:
+        tops = sum(1 for r in d2 if r["first_unbounded"] is None)
+        out.append(
+            f"- **Margins**: Example 2's closed loop (analytic) stays bounded up to the top of the delay grid (1 s) "
+            f"on {tops} of {len(d2)} cases; where it stops being bounded is in the table above."
         )
     return out
+
+
+MODEL_TEXT = [
+    "Every message on a link j → i, and the leader's (y0, ẏ0) to the pinned agents (`network.leader`),",
+    "is a packet: sent at each broadcast (`network.period`), each value quantized by the sender",
+    "(`network.quantization`, a mid-tread quantizer), lost or not (`network.loss`; with",
+    "`network.loss_burst` a two-state Gilbert–Elliott channel: P(bad → good) = 1/B, P(good → bad) =",
+    "L/(B(1 − L)), so the long-run loss is L and the mean burst B; a burst below max(1, L/(1 − L)) has",
+    "no such channel and is refused, as is a burst with L = 1), and delivered after `network.delay` plus",
+    "a uniform draw on [0, `network.jitter`] (so packets may overtake each other). The loop is sampled:",
+    "a packet arrives at the first sample at or after its arrival time, so the delay and each jitter",
+    "draw are rounded up to whole samples (a jitter draw in (0, dt] is one sample). A receiver keeps,",
+    "per link, the newest packet by send time among those arrived (a zero-order hold) and knows its",
+    "age; the first packet",
+    "(t = 0) reaches everyone. `network.trace` replays a recorded channel instead (CSV",
+    "`t_send,from,to,delay`, delay in seconds or `lost`, 0 = the leader; the row in force at a send is",
+    "the link's latest with t_send ≤ the send time; links not in the trace follow the other keys; an",
+    'example made by the project: `network.trace = "wifi_fig4_example"`, `scripts/make_trace.py`).',
+    "",
+    "Links can also be *down*: a switching topology (`network.schedule`: a TOML file of",
+    "`switches = [[t_start, graph file], ...]`, optional `repeat`; bundled:",
+    "`fig4_three_parts`, three graphs each holding every third edge of Fig. 4, 0.1 s each) or random",
+    "failures (`network.link_mtbf`, `network.link_mttr`: each link, the leader's too, a two-state Markov",
+    "chain with exponential up and down times). A link that is down is absent from the graph",
+    "(a_ij = 0, or b_i = 0) until it is up again; it carries nothing, and its newest packet stays held.",
+    "Graphs of a schedule need not each satisfy Assumption 3: `metrics.json` (`network.schedule`)",
+    "reports for each graph, for the union over each dwell window (`windows`: one period of a",
+    "repeating schedule; otherwise the run from each switch on, so a last graph that cuts agents off",
+    "shows as such) and for the union of every graph whether the leader reaches every agent",
+    "(`jointly_connected`: every window's union does); only a schedule whose union never does is",
+    "refused. Two choices the paper leaves open (it has no switching):",
+    "",
+    "- **An agent that hears nobody** (every link down: d_i + b_i = 0, (23) undefined) takes",
+    "  z_{i,1} = 0 and holds its virtual control α_{i,1} = ᾱ_{i,1}: its inner loop keeps the velocity",
+    "  it was last asked for and its step-1 adaptive laws only leak, until a link is back",
+    "  (`tests/test_network.py::test_an_agent_that_hears_nobody_holds_its_virtual_control`).",
+    "- **Φ_{i,1} over a changing neighbour set** keeps one layout, over the union of the agent's",
+    "  neighbours in every graph of the run; a neighbour whose link is down enters with its newest",
+    "  held output (the packet received before the link went down, ageing), so the weights M̂_{i,1}",
+    "  keep their meaning",
+    "  (`tests/test_network.py::test_a_link_that_is_down_carries_nothing_and_holds_its_last_packet`).",
+    "",
+    "Random draws are per `simulation.seed` (the same in every process; tested). The compiled loop",
+    "carries the network like the ideal one (its cost with delay and loss on, against the loop",
+    "without: [performance.md](performance.md)). `metrics.json` adds `network`: delivered fraction,",
+    "mean and max message age; the Rerun recording shows each link's message age and its packets",
+    "sent and arrived over time and, in the graph view, the edges that are up at the time cursor.",
+    "",
+    "The leader's messages go to the agents the controller hears the leader at: the graph's pinned agents,",
+    'or every agent for the oracle (`controller.kind = "oracle"`, `oracle_pinning`), which therefore runs',
+    "under every network model",
+    "(`tests/test_network_floor.py::test_the_oracle_tracks_within_its_floor_under_a_network`).",
+]
 
 
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--jobs", type=int, default=2)
     ap.add_argument("--duration", type=float, default=20.0)
+    ap.add_argument("--margin-duration", type=float, default=100.0)
     ap.add_argument("--docs", type=Path, default=ROOT / "docs")
     args = ap.parse_args()
     figs = args.docs / "figures"
@@ -212,66 +420,47 @@ def main() -> None:
     engine = DaskEngine(jobs=args.jobs)
     try:
         studies = {name: run_study(engine, name, args.duration) for name in STUDIES}
+        pred = predictor_study(engine, args.duration)
+        with tempfile.TemporaryDirectory() as tmp:
+            found = margins(engine, args.margin_duration, Path(tmp))
     finally:
         engine.close()
-    margins = {plant: delay_margin(plant, args.duration) for plant in ("mujoco", "analytic")}
-    lines = [
-        "# Network effects: how much delay, loss and switching does the scheme survive?",
-        "",
-        f"Generated by `python scripts/network_effects.py` (seed 0, {args.duration:g} s, dt = 1 ms, the Fig. 4",
-        "reconstruction, the paper's gains). Each cell is the settled RMS tracking error of the worst agent",
-        "(second half of the run); `diverged` means the run left its bounds. Every effect is a key of the",
-        "scenario's `[network]` table ([scenarios.md](scenarios.md)); each study below is one campaign,",
-        "e.g. `arms sweep example2 --seeds 0:1 --grid 'network.delay=[0.0, 0.001, 0.002]'`.",
-        "",
-        "## What the model does",
-        "",
-        "Every message on a link j → i, and the leader's (y0, ẏ0) to the pinned agents (`network.leader`),",
-        "is a packet: sent at each broadcast (`network.period`), each value quantized by the sender",
-        "(`network.quantization`, a mid-tread quantizer), lost or not (`network.loss`; with",
-        "`network.loss_burst` a two-state Gilbert–Elliott channel: P(bad → good) = 1/B, P(good → bad) =",
-        "L/(B(1 − L)), so the long-run loss is L and the mean burst B; a burst below max(1, L/(1 − L)) has",
-        "no such channel and is refused, as is a burst with L = 1), and delivered after `network.delay` plus",
-        "a uniform draw on [0, `network.jitter`] (so packets may overtake each other). The loop is sampled:",
-        "a packet arrives at the first sample at or after its arrival time, so the delay and each jitter",
-        "draw are rounded up to whole samples (a jitter draw in (0, dt] is one sample). A receiver keeps,",
-        "per link, the newest packet by send time among those arrived (a zero-order hold) and knows its",
-        "age; the first packet",
-        "(t = 0) reaches everyone. `network.trace` replays a recorded channel instead (CSV",
-        "`t_send,from,to,delay`, delay in seconds or `lost`, 0 = the leader; the row in force at a send is",
-        "the link's latest with t_send ≤ the send time; links not in the trace follow the other keys; an",
-        'example made by the project: `network.trace = "wifi_fig4_example"`, `scripts/make_trace.py`).',
-        "",
-        "Links can also be *down*: a switching topology (`network.schedule`: a TOML file of",
-        "`switches = [[t_start, graph file], ...]`, optional `repeat`; bundled:",
-        "`fig4_three_parts`, three graphs each holding every third edge of Fig. 4, 0.1 s each) or random",
-        "failures (`network.link_mtbf`, `network.link_mttr`: each link, the leader's too, a two-state Markov",
-        "chain with exponential up and down times). A link that is down is absent from the graph",
-        "(a_ij = 0, or b_i = 0) until it is up again; it carries nothing, and its newest packet stays held.",
-        "Graphs of a schedule need not each satisfy Assumption 3: `metrics.json` (`network.schedule`)",
-        "reports for each graph, for the union over each dwell window (`windows`: one period of a",
-        "repeating schedule; otherwise the run from each switch on, so a last graph that cuts agents off",
-        "shows as such) and for the union of every graph whether the leader reaches every agent",
-        "(`jointly_connected`: every window's union does); only a schedule whose union never does is",
-        "refused. Two choices the paper leaves open (it has no switching):",
-        "",
-        "- **An agent that hears nobody** (every link down: d_i + b_i = 0, (23) undefined) takes",
-        "  z_{i,1} = 0 and holds its virtual control α_{i,1} = ᾱ_{i,1}: its inner loop keeps the velocity",
-        "  it was last asked for and its step-1 adaptive laws only leak, until a link is back",
-        "  (`tests/test_network.py::test_an_agent_that_hears_nobody_holds_its_virtual_control`).",
-        "- **Φ_{i,1} over a changing neighbour set** keeps one layout, over the union of the agent's",
-        "  neighbours in every graph of the run; a neighbour whose link is down enters with its newest",
-        "  held output (the packet received before the link went down, ageing), so the weights M̂_{i,1}",
-        "  keep their meaning",
-        "  (`tests/test_network.py::test_a_link_that_is_down_carries_nothing_and_holds_its_last_packet`).",
-        "",
-        "Random draws are per `simulation.seed` (the same in every process; tested). The compiled loop",
-        "carries the network like the ideal one (its cost with delay and loss on, against the loop",
-        "without: [performance.md](performance.md)). `metrics.json` adds `network`: delivered fraction,",
-        "mean and max message age; the Rerun recording shows each link's message age and its packets",
-        "sent and arrived over time and, in the graph view, the edges that are up at the time cursor.",
-        "",
-    ]
+    (args.docs / "figures" / "network_margins.json").write_text(json.dumps(found, indent=1) + "\n")
+    lines = (
+        [
+            "# Network effects: what is the network's lag, and what is the scheme's",
+            "",
+            f"Generated by `python scripts/network_effects.py` (seed 0, {args.duration:g} s, dt = 1 ms, the Fig. 4",
+            "reconstruction, the paper's gains; the margins from runs of "
+            f"{args.margin_duration:g} s, also on random graphs). Each study is one campaign,",
+            "e.g. `arms sweep example2 --seeds 0:1 --grid 'network.delay=[0.0, 0.001, 0.002]'`; every effect is a key",
+            "of the scenario's `[network]` table ([scenarios.md](scenarios.md)).",
+            "",
+            "## What the model does",
+            "",
+        ]
+        + MODEL_TEXT
+        + [
+            "",
+            "## The lag floor",
+            "",
+            "A delayed, lost or held message is stale: no controller that acts on what it receives can",
+            "track the leader better than the messages allow. The **lag floor** of a run is the settled RMS",
+            "error (worst agent) of an *ideal follower* on the run's own deliveries (`arms/network/floor.py`): each",
+            "follower's output is the weighted mean of the messages it holds, y^f_i = (Σ_j a_ij ŷ_j + b_i ŷ_0) /",
+            "(Σ_j a_ij + b_i), each ŷ_j being the ideal follower j's own output at the sample it was sent (so cycles",
+            "and chains of the graph compound the lag), quantized as the network quantizes it, and with the",
+            "predictor extrapolated as the run's receivers extrapolate. It holds every consensus error (16) at",
+            "zero. `metrics.json` gives `network.lag_floor_rms` and `network.excess_over_floor` (the run's settled",
+            "RMS minus the floor: the part of the error that is the scheme's own); the ideal follower's output is",
+            "the signal `y_floor`. With the ideal network the floor is 0. The floor is computed beside the loop",
+            "from the per-link ages and weights the standard model records (networks of up to 400 links).",
+            "",
+            "Each cell below: **settled RMS / lag floor / excess** (worst agent, second half of the run;",
+            "`diverged`: the run left its bounds).",
+            "",
+        ]
+    )
     for name, st in studies.items():
         lines += [f"## {st['label'][0].upper() + st['label'][1:]}", ""]
         if st["extra"]:
@@ -283,40 +472,53 @@ def main() -> None:
         )
         lines += [head, "|---|" + "---|" * len(st["values"])]
         for run, vals in st["results"].items():
-            cells = [f"{e:.4g}" if ok else "diverged" for e, ok, _ in vals]
+            cells = [f"{e:.4g} / {f:.3g} / {e - f:+.2g}" if ok else "diverged" for e, ok, _, f in vals]
             lines.append(f"| {run} | " + " | ".join(cells) + " |")
         if len(st["values"]) > 1:
             figure(st, figs / f"network_{name}.png")
             lines += ["", f"![{name}](figures/network_{name}.png)"]
         lines.append("")
     lines += [
-        "## Delay margin of Example 2",
+        "## The receiver-side predictor",
         "",
-        "The largest constant delay with settled RMS tracking error ≤ 0.05 rad, by bisection on the delay",
-        "in whole samples (1 ms) on [0, 200] ms:",
+        '`network.predictor = "linear"` extrapolates every held message by its age with the entries its',
+        "controller declares as derivatives (`message_derivatives`: the paper's y_j by x̂_{j,2}, the baselines'",
+        "x̂_{j,k} by x̂_{j,k+1}) and the leader's y0 by ẏ0, in the network model's compiled delivery, for every",
+        "controller kind. Settled RMS / lag floor, without and with it:",
         "",
+        "| run | predictor | "
+        + " | ".join(f"{d * 1e3:g} ms" for d in PREDICTOR_DELAYS)
+        + " | 10 ms, jitter 5 ms, loss 10 % |",
+        "|---|---|" + "---|" * (len(PREDICTOR_DELAYS) + 1),
     ]
-    for plant, (m, seen) in margins.items():
-        pts = ", ".join(f"{d} ms: {e:.3g}" for d, e in seen)
-        lines.append(f"- **{plant}**: {m * 1e3:.0f} ms (evaluated: {pts})")
-    ideal = {run: vals[0][0] for run, vals in studies["delay"]["results"].items()}  # delay 0: the ideal network
+    for run, cell in pred.items():
+        for pr in ("none", "linear"):
+            cells = []
+            for d in [*PREDICTOR_DELAYS, "rough"]:
+                e, ok, f = cell[(pr, json.dumps(d))]
+                cells.append(f"{e:.4g} / {f:.3g}" if ok else "diverged")
+            lines.append(f"| {run} | {pr} | " + " | ".join(cells) + " |")
     lines += [
         "",
-        "## Where the scheme breaks",
+        "## Where the closed loop stops being bounded",
         "",
-        "For each study and run: the first value at which the settled error is more than twice the ideal",
-        "network's (" + ", ".join(f"{run}: {e:.4g}" for run, e in ideal.items()) + "), and the first at",
-        "which the run diverges, from the tables above.",
+        "For each effect: the largest value of a grid at which the loop stays bounded over "
+        f"{args.margin_duration:g} s:",
+        "it does not diverge, and its excess over the lag floor over the last fifth of the run is at most twice",
+        f"that over [0.4, 0.6] of it (an excess under {GROWTH_FLOOR:g} rad there counts as {GROWTH_FLOOR:g}). The",
+        "search is a bisection on the grid, which assumes that a loop bounded at a value is bounded below it;",
+        "`beyond the grid`: bounded at the grid's top (delay and period 1 s, quantization 10 rad, loss 90 %).",
+        "The leader's messages are delayed with the followers' except in the row that takes them exact",
+        "(`network.leader = false`); a delay of the leader's messages alone is not a setting of the model.",
+        "Every evaluated point is in `docs/figures/network_margins.json`.",
+        "",
+        *margin_lines(found),
+        "",
+        "## Reading the tables",
+        "",
+        *reading(studies, pred, found),
         "",
     ]
-    for st in studies.values():
-        for run, vals in st["results"].items():
-            pairs = list(zip(st["values"], vals, strict=True))
-            worse = next((v for v, (e, ok, _) in pairs if not (ok and e <= 2 * ideal[run])), None)
-            div = next((v for v, (_, ok, _) in pairs if not ok), None)
-            fmt = lambda v: "not in this range" if v is None else f"{round(v * st['scale'], 6)}"  # noqa: E731
-            lines.append(f"- {st['label']}, {run}: twice the ideal error from {fmt(worse)}; diverges from {fmt(div)}")
-    lines += ["", "## Reading the tables", ""] + reading(studies, ideal, margins) + [""]
     (args.docs / "network-effects.md").write_text("\n".join(lines))
     print("wrote", args.docs / "network-effects.md")
 

@@ -45,48 +45,55 @@ def test_the_floor_of_a_chain_is_each_hop_delayed(tmp_path):
 
 
 def _reference(res) -> np.ndarray:
-    """The ideal followers by a dense solve per sample, from the run's stored per-link ages and weights."""
+    """The ideal followers by a dense solve per sample, from the run's stored per-link ages and weights:
+    the agents the leader reaches over the links up now solve y_i = Σ w ŷ / Σ w (and the same of the
+    velocities); the others go on at their last velocity."""
     scn = res.scenario
-    g = scn.graph()
-    N, dt = g.n_agents, scn.simulation.dt
-    links = [(j, i) for j, i in res_links(res)]
+    N, dt = scn.graph().n_agents, scn.simulation.dt
+    links = res.metrics["network"]["links"]
     age, wgt, t = res["net_link_age"], res["net_link_weight"], res.time
     q = scn.network.quantization
     Q = (lambda v: q * np.floor(v / q + 0.5)) if q > 0 else (lambda v: v)
-    yf = np.zeros((t.size, N))
+    yf, vf = np.zeros((t.size, N)), np.zeros((t.size, N))
     for k in range(t.size):
-        A, c = np.zeros((N, N)), np.zeros(N)
-        den = np.zeros(N)
+        if k == 0:
+            y00, v00 = scn.leader_signal(np.zeros(1))
+            yf[0], vf[0] = y00[0], v00[0]
+            continue
+        reach = np.zeros(N + 1, bool)
+        reach[0] = True  # the leader; agent i is reach[i]
+        for _ in range(N):
+            for ln, (j, i) in enumerate(links):
+                if wgt[k, ln] > 0 and reach[j]:
+                    reach[i] = True
+        A, c, cv, den = np.zeros((N, N)), np.zeros(N), np.zeros(N), np.zeros(N)
         for ln, (j, i) in enumerate(links):
             w, a = wgt[k, ln], age[k, ln]
-            if w <= 0:
+            if w <= 0 or not reach[i]:
                 continue
             den[i - 1] += w
             if j == 0:
-                c[i - 1] += w * Q(scn.leader_signal(np.array([t[k] - a]))[0][0])
+                yl, vl = scn.leader_signal(np.array([t[k] - a]))
+                c[i - 1] += w * Q(yl[0])
+                cv[i - 1] += w * Q(vl[0])
             else:
                 ka = int(round(a / dt))
                 if ka == 0:
-                    A[i - 1, j - 1] += w  # this sample's value: simultaneous (a quantized unknown: q = 0 here)
+                    A[i - 1, j - 1] += w  # this sample's value: simultaneous (q = 0 in these cases)
                 else:
                     c[i - 1] += w * Q(yf[k - ka, j - 1])
-        if k == 0:
-            yf[0] = scn.leader_signal(np.zeros(1))[0][0]
-            continue
-        held = den == 0
+                    cv[i - 1] += w * Q(vf[k - ka, j - 1])
+        held = ~reach[1:]
         M = np.diag(np.where(held, 1.0, den)) - np.where(held[:, None], 0.0, A)
-        rhs = np.where(held, yf[k - 1], c)
-        yf[k] = np.linalg.solve(M, rhs)
+        yf[k] = np.linalg.solve(M, np.where(held, yf[k - 1] + dt * vf[k - 1], c))
+        vf[k] = np.linalg.solve(M, np.where(held, vf[k - 1], cv))
     return yf
-
-
-def res_links(res):
-    return res.metrics["network"]["links"]
 
 
 @pytest.mark.parametrize("extra", [
     {"network__period": 0.003, "network__jitter": 0.004, "network__loss": 0.2},
     {"network__delay": 0.002, "network__quantization": 0.01, "network__link_mtbf": 0.3, "network__link_mttr": 0.1},
+    {"network__schedule": "fig4_three_parts", "network__jitter": 0.002},
 ])  # fmt: skip
 def test_the_floor_kernel_is_a_dense_solve_of_the_ideal_followers(extra):
     res = arms.run("example2", "analytic", duration=1.5, simulation__store_every=1, simulation__store_dtype="float64",

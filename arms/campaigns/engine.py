@@ -51,7 +51,7 @@ from controllers.graph import GraphError
 from ..api import validation_rows
 from ..simulate import simulate
 from .cases import Case
-from .table import METRIC_COLUMNS
+from .table import METRIC_COLUMNS, NETWORK_COLUMNS
 
 __all__ = ["run_case", "run_cases", "task_key", "Engine", "SerialEngine", "DaskEngine", "make_engine"]
 
@@ -72,6 +72,9 @@ def run_case(case: Case) -> dict:
         res = simulate(scn, case.plant, progress=False)
         for k in METRIC_COLUMNS:
             row[k] = res.metrics.get(k, float("nan"))
+        for k in NETWORK_COLUMNS:
+            v = res.metrics["network"].get(k.partition(".")[2])
+            row[k] = float("nan") if v is None else v
         row["success"] = res.success  # the run completed (did not diverge)
         row["criteria_met"] = all(ok for *_, ok in validation_rows(scn, res))  # and met [validate], as arms validate
         row["message"] = res.message

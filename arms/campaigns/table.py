@@ -16,7 +16,7 @@ import numpy as np
 
 from arms.core.errors import ScenarioError
 
-__all__ = ["Table", "METRIC_COLUMNS", "summarise", "summary_figure"]
+__all__ = ["Table", "METRIC_COLUMNS", "NETWORK_COLUMNS", "summarise", "summary_figure"]
 
 METRIC_COLUMNS = (
     "rms_tracking_error_settled",
@@ -34,8 +34,13 @@ METRIC_COLUMNS = (
     "steps",
     "wall_time_s",
 )
+# metrics.json's network object (None where the model does not say): what was delivered, and the lag floor
+NETWORK_COLUMNS = ("network.delivered_fraction", "network.lag_floor_rms", "network.excess_over_floor")
 BASE_COLUMNS = ("key", "seed", "topology", "n_agents", "plant", "controller")
-TAIL_COLUMNS = ("success", "criteria_met", "message", "lemma2_min_real_part", *METRIC_COLUMNS, "case_wall_s", "worker")
+TAIL_COLUMNS = (
+    "success", "criteria_met", "message", "lemma2_min_real_part", *METRIC_COLUMNS, *NETWORK_COLUMNS, "case_wall_s",
+    "worker",
+)  # fmt: skip
 
 
 class Table:

@@ -12,12 +12,17 @@ sends its velocity too, the same weighted mean of the velocities it holds (ẏ0 
 with ``network.predictor = "linear"`` each held output is extrapolated by its age with the held
 velocity, as the receivers of the run extrapolate theirs.
 Messages of age zero (sent and delivered in the same sample) make the equations of one sample
-simultaneous; Gauss–Seidel sweeps solve them (the leader reaches every agent, so they converge).
-An agent that holds no link keeps its last output and velocity.  With the ideal network every message is of age
-zero and y^f = y0 exactly: the floor is 0.
+simultaneous; Gauss–Seidel sweeps solve them.  Only agents the leader reaches over the links that
+are up at the sample follow their messages; the others go on at their last velocity (with links
+down, a group that hears only itself would satisfy its consensus errors at any common value: an
+ideal follower does not jump to its neighbours' stale one; it does what the scheme does for an
+agent that hears nobody, which keeps the velocity it was last asked for).  With the ideal network
+every message is of age zero and y^f = y0 exactly: the floor is 0.
 
-The error y^f_i − y0 is what the network alone costs: no controller that acts on the messages it
-receives does better at steady state than following them exactly.  ``metrics.json`` gives its RMS
+The error y^f_i − y0 is what the network alone costs a controller that follows its messages
+exactly.  It is a reference, not a bound: a controller with dynamics of its own filters the
+staleness a little and can sit slightly below it (docs/network-effects.md measures by how much),
+and one that is cut off may do better or worse than going on at its last velocity.  ``metrics.json`` gives its RMS
 over the settled window (worst agent, as the tracking metric) as ``network.lag_floor_rms`` and the
 run's ``excess_over_floor`` (its settled RMS minus the floor): the part of the error that is the
 scheme's own.  The ideal follower's output is stored as the signal ``y_floor`` (time, agent).
@@ -60,13 +65,15 @@ def _leader(sines, t):
 
 @law(nogil=True)
 def floor_chunk(
-    k0, time, y0, link_age, link_weight, src, off, order, sines, dt, q_f, q_l, predict, hist_y, hist_v, cur,
-    cur_v, prev, edges, sq_b, n_b, t0, t1, sq_win, acc, out_y,
+    k0, time, y0, link_age, link_weight, src, dst, off, order, off_src, order_src, sines, dt, q_f, q_l, predict,
+    hist_y, hist_v, cur, cur_v, prev, reach, queue, edges, sq_b, n_b, t0, t1, sq_win, acc, out_y,
 ):  # fmt: skip
     """The ideal followers over one chunk of samples (from sample ``k0``), in place (see the module).
 
-    ``src`` (L,): each link's sender (N: the leader); ``off`` (N + 1) and ``order`` (L): the links into
-    each agent.  ``hist_y``, ``hist_v`` (R, N): the followers' outputs and velocities of the last R
+    ``src``, ``dst`` (L,): each link's sender (N: the leader) and receiver; ``off`` (N + 1) and ``order``
+    (L): the links into each agent, ``off_src`` (N + 2) and ``order_src`` the links out of each sender
+    (the leader last); ``reach``, ``queue`` (N + 1,): scratch of the search from the leader.
+    ``hist_y``, ``hist_v`` (R, N): the followers' outputs and velocities of the last R
     samples; ``cur``, ``cur_v`` (N,): this sample's, ``prev`` (N,) the last sample's outputs.  The error
     y^f − y0 goes into the bucket sums ``sq_b`` (B, N), ``n_b`` (B,) and the window sums ``sq_win`` (N,);
     ``acc`` (columns :data:`FLOOR`): the samples in the window, the messages older than the history
@@ -87,12 +94,30 @@ def floor_chunk(
             yl0, ydl0 = _leader(sines, t)
             for i in range(N):
                 cur[i], cur_v[i] = yl0, ydl0
+        for i in range(N + 1):  # who the leader reaches over the links up now (a breadth-first search)
+            reach[i] = 0
+        reach[N], queue[0] = 1, N
+        head, tail = 0, 1
+        while head < tail:
+            s = queue[head]
+            head += 1
+            for p in range(off_src[s], off_src[s + 1]):
+                ln = order_src[p]
+                i = dst[ln]
+                if link_weight[j, ln] > 0.0 and reach[i] == 0:
+                    reach[i] = 1
+                    queue[tail] = i
+                    tail += 1
         sweeps = 0
         while True:
             sweeps += 1
             change = 0.0
             simultaneous = False
             for i in range(N):
+                if reach[i] == 0:  # cut off from the leader now: it goes on at its last velocity
+                    if sweeps == 1 and k > 0:
+                        cur[i] = prev[i] + dt * cur_v[i]
+                    continue
                 num, num_v, den = 0.0, 0.0, 0.0
                 for p in range(off[i], off[i + 1]):
                     ln = order[p]
@@ -159,7 +184,10 @@ class LagFloor:
         dst = np.array([i - 1 for _, i in links], np.int64)
         self.order = np.argsort(dst, kind="stable").astype(np.int64)
         self.off = np.searchsorted(dst[self.order], np.arange(N + 1)).astype(np.int64)
-        self.src = src
+        self.order_src = np.argsort(src, kind="stable").astype(np.int64)
+        self.off_src = np.searchsorted(src[self.order_src], np.arange(N + 2)).astype(np.int64)
+        self.src, self.dst = src, dst
+        self.reach, self.queue = np.zeros(N + 1, np.int64), np.zeros(N + 1, np.int64)
         net = scn.network
         self.dt = scn.simulation.dt
         q = float(getattr(net, "quantization", 0.0))
@@ -196,9 +224,10 @@ class LagFloor:
             floor_chunk(
                 k0, np.ascontiguousarray(view["time"], np.float64), np.ascontiguousarray(view["y0"], np.float64),
                 np.ascontiguousarray(view["net_link_age"], np.float64),
-                np.ascontiguousarray(view["net_link_weight"], np.float64), self.src, self.off, self.order,
-                self.sines, self.dt, self.q_f, self.q_l, self.predict, self.hist_y, self.hist_v, self.cur,
-                self.cur_v, self.prev, self.edges, self.sq_b, self.n_b, self.t0, self.t1, self.sq_win, self.acc, out,
+                np.ascontiguousarray(view["net_link_weight"], np.float64), self.src, self.dst, self.off, self.order,
+                self.off_src, self.order_src, self.sines, self.dt, self.q_f, self.q_l, self.predict, self.hist_y,
+                self.hist_v, self.cur, self.cur_v, self.prev, self.reach, self.queue, self.edges, self.sq_b,
+                self.n_b, self.t0, self.t1, self.sq_win, self.acc, out,
             )  # fmt: skip
         view["y_floor"] = out
 
