@@ -81,6 +81,11 @@ def schedules(folder: Path, dwells: list[float]) -> list[str]:
     return out
 
 
+# studies whose lag floor is no reference: among graphs that are each not spanning, most agents are cut off most of
+# the time, and the ideal follower that goes on at its last velocity drifts (tens of rad, measured)
+NO_FLOOR = {"switching"}
+
+
 def run_study(engine, name: str, duration: float) -> dict:
     key, values, extra, label, scale = STUDIES[name]
     out = {}
@@ -105,7 +110,8 @@ def run_study(engine, name: str, duration: float) -> dict:
                 floor = float(r["network.lag_floor_rms"]) if ok else float("nan")
                 res[json.dumps(_value(r, key))] = (err, ok, r["message"], floor)
             out[f"{scenario} on {plant}"] = [res[json.dumps(v)] for v in grid_values]
-    return {"key": key, "values": values, "label": label, "scale": scale, "extra": extra, "results": out}
+    return {"key": key, "values": values, "label": label, "scale": scale, "extra": extra, "results": out,
+            "floor": name not in NO_FLOOR}  # fmt: skip
 
 
 PREDICTOR_DELAYS = [0.001, 0.002, 0.005, 0.01, 0.02, 0.05]
@@ -239,14 +245,15 @@ def figure(study: dict, path: Path) -> None:
         f = np.array([v[3] for v in vals])
         ok = np.isfinite(e)
         ax.plot(x[ok], e[ok], marker + "-", color=colour, label=f"{run}: settled RMS", ms=5)
-        if np.isfinite(f).any() and np.nanmax(f) > 0:
+        if study["floor"] and np.isfinite(f).any() and np.nanmax(f) > 0:
             ax.plot(x[ok], f[ok], marker + ":", color=colour, mfc="none", label=f"{run}: lag floor", ms=5)
         if (~ok).any():
             ax.plot(x[~ok], np.full((~ok).sum(), ax.get_ylim()[1] if ok.any() else 1.0), "x", color="red", ms=9)
     ax.set_yscale("log")
     ax.set_xlabel(study["label"])
     ax.set_ylabel("RMS tracking error, settled window,\nworst agent [rad; Example 1: dimensionless]")
-    ax.set_title("solid: the run; dotted: its lag floor; red ×: the run diverged", fontsize=8)
+    ax.set_title(("solid: the run; dotted: its lag floor; " if study["floor"] else "") + "red ×: the run diverged",
+                 fontsize=8)  # fmt: skip
     ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.02, 1.0), borderaxespad=0.0)
     fig.subplots_adjust(left=0.12, right=0.62, bottom=0.14, top=0.9)
     fig.savefig(path, dpi=100)
@@ -257,100 +264,150 @@ def _fmt(v: float) -> str:
     return f"{v:.4g}" if np.isfinite(v) else "—"
 
 
-def margin_lines(found: list[dict]) -> list[str]:
-    lines = [
-        "| example, plant | effect | Fig. 4, seeds 0–2 | random:12, 10 graphs: median (min–max) | beyond the grid "
-        "| first unbounded (median) |",
-        "|---|---|---|---|---|---|",
-    ]
+def _show(r: dict, grid: list, scale: float) -> str:
+    """A case's margin: the largest bounded value; ≥ it when the grid's top was bounded; < the grid's bottom."""
+    if r["margin"] is None:
+        return f"< {grid[0] * scale:.4g}"
+    return f"≥ {r['margin'] * scale:.4g}" if r["first_unbounded"] is None else f"{r['margin'] * scale:.4g}"
+
+
+def margin_rows(found: list[dict]) -> list[dict]:
+    """One summary per (example, plant, effect): Fig. 4's cases, and the random graphs' median and spread."""
     keys = []
     for r in found:
         k = (r["scenario"], r["plant"], r["effect"])
         if k not in keys:
             keys.append(k)
+    out = []
     for scenario, plant, effect in keys:
         _, grid, _, label, unit, scale = MARGINS[effect]
         rs = [r for r in found if (r["scenario"], r["plant"], r["effect"]) == (scenario, plant, effect)]
-        show = lambda v: "< grid" if v is None else f"{v * scale:.3g}"  # noqa: E731
-        fig4 = ", ".join(show(r["margin"]) for r in rs if r["graph"] == "fig4")
         rnd = [r for r in rs if r["graph"] != "fig4"]
-        vals = np.array([np.nan if r["margin"] is None else r["margin"] for r in rnd], float) * scale
-        top = sum(1 for r in rnd if r["first_unbounded"] is None)
+        vals = np.array([grid[0] if r["margin"] is None else r["margin"] for r in rnd], float) * scale
         firsts = np.array([np.nan if r["first_unbounded"] is None else r["first_unbounded"] for r in rnd]) * scale
-        med = (
-            f"{np.nanmedian(vals):.3g} ({np.nanmin(vals):.3g}–{np.nanmax(vals):.3g})"
-            if np.isfinite(vals).any()
-            else "—"
+        out.append({
+            "run": f"{scenario} on {plant}", "effect": effect, "label": label + (f" [{unit}]" if unit else ""),
+            "fig4": [_show(r, grid, scale) for r in rs if r["graph"] == "fig4"],
+            "fig4_bounded_at_top": sum(1 for r in rs if r["graph"] == "fig4" and r["first_unbounded"] is None),
+            "median": float(np.median(vals)), "min": float(vals.min()), "max": float(vals.max()),
+            "top": sum(1 for r in rnd if r["first_unbounded"] is None), "cases": len(rnd),
+            "first_median": float(np.nanmedian(firsts)) if np.isfinite(firsts).any() else None,
+            "unbounded": [(r["graph"].rsplit("/", 1)[-1], _show(r, grid, scale)) for r in rnd if r["first_unbounded"]],
+            "top_value": grid[-1] * scale,
+        })  # fmt: skip
+    return out
+
+
+def margin_lines(rows: list[dict]) -> list[str]:
+    lines = [
+        "| example, plant | effect | Fig. 4, seeds 0–2 | random:12, 10 graphs: median (min–max) | bounded at the "
+        "grid's top | first unbounded value (median of those found) |",
+        "|---|---|---|---|---|---|",
+    ]
+    for m in rows:
+        f = "—" if m["first_median"] is None else f"{m['first_median']:.4g}"
+        lines.append(
+            f"| {m['run']} | {m['label']} | {', '.join(m['fig4'])} | {m['median']:.4g} ({m['min']:.4g}–{m['max']:.4g})"
+            f" | {m['top']} of {m['cases']} | {f} |"
         )
-        fmed = f"{np.nanmedian(firsts):.3g}" if np.isfinite(firsts).any() else "—"
-        u = f" [{unit}]" if unit else ""
-        lines.append(f"| {scenario} on {plant} | {label}{u} | {fig4} | {med} | {top} of {len(rnd)} | {fmed} |")
     return lines
 
 
-def reading(studies: dict, pred: dict, found: list[dict]) -> list[str]:
+def reading(studies: dict, pred: dict, rows: list[dict]) -> list[str]:
     """What the tables say, in words; every number is taken from them."""
     out = []
-    ex2 = "example2 on mujoco"
+    ex2, an2, ex1 = "example2 on mujoco", "example2 on analytic", "example1 on analytic"
     d = dict(zip(studies["delay"]["values"], studies["delay"]["results"][ex2], strict=True))
     long = [(v, c) for v, c in d.items() if v >= 0.01 and c[1]]
-    gaps = [abs(c[0] - c[3]) / c[0] for _, c in long]
-    if long:
-        out.append(
-            f"- **Under a constant delay the error is the network's lag.** At delays of 10 ms and more the settled "
-            f"error of Example 2 on MuJoCo is within {100 * max(gaps):.2g} % of its lag floor (e.g. "
-            f"{long[0][1][0]:.4g} rad against a floor of {long[0][1][3]:.4g} rad at {long[0][0] * 1e3:g} ms): an ideal "
-            "follower that held every consensus error at zero on the same messages would do no better. The "
-            "growth of the error with the delay says how stale the messages are on this graph, not that the "
-            'scheme fails; the earlier reading of a 3 ms "delay margin" (where the error crosses 0.05 rad) is '
-            "withdrawn."
-        )
-    ex = {r: [c for c in studies["delay"]["results"][r] if c[1]] for r in studies["delay"]["results"]}
-    worst = {r: max((c[0] - c[3] for c in cs[1:]), default=float("nan")) for r, cs in ex.items()}
+    gaps = [(c[0] - c[3]) / c[3] for _, c in long]
     out.append(
-        "- **The excess over the floor stays small under delay**: at most "
-        + ", ".join(f"{v:.3g} ({r})" for r, v in worst.items())
-        + " over the delays of the table; it is negative where the scheme's own dynamics filter the "
-        "staleness a little (the ideal follower is not a lower bound for a dynamic controller)."
+        f"- **Under a constant delay the error is the network's lag.** At delays of 10 ms and more the settled error "
+        f"of Example 2 on MuJoCo is within {100 * max(abs(g) for g in gaps):.2g} % of its lag floor ("
+        f"{long[0][1][0]:.4g} rad against {long[0][1][3]:.4g} rad at {long[0][0] * 1e3:g} ms; "
+        f"{long[-1][1][0]:.4g} against {long[-1][1][3]:.4g} at {long[-1][0] * 1e3:g} ms): an ideal follower holding "
+        "every consensus error at zero on the same messages does about as well. The growth of the error with "
+        "the delay measures how stale the messages are on this graph (chains and cycles compound each link's "
+        'lag), not a failure of the scheme; the earlier reading of a 3 ms "delay margin" (where the error '
+        "crosses 0.05 rad) is withdrawn: the closed loop stays bounded far beyond it (below)."
     )
-    p = studies["period"]["results"][ex2]
-    pv = dict(zip(studies["period"]["values"], p, strict=True))
-    if 0.005 in pv and pv[0.005][1]:
-        e, f = pv[0.005][0], pv[0.005][3]
+    for run in (ex2, ex1):
+        cs = [(v, c) for v, c in zip(studies["delay"]["values"], studies["delay"]["results"][run], strict=True)
+              if v > 0 and c[1]]  # fmt: skip
+        exc = [(v, c[0] - c[3]) for v, c in cs]
+        neg = [v for v, e in exc if e < 0]
         out.append(
-            f"- **A slower broadcast is not a delay.** At a 5 ms period the floor is {f:.3g} rad but the error "
-            f"{e:.3g} rad: the excess ({e - f:.3g} rad) is the scheme's own, its reaction to neighbour values "
-            "that jump every period."
+            f"- **Excess over the floor under delay, {run}**: from {min(e for _, e in exc):+.3g} to "
+            f"{max(e for _, e in exc):+.3g} over 1–50 ms; negative (the scheme slightly below its floor) at "
+            f"{len(neg)} of {len(exc)} delays: the floor is a reference, not a bound."
         )
-    for run, cell in pred.items():
-        if not run.startswith("example2"):
-            continue
-        base, lin = cell.get(("none", json.dumps(0.01))), cell.get(("linear", json.dumps(0.01)))
-        rb, rl = cell.get(("none", json.dumps("rough"))), cell.get(("linear", json.dumps("rough")))
-        if base and lin and base[1] and lin[1]:
-            out.append(
-                f"- **The linear predictor ({run}) at 10 ms**: {lin[0]:.3g} rad against {base[0]:.3g} without it "
-                f"({lin[0] / base[0]:.2f} ×); its floor {lin[2]:.3g} rad. With jitter 5 ms and 10 % loss on top: "
-                f"{_fmt(rl[0]) if rl and rl[1] else 'diverged'} against "
-                f"{_fmt(rb[0]) if rb and rb[1] else 'diverged'} rad."
-            )
-    for run, cell in pred.items():
-        bad = [
-            json.loads(k[1]) for k, v in cell.items() if k[0] == "linear" and not v[1] and k[1] != json.dumps("rough")
-        ]
-        if bad:
-            out.append(
-                f"- **The predictor has a limit of its own ({run})**: it diverges at "
-                f"{', '.join(f'{b * 1e3:g}' for b in sorted(bad))} ms, where the run "
-                "without it is bounded: extrapolating by x̂_{j,2} over a long age feeds the estimate's error back "
-                "around the graph's cycles. Use it for ages of a few samples to a few tens of ms."
-            )
-    d2 = [r for r in found if (r["scenario"], r["plant"], r["effect"]) == ("example2", "analytic", "delay")]
-    if d2:
-        tops = sum(1 for r in d2 if r["first_unbounded"] is None)
+    rel = [
+        abs(a[0] - b[0]) / b[0]
+        for st in studies.values()
+        for a, b in zip(st["results"][ex2], st["results"][an2], strict=True)
+        if a[1] and b[1] and b[0] > 0
+    ]
+    out.append(
+        f"- **Both plants say the same**: over every cell, the settled errors on MuJoCo and on the analytic twin "
+        f"differ by at most {100 * max(rel):.2g} %."
+    )
+    p = dict(zip(studies["period"]["values"], studies["period"]["results"][ex2], strict=True))
+    if 0.005 in p and p[0.005][1]:
+        e, f = p[0.005][0], p[0.005][3]
         out.append(
-            f"- **Margins**: Example 2's closed loop (analytic) stays bounded up to the top of the delay grid (1 s) "
-            f"on {tops} of {len(d2)} cases; where it stops being bounded is in the table above."
+            f"- **A slower broadcast is not a delay.** At a 5 ms period (messages 0–4 ms old, 2 ms on average) the "
+            f"floor is {f:.3g} rad and the error {e:.3g} rad: {100 * (e - f) / e:.0f} % of it is the scheme's own "
+            f"excess. A constant delay of 2 ms gives about the same error ({d[0.002][0]:.4g} rad) but all of it is "
+            f"its floor ({d[0.002][3]:.3g}): the scheme pays for the sample-and-hold of the neighbours' values, not "
+            "for their age."
+        )
+    lo = dict(zip(studies["loss"]["values"], studies["loss"]["results"][ex2], strict=True))
+    ideal = studies["delay"]["results"][ex2][0][0]
+    if 0.2 in lo and lo[0.2][1]:
+        out.append(
+            f"- **Independent losses up to 20 % cost nothing**: {lo[0.2][0]:.4g} rad at 20 % against {ideal:.4g} "
+            f"with every message (floor {lo[0.2][3]:.3g}); at 50 %, {lo[0.5][0]:.4g} against a floor of "
+            f"{lo[0.5][3]:.3g}: the error then is the floor."
+        )
+    for run in (ex2, ex1):
+        cell = pred[run]
+        base, lin = cell[("none", json.dumps(0.01))], cell[("linear", json.dumps(0.01))]
+        rb, rl = cell[("none", json.dumps("rough"))], cell[("linear", json.dumps("rough"))]
+        bad = sorted(json.loads(k[1]) for k, v in cell.items() if k[0] == "linear" and not v[1] and k[1] != '"rough"')
+        text = (
+            f"- **The linear predictor, {run}, at 10 ms**: {lin[0]:.3g} against {base[0]:.3g} without it "
+            f"({lin[0] / base[0]:.2f} ×; its floor {lin[2]:.3g}); with jitter 5 ms and 10 % loss on top "
+            f"{_fmt(rl[0]) if rl[1] else 'diverged'} against {_fmt(rb[0]) if rb[1] else 'diverged'}."
+        )
+        if bad:
+            below = max((x for x in PREDICTOR_DELAYS if x < bad[0] and cell[("linear", json.dumps(x))][1]), default=0)
+            text += (
+                f" It diverges at {', '.join(f'{b * 1e3:g}' for b in bad)} ms, where the run without it is bounded:"
+                " the predictor has a limit of its own, between "
+                f"{below * 1e3:g} and {bad[0] * 1e3:g} ms on this graph (why is not measured here)."
+            )
+        out.append(text)
+    by = {(m["run"], m["effect"]): m for m in rows}
+    m = by.get((an2, "delay"))
+    if m:
+        worst = "; ".join(f"{g}: bounded to {v} ms" for g, v in m["unbounded"]) or "none"
+        out.append(
+            f"- **Margins, Example 2**: on Fig. 4 the closed loop stays bounded over the whole delay grid (to "
+            f"{m['top_value']:g} ms) for all three seeds; on random graphs for {m['top']} of {m['cases']} (not: "
+            f"{worst}). Burst loss, quantization and a slower broadcast: bounded at the grid's top on "
+            + ", ".join(
+                f"{by[(an2, e)]['top']} of {by[(an2, e)]['cases']} ({e})"
+                for e in ("burst_loss", "quantization", "period")
+                if (an2, e) in by
+            )  # fmt: skip
+            + ". Bounded is not good: a bounded error of a large fraction of the leader's amplitude is in the "
+            "tables above."
+        )
+    m = by.get((ex1, "delay"))
+    if m:
+        out.append(
+            f"- **Margins, Example 1**: its delay margin is finite: median {m['median']:.4g} ms over the random "
+            f"graphs ({m['min']:.4g}–{m['max']:.4g}; bounded at the grid's top on {m['top']} of {m['cases']}); on "
+            f"Fig. 4 {', '.join(m['fig4'])} ms for seeds 0–2."
         )
     return out
 
@@ -471,8 +528,20 @@ def main() -> None:
             + " |"
         )
         lines += [head, "|---|" + "---|" * len(st["values"])]
+        if not st["floor"]:
+            drift = max(v[3] for vals in st["results"].values() for v in vals if v[1])
+            lines += [
+                "The lag floor is left out here: among graphs that are each not spanning, most agents are cut off from",
+                "the leader most of the time, and the ideal follower, which then goes on at its last velocity, drifts",
+                f"(its floor reached {drift:.3g} rad): it is no reference for a jointly connected schedule. Cells: the",
+                "settled RMS.",
+                "",
+            ]
         for run, vals in st["results"].items():
-            cells = [f"{e:.4g} / {f:.3g} / {e - f:+.2g}" if ok else "diverged" for e, ok, _, f in vals]
+            if st["floor"]:
+                cells = [f"{e:.4g} / {f:.3g} / {e - f:+.2g}" if ok else "diverged" for e, ok, _, f in vals]
+            else:
+                cells = [f"{e:.4g}" if ok else "diverged" for e, ok, _, _ in vals]
             lines.append(f"| {run} | " + " | ".join(cells) + " |")
         if len(st["values"]) > 1:
             figure(st, figs / f"network_{name}.png")
@@ -507,16 +576,16 @@ def main() -> None:
         "it does not diverge, and its excess over the lag floor over the last fifth of the run is at most twice",
         f"that over [0.4, 0.6] of it (an excess under {GROWTH_FLOOR:g} rad there counts as {GROWTH_FLOOR:g}). The",
         "search is a bisection on the grid, which assumes that a loop bounded at a value is bounded below it;",
-        "`beyond the grid`: bounded at the grid's top (delay and period 1 s, quantization 10 rad, loss 90 %).",
+        "`≥`: bounded at the grid's top (delay and period 1 s, quantization 10 rad, loss 90 %).",
         "The leader's messages are delayed with the followers' except in the row that takes them exact",
         "(`network.leader = false`); a delay of the leader's messages alone is not a setting of the model.",
         "Every evaluated point is in `docs/figures/network_margins.json`.",
         "",
-        *margin_lines(found),
+        *margin_lines(margin_rows(found)),
         "",
         "## Reading the tables",
         "",
-        *reading(studies, pred, found),
+        *reading(studies, pred, margin_rows(found)),
         "",
     ]
     (args.docs / "network-effects.md").write_text("\n".join(lines))

@@ -7,6 +7,9 @@ of the scheme: on Fig. 4 the floor is the error at delays of 10 ms and more; the
 the oracle and every controller kind track within their floor.
 """
 
+import re
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -140,3 +143,16 @@ def test_every_controller_kind_tracks_within_its_floor_under_a_delay(kind):
     res = arms.run(build_scenario(raw, source="test"), "analytic")
     net = res.metrics["network"]
     assert res.success and net["excess_over_floor"] <= TOLERANCE, (kind, net["excess_over_floor"])
+
+
+def test_the_published_delay_table_is_what_a_run_gives():
+    """docs/network-effects.md's 10 ms cell of Example 2 (analytic): settled RMS and floor as a run gives them."""
+    doc = (Path(__file__).resolve().parents[1] / "docs" / "network-effects.md").read_text()
+    table = doc[doc.index("## Constant delay") :].split("\n\n")[1].splitlines()
+    head = [c.strip() for c in table[0].strip("|").split("|")]
+    row = next(r for r in table if r.startswith("| example2 on analytic"))
+    cells = [c.strip() for c in row.strip("|").split("|")]
+    rms, floor, _ = (float(v) for v in re.split(r" / ", cells[head.index("10.0")]))
+    res = arms.run("example2", "analytic", network__delay=0.01)
+    assert float(f"{res.metrics['rms_tracking_error_settled']:.4g}") == rms
+    assert float(f"{res.metrics['network']['lag_floor_rms']:.3g}") == floor
