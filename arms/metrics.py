@@ -50,6 +50,10 @@ class MetricsAccumulator:
         self.max_w = 0.0
         self.sent = self.arrived = 0.0
         self.age_sum, self.age_n, self.age_max = 0.0, 0, 0.0
+        self.events = 0.0  # followers' sends (events), all of them
+        self.agent_events = np.zeros(n_agents)
+        self.last_event = np.full(n_agents, -1, np.int64)  # each follower's last event sample so far
+        self.intervals = np.zeros(0, np.int64)  # histogram of the samples between two events of an agent
 
     def __getattr__(self, name: str):
         if name in MetricsAccumulator.FIELDS:  # the maxima the kernel keeps
@@ -102,6 +106,36 @@ class MetricsAccumulator:
             self.age_sum += float(c["net_mean_age"].sum())
             self.age_n += c["net_mean_age"].shape[0]
             self.age_max = max(self.age_max, float(c["net_max_age"].max()))
+        if "net_events" in c:
+            self.events += float(c["net_events"].sum())
+        if "net_agent_sent" in c:
+            self._events(self.n_tot - rows, c["net_agent_sent"])
+
+    def _events(self, k0: int, sent: np.ndarray) -> None:
+        """Per follower: its events and the samples between consecutive ones (a histogram), from the
+        chunk's 0/1 flags (rows, N) starting at sample k0."""
+        rows, N = sent.shape
+        ks, agents = np.nonzero(sent > 0.5)
+        if ks.size == 0:
+            return
+        order = np.lexsort((ks, agents))
+        ks, agents = ks[order] + k0, agents[order]
+        self.agent_events += np.bincount(agents, minlength=N)
+        prev = np.empty_like(ks)
+        prev[1:] = ks[:-1]
+        first = np.ones(ks.size, bool)
+        first[1:] = agents[1:] != agents[:-1]
+        prev[first] = self.last_event[agents[first]]
+        gaps = (ks - prev)[prev >= 0]
+        if gaps.size:
+            h = np.bincount(gaps)
+            if h.size > self.intervals.size:
+                h[: self.intervals.size] += self.intervals
+                self.intervals = h
+            else:
+                self.intervals[: h.size] += h
+        last = np.flatnonzero(np.r_[agents[1:] != agents[:-1], True])
+        self.last_event[agents[last]] = ks[last]
 
 
 class LoopEnvelopes(Envelopes):
@@ -266,6 +300,20 @@ def compute_metrics(scn, prep, acc: MetricsAccumulator, steps: int, wall: float,
         "max_message_age_s": 0.0 if ideal else acc.age_max if counted else None,
         "messages_sent": acc.sent if counted else None,
     }
+    N = int(acc.sq_tot.size)
+    if ideal:  # every follower sends at every sample
+        out["network"].update({"send_fraction": 1.0, "messages_per_agent_per_s": [1.0 / dt] * N,
+                               "inter_event_min_s": dt, "inter_event_median_s": dt})  # fmt: skip
+    elif acc.events or acc.agent_events.any():
+        per_agent = acc.agent_events.any()
+        h = acc.intervals
+        cum = np.cumsum(h)
+        out["network"].update({
+            "send_fraction": acc.events / (steps * N) if steps else nan,
+            "messages_per_agent_per_s": (acc.agent_events / sim_time).tolist() if per_agent and sim_time else None,
+            "inter_event_min_s": float(np.flatnonzero(h)[0]) * dt if cum.size and cum[-1] else None,
+            "inter_event_median_s": float(np.searchsorted(cum, 0.5 * cum[-1])) * dt if cum.size and cum[-1] else None,
+        })  # fmt: skip
     if prep.network.info.get("schedule"):
         out["network"]["schedule"] = prep.network.info["schedule"]
     if prep.network.info.get("per_link"):  # the columns of the net_link_* signals: [from, to] (0: the leader)

@@ -464,3 +464,16 @@ def test_the_recording_shows_link_ages_and_the_edges_up_over_time(tmp_path):
     res = json.loads((out / "metrics.json").read_text())
     assert ents["/graph"]["rows"] > 3  # the set of edges up changes with the failures
     assert res["network"]["delivered_fraction"] < 1.0
+
+
+def test_each_sample_draws_its_own_losses():
+    """Independent losses are independent across samples: with 10 % loss and a 1 ms delay every link
+    delivers about 90 % of its packets and none is silent for long (20 lost in a row: p = 1e-20).
+    (A sample that reused another's draws lost the same links every time: ages of 0.7 s.)"""
+    res = simulate(load_scenario("example2", ["simulation.duration=3.0", *FULL, "network.delay=0.001",
+                                              "network.loss=0.1"]), "analytic", progress=False)  # fmt: skip
+    sent, arrived = res.signals["net_link_sent"][-1], res.signals["net_link_arrived"][-1]
+    followers = np.array([j != 0 for j, _ in res.metrics["network"]["links"]])
+    frac = arrived[followers] / sent[followers]
+    assert np.all((frac > 0.85) & (frac < 0.95)), frac
+    assert res.metrics["network"]["max_message_age_s"] < 0.02

@@ -35,7 +35,10 @@ METRIC_COLUMNS = (
     "wall_time_s",
 )
 # metrics.json's network object (None where the model does not say): what was delivered, and the lag floor
-NETWORK_COLUMNS = ("network.delivered_fraction", "network.lag_floor_rms", "network.excess_over_floor")
+NETWORK_COLUMNS = (
+    "network.delivered_fraction", "network.lag_floor_rms", "network.excess_over_floor", "network.send_fraction",
+    "network.inter_event_median_s",
+)  # fmt: skip
 BASE_COLUMNS = ("key", "seed", "topology", "n_agents", "plant", "controller")
 TAIL_COLUMNS = (
     "success", "criteria_met", "message", "lemma2_min_real_part", *METRIC_COLUMNS, *NETWORK_COLUMNS, "case_wall_s",

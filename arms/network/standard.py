@@ -55,6 +55,8 @@ __all__ = [
 ]
 
 LOSS_NONE, LOSS_BERNOULLI, LOSS_GILBERT = 0, 1, 2
+TRIGGER_NONE, TRIGGER_FIXED, TRIGGER_RELATIVE, TRIGGER_SWITCHING = 0, 1, 2, 3
+TRIGGERS = {"none": TRIGGER_NONE, "fixed": TRIGGER_FIXED, "relative": TRIGGER_RELATIVE, "switching": TRIGGER_SWITCHING}
 SCHEDULE_HELP = "a TOML file: switches = [[t_start, graph file], ...] (optional repeat = period [s])"
 
 
@@ -98,6 +100,40 @@ class StandardNetwork(NetworkSection, frozen=True, tag="standard"):
     trace: Annotated[
         str, doc("a recorded trace to replay: CSV t_send,from,to,delay (delay in s or 'lost'; 0 = the leader)")
     ] = ""
+    trigger: Annotated[
+        Literal["none", "fixed", "relative", "switching"],
+        doc(
+            "event-triggered sending of the followers' messages (the leader's are periodic): none (every broadcast), "
+            "fixed (when ‖m_i − m_i,sent‖ > trigger_threshold), relative (> trigger_sigma·‖m_i‖ + trigger_floor), "
+            "switching (relative while ‖m_i‖ < trigger_switch, fixed above); m_i the message vector"
+        ),
+    ] = "none"
+    trigger_threshold: Annotated[float, doc("fixed trigger: the threshold on ‖m_i − m_i,sent‖"), msgspec.Meta(ge=0)] = (
+        0.0
+    )
+    trigger_sigma: Annotated[float, doc("relative trigger: the fraction of ‖m_i‖"), msgspec.Meta(ge=0)] = 0.0
+    trigger_floor: Annotated[float, doc("relative trigger: the floor added to it"), msgspec.Meta(ge=0)] = 0.0
+    trigger_switch: Annotated[
+        float, doc("switching trigger: ‖m_i‖ at which it changes from relative to fixed"), msgspec.Meta(ge=0)
+    ] = 0.0
+    trigger_min_interval: Annotated[
+        float,
+        doc("least time between two events of an agent (rounded up to whole broadcasts; at least one sample)", "s"),
+        msgspec.Meta(ge=0),
+    ] = 0.0
+    trigger_max_interval: Annotated[
+        float,
+        doc("heartbeat: an agent silent this long sends anyway, so a silent agent is told from a lost one (0 = none)",
+            "s"),
+        msgspec.Meta(ge=0),
+    ] = 0.0  # fmt: skip
+    trigger_reference: Annotated[
+        Literal["sent", "predicted"],
+        doc(
+            "what the deviation is measured from: the last message sent, or what the receivers predict from it "
+            "(needs predictor = linear)"
+        ),
+    ] = "sent"
     predictor: Annotated[
         Literal["none", "linear"],
         doc(
@@ -124,6 +160,26 @@ class StandardNetwork(NetworkSection, frozen=True, tag="standard"):
                 )
         if (self.link_mtbf > 0) != (self.link_mttr > 0):
             raise FieldError(("link_mtbf", "link_mttr"), "random link failures need both > 0 (or both 0)")
+        if self.trigger in ("fixed", "switching") and not self.trigger_threshold > 0:
+            raise FieldError(
+                ("trigger", "trigger_threshold"), f"trigger = {self.trigger!r} needs trigger_threshold > 0"
+            )
+        if self.trigger in ("relative", "switching") and not (self.trigger_sigma > 0 or self.trigger_floor > 0):
+            raise FieldError(
+                ("trigger", "trigger_sigma", "trigger_floor"),
+                f"trigger = {self.trigger!r} needs trigger_sigma > 0 or trigger_floor > 0",
+            )
+        if self.trigger == "switching" and not self.trigger_switch > 0:
+            raise FieldError(("trigger", "trigger_switch"), "trigger = 'switching' needs trigger_switch > 0")
+        if self.trigger_max_interval and self.trigger_max_interval < self.trigger_min_interval:
+            raise FieldError(
+                ("trigger_max_interval", "trigger_min_interval"),
+                "the heartbeat must not be shorter than the least interval",
+            )
+        if self.trigger_reference == "predicted" and self.predictor != "linear":
+            raise FieldError(
+                ("trigger_reference", "predictor"), "trigger_reference = 'predicted' needs predictor = 'linear'"
+            )
 
     def effects_off(self, dt: float) -> bool:
         """True when the section asks for no effect at all: the run is then the ideal network's, bit for bit."""
@@ -136,6 +192,7 @@ class StandardNetwork(NetworkSection, frozen=True, tag="standard"):
             and not self.schedule
             and not (self.link_mtbf > 0 and self.link_mttr > 0)
             and not self.trace
+            and self.trigger == "none"
         )
 
 
@@ -143,7 +200,7 @@ PACKING = Packing(
     "standard_network",
     doc="The standard network model (``arms/network/standard.py``).  Links: every follower link j → i of the "
     "union of the run's graphs, then the leader's link to each pinned agent.",
-    dims=("N", "K", "m", "M", "L", "nseg", "ntr", "nfail", "cap", "C", "Lstat"),
+    dims=("N", "K", "m", "M", "L", "nseg", "ntr", "nfail", "cap", "C", "Lstat", "Nstat"),
     header=(
         Field("period_samples", doc="broadcast every this many samples (``network.period``)"),
         Field("loss_mode", doc="LOSS_NONE, LOSS_BERNOULLI or LOSS_GILBERT"),
@@ -154,6 +211,10 @@ PACKING = Packing(
         Field("failures_on", doc="1: random link failures (``network.link_mtbf``, ``link_mttr``)"),
         Field("repeat", doc="the switching schedule repeats every this many samples (0: it does not)"),
         Field("predict", doc="1: the linear predictor (``network.predictor``)"),
+        Field("trigger_mode", doc="TRIGGER_NONE, TRIGGER_FIXED, TRIGGER_RELATIVE or TRIGGER_SWITCHING"),
+        Field("trigger_min", doc="least broadcasts between two events of an agent"),
+        Field("trigger_max", doc="the heartbeat in samples (0: none)"),
+        Field("trigger_predicted", doc="1: the deviation from what the receivers predict"),
     ),
     arrays={
         "NP": Layout(
@@ -164,6 +225,10 @@ PACKING = Packing(
             Field("seg_w", "nseg", "L", doc="each link's weight in each graph of the schedule"),
             Field("p_gb", doc="Gilbert–Elliott: P(good → bad) per packet"),
             Field("p_bg", doc="Gilbert–Elliott: P(bad → good) per packet"),
+            Field("trigger_threshold"),
+            Field("trigger_sigma"),
+            Field("trigger_floor"),
+            Field("trigger_switch"),
         ),
         "NS": Layout(
             Field("held_k", "L", doc="send sample of the packet each link holds"),
@@ -177,6 +242,9 @@ PACKING = Packing(
             Field("ring_sent", "L", "cap", doc="packets in flight: send sample"),
             Field("ring_value", "L", "cap", "M", doc="packets in flight: the values"),
             Field("held", "L", "M", doc="the packet each link holds"),
+            Field("last_sent", "N", "M", doc="each follower's last message sent (the event trigger's reference)"),
+            Field("last_event", "N", doc="the sample of each follower's last event"),
+            Field("send_now", "N", doc="1: the follower sends at this sample"),
             Field("chunk_rows", doc="rows of the chunk whose draws are below"),
             Field("chunk_k0", doc="its first sample"),
             Field("draw_loss", "C", "L", doc="the chunk's uniform draws for the losses, per sample and link"),
@@ -192,6 +260,8 @@ PACKING = Packing(
             Field("link_weight", "Lstat", doc="per link: its weight now (0 while it is down)"),
             Field("link_sent", "Lstat", doc="per link: packets sent so far"),
             Field("link_arrived", "Lstat", doc="per link: packets arrived so far"),
+            Field("events", doc="followers that sent at this sample"),
+            Field("agent_sent", "Nstat", doc="per follower: 1 if it sent at this sample"),
             doc="the statistics of each sample (the chunk's ``net`` rows), per link when L <= 400",
             allocate=False,
         ),
@@ -217,6 +287,58 @@ H, NF, SF, TF, IF = PACKING.head, PACKING.at("NP"), PACKING.at("NS"), PACKING.at
 def quantize(v, q):
     """A uniform mid-tread quantizer of step q (q = 0: the value itself)."""
     return q * math.floor(v / q + 0.5) if q > 0.0 else v
+
+
+@law
+def _events(NP, INP, NS, k, sent, dt, trig, t_min, t_max, m, N, send_now):
+    """At a broadcast sample k: ``send_now[j]`` = 1 for each follower j that sends, the count returned.
+
+    Without a trigger every follower sends.  With one, j sends when at least ``t_min`` broadcasts have
+    passed since its last event and its message m_j deviates from the reference (its last message
+    sent, or what the receivers predict from it) by more than the trigger's threshold
+    (``network.trigger``), or when it has been silent ``t_max`` samples (the heartbeat).  At k = 0
+    every follower sends (the first message reaches everyone).
+    """
+    last_sent = shaped(part(NS, INP, SF.last_sent), (N, INP[H.M]))
+    last_event = part(NS, INP, SF.last_event)
+    deriv = part(INP, INP, IF.deriv)
+    thr = item(NP, INP, NF.trigger_threshold)
+    sigma, floor, switch = (
+        item(NP, INP, NF.trigger_sigma),
+        item(NP, INP, NF.trigger_floor),
+        item(NP, INP, NF.trigger_switch),
+    )
+    period = INP[H.period_samples]
+    predicted = INP[H.trigger_predicted] == 1
+    count = 0.0
+    for j in range(N):
+        fire = True
+        if trig != TRIGGER_NONE and k > 0:
+            since = k - last_event[j]
+            dev2, mag2 = 0.0, 0.0
+            age = since * dt
+            for c in range(m):
+                ref = last_sent[j, c]
+                d = deriv[c]
+                if predicted and d >= 0:
+                    ref += age * last_sent[j, d]
+                dev2 += (sent[j, c] - ref) ** 2
+                mag2 += sent[j, c] ** 2
+            dev, mag = math.sqrt(dev2), math.sqrt(mag2)
+            if trig == TRIGGER_FIXED or (trig == TRIGGER_SWITCHING and mag >= switch):
+                bound = thr
+            else:
+                bound = sigma * mag + floor
+            fire = since >= t_min * period and (dev > bound or (t_max > 0 and since >= t_max))
+        if fire:
+            send_now[j] = 1.0
+            last_event[j] = k
+            for c in range(m):
+                last_sent[j, c] = sent[j, c]
+            count += 1.0
+        else:
+            send_now[j] = 0.0
+    return count
 
 
 @entry(DELIVER)
@@ -251,6 +373,16 @@ def deliver_standard(NP, INP, NS, k, t, sent, lead_sent, recv, age, w, b, lead, 
         if seg_start[s] <= kk:
             seg = s
     broadcast = (k % period) == 0
+    trig, t_min, t_max = INP[H.trigger_mode], INP[H.trigger_min], INP[H.trigger_max]
+    send_now = part(NS, INP, SF.send_now)
+    n_events = 0.0
+    if broadcast:  # which followers send now: every one, or those whose event trigger fires
+        n_events = _events(NP, INP, NS, k, sent, dt, trig, t_min, t_max, m, N, send_now)
+    per_agent = INP[H.Nstat] > 0
+    agent_sent = part(stats, INP, TF.agent_sent)
+    if per_agent:
+        for a in range(N):
+            agent_sent[a] = send_now[a] if broadcast else 0.0
     per_link = INP[H.Lstat] > 0  # per link: the age of its newest packet, its weight now (0 while it is
     link_age, link_weight = part(stats, INP, TF.link_age), part(stats, INP, TF.link_weight)  # down), and the
     link_sent, link_arrived = part(stats, INP, TF.link_sent), part(stats, INP, TF.link_arrived)  # packets so far
@@ -284,7 +416,9 @@ def deliver_standard(NP, INP, NS, k, t, sent, lead_sent, recv, age, w, b, lead, 
             for r in range(cap):
                 ring_arrive[ln, r] = -1.0
         else:
-            if broadcast and weight > 0.0:  # a link that is down (failed, or absent from the graph now) carries nothing
+            # a link that is down (failed, or absent from the graph now) carries nothing; a follower whose
+            # event trigger did not fire sends nothing
+            if broadcast and weight > 0.0 and (is_leader or send_now[src[ln]] == 1.0):
                 n_sent += 1.0
                 n_link_sent[ln] += 1.0
                 lost = False
@@ -353,6 +487,7 @@ def deliver_standard(NP, INP, NS, k, t, sent, lead_sent, recv, age, w, b, lead, 
         a_s = (k - held_k[ln]) * dt
         mean_a += a_s
         max_a = max(max_a, a_s)
+    stats[INP[TF.events]] = n_events
     stats[INP[TF.sent]] = n_sent
     stats[INP[TF.arrived]] = n_arrived
     stats[INP[TF.mean_age]] = mean_a / max(L, 1)
@@ -576,7 +711,7 @@ def standard(graph: Graph, message_size: int, sec: StandardNetwork, scn, chunk_r
     packed = PACKING.build(
         {
             "N": N, "K": Kslots, "m": message_size, "M": M, "L": L, "nseg": len(graphs), "ntr": len(tk),
-            "nfail": len(fk), "cap": cap, "C": C, "Lstat": L if per_link else 0,
+            "nfail": len(fk), "cap": cap, "C": C, "Lstat": L if per_link else 0, "Nstat": N if per_link else 0,
         },
         source=sec,
         header={
@@ -588,8 +723,12 @@ def standard(graph: Graph, message_size: int, sec: StandardNetwork, scn, chunk_r
             "failures_on": any(fails),
             "repeat": repeat,
             "predict": sec.predictor == "linear",
+            "trigger_mode": TRIGGERS[sec.trigger],
+            "trigger_min": max(1, int(math.ceil(sec.trigger_min_interval / (period * dt) - 1e-9))),
+            "trigger_max": int(math.ceil(sec.trigger_max_interval / dt - 1e-9)),
+            "trigger_predicted": sec.trigger_reference == "predicted",
         },
-        NP={"dt": dt, "seg_w": seg_w, "p_gb": p_gb, "p_bg": p_bg},
+        NP={"dt": dt, "seg_w": seg_w, "p_gb": p_gb, "p_bg": p_bg},  # the trigger's keys by their names
         NS={"ring_arrive": np.full((L, cap), -1.0)},
         INP={
             "src": src, "dst": dst, "slot": slot, "seg_start": starts, "toff": toff, "trace_k": tk, "trace_d": td,
