@@ -12,7 +12,7 @@ from . import __version__
 from .envelopes import Envelopes, signal_names
 from .kernels import ACC, BUCKET, bucket_extremes, envelope_chunk, metrics_chunk
 
-__all__ = ["MetricsAccumulator", "LoopEnvelopes", "ColumnEnvelopes", "compute_metrics"]
+__all__ = ["MetricsAccumulator", "LoopEnvelopes", "ColumnEnvelopes", "compute_metrics", "early_start", "first_bucket"]
 
 
 class MetricsAccumulator:
@@ -64,7 +64,7 @@ class MetricsAccumulator:
         """The settled statistics per agent over the buckets from the first one starting at or after
         sample ``k_start`` to the last sample taken: the window of a run that stopped early (exact in
         its samples; its start is that bucket's first sample)."""
-        b = int(np.searchsorted(self.edges[:-1], k_start, side="left"))
+        b = first_bucket(self.edges, k_start)
         used = slice(b, self.edges.size - 1)
         n = float(self.n_b[used].sum())
         out = {"start_sample": int(self.edges[min(b, self.edges.size - 1)]), "samples": int(n)}
@@ -186,6 +186,21 @@ class ColumnEnvelopes(Envelopes):
             self.reached = max(self.reached, int(b1) + 1)
 
 
+def early_start(scn, steps: int, planned: int) -> int | None:
+    """Where the settled window of a run that stopped early starts, in samples, or None where the kernel's
+    window holds: the run reached its planned end, or ``simulation.settle_start`` (the window is then
+    the planned one cut at the time reached).  Else the second half of what ran."""
+    t0 = scn.simulation.settle_start
+    if steps >= planned or 0.0 <= t0 < steps * scn.simulation.dt:
+        return None
+    return (steps + 1) // 2
+
+
+def first_bucket(edges: np.ndarray, k_start: int) -> int:
+    """The first bucket (of ``edges``: each bucket's first sample, then the end) starting at or after ``k_start``."""
+    return int(np.searchsorted(edges[:-1], k_start, side="left"))
+
+
 def settled(scn, acc: MetricsAccumulator, steps: int, planned: int) -> dict:
     """The settled window's statistics per agent: the planned window's (from the kernel) for a run that
     reached its end; for one that stopped early (diverged, interrupted), the window the scenario's rule
@@ -196,10 +211,10 @@ def settled(scn, acc: MetricsAccumulator, steps: int, planned: int) -> dict:
 
     dt = scn.simulation.dt
     N = acc.sq_win.size
-    t0 = scn.simulation.settle_start
     reached = steps * dt
     nan = np.full(N, np.nan)
-    if steps >= planned or (0.0 <= t0 < reached):  # the kernel's window (cut at the time reached)
+    k_start = early_start(scn, steps, planned)
+    if k_start is None:  # the kernel's window (cut at the time reached)
         win = acc.n_win > 0
         mx = acc.max_agent.copy()
         if not acc.estimate:
@@ -213,7 +228,7 @@ def settled(scn, acc: MetricsAccumulator, steps: int, planned: int) -> dict:
         if steps < planned:
             out["note"] = f"the run stopped at t = {reached:g} s: settled metrics over [{acc.t0:g}, {reached:g}] s"
         return out
-    tail = acc.tail((steps + 1) // 2)
+    tail = acc.tail(k_start)
     if not tail["samples"]:
         return {"window": [reached, reached], "rms": nan, "max": np.full((N, len(BUCKET)), np.nan), "samples": 0,
                 "note": "the run stopped before its first sample"}  # fmt: skip
@@ -233,9 +248,11 @@ def settled(scn, acc: MetricsAccumulator, steps: int, planned: int) -> dict:
     }
 
 
-def compute_metrics(scn, prep, acc: MetricsAccumulator, steps: int, wall: float, failure, interruption=None) -> dict:
+def compute_metrics(
+    scn, prep, acc: MetricsAccumulator, steps: int, wall: float, failure, interruption=None, floor=None
+) -> dict:
     """The metrics of ``metrics.json`` (see docs/cli.md); ``failure`` a divergence, ``interruption`` a
-    Ctrl-C or SIGTERM (or None)."""
+    Ctrl-C or SIGTERM (or None); ``floor`` the run's :class:`arms.network.floor.LagFloor` (or None)."""
     dt, T = scn.simulation.dt, scn.simulation.duration
     nan = float("nan")
     sim_time = steps * dt
@@ -314,6 +331,16 @@ def compute_metrics(scn, prep, acc: MetricsAccumulator, steps: int, wall: float,
             "inter_event_min_s": float(np.flatnonzero(h)[0]) * dt if cum.size and cum[-1] else None,
             "inter_event_median_s": float(np.searchsorted(cum, 0.5 * cum[-1])) * dt if cum.size and cum[-1] else None,
         })  # fmt: skip
+    rms_settled = out["rms_tracking_error_settled"]
+    if floor is not None:  # over the same settled window
+        per = floor.rms(early_start(scn, steps, prep.n_samples))
+        low = float(np.max(per)) if np.all(np.isfinite(per)) else nan
+        out["network"].update({"lag_floor_rms": low, "excess_over_floor": rms_settled - low,
+                               "lag_floor_rms_per_agent": per.tolist(), **floor.counts()})  # fmt: skip
+    elif ideal:  # every message at once: the ideal follower is the leader
+        out["network"].update({"lag_floor_rms": 0.0, "excess_over_floor": rms_settled})
+    else:  # a model that writes no per-link ages and weights
+        out["network"].update({"lag_floor_rms": None, "excess_over_floor": None})
     if prep.network.info.get("schedule"):
         out["network"]["schedule"] = prep.network.info["schedule"]
     if prep.network.info.get("per_link"):  # the columns of the net_link_* signals: [from, to] (0: the leader)

@@ -114,9 +114,6 @@ class Interruption:
         return {"time": self.time, "planned": self.planned, "cause": self.cause}
 
 
-STATUSES = ("completed", "diverged", "interrupted")
-
-
 @dataclass
 class RunResult:
     """One run: signals by name (time first, then agents), metrics, success and message.
@@ -581,14 +578,7 @@ def _simulate(scn, plant_kind, progress, recorder, root, chunk_steps, sinks, sto
         store.close(shapes)  # signals.npz of what was stored, whatever ended the run
     wall = elapsed - rec_time
     sig = store.signals(shapes)
-    metrics = compute_metrics(scn, prep, acc, k, wall, failure, interruption)
-    net = metrics["network"]
-    if floor is not None:
-        net.update(floor.report(metrics, dt, K))
-    elif net["model"] == "ideal":  # every message at once: the ideal follower is the leader
-        net.update({"lag_floor_rms": 0.0, "excess_over_floor": metrics["rms_tracking_error_settled"]})
-    else:  # a model that writes no per-link ages and weights
-        net.update({"lag_floor_rms": None, "excess_over_floor": None})
+    metrics = compute_metrics(scn, prep, acc, k, wall, failure, interruption, floor)
     metrics["backend"] = backends[0].name
     metrics["loop_elapsed_s"] = elapsed
     metrics["recording_wall_time_s"] = rec_time + rec_setup

@@ -40,6 +40,7 @@ import numpy as np
 
 from arms.core.jit import law
 from arms.core.layout import columns
+from arms.metrics import first_bucket
 
 __all__ = ["LagFloor", "floor_chunk"]
 
@@ -66,7 +67,7 @@ def _leader(sines, t):
 @law(nogil=True)
 def floor_chunk(
     k0, time, y0, link_age, link_weight, src, dst, off, order, off_src, order_src, sines, dt, q_f, q_l, predict,
-    hist_y, hist_v, cur, cur_v, prev, reach, queue, edges, sq_b, n_b, t0, t1, sq_win, acc, out_y,
+    hist_y, hist_v, cur, cur_v, reach, queue, edges, sq_b, n_b, t0, t1, sq_win, acc, out_y,
 ):  # fmt: skip
     """The ideal followers over one chunk of samples (from sample ``k0``), in place (see the module).
 
@@ -74,8 +75,9 @@ def floor_chunk(
     (L): the links into each agent, ``off_src`` (N + 2) and ``order_src`` the links out of each sender
     (the leader last); ``reach``, ``queue`` (N + 1,): scratch of the search from the leader.
     ``hist_y``, ``hist_v`` (R, N): the followers' outputs and velocities of the last R
-    samples; ``cur``, ``cur_v`` (N,): this sample's, ``prev`` (N,) the last sample's outputs.  The error
-    y^f − y0 goes into the bucket sums ``sq_b`` (B, N), ``n_b`` (B,) and the window sums ``sq_win`` (N,);
+    samples; ``cur``, ``cur_v`` (N,): this sample's outputs and velocities (the last sample's when it
+    starts).  The error y^f − y0 goes into the bucket sums ``sq_b`` (B, N), ``n_b`` (B,) and the window
+    sums ``sq_win`` (N,);
     ``acc`` (columns :data:`FLOOR`): the samples in the window, the messages older than the history
     (taken at its oldest), the most sweeps of a sample.  ``out_y`` (rows, N): y^f of each sample.
     """
@@ -116,7 +118,7 @@ def floor_chunk(
             for i in range(N):
                 if reach[i] == 0:  # cut off from the leader now: it goes on at its last velocity
                     if sweeps == 1 and k > 0:
-                        cur[i] = prev[i] + dt * cur_v[i]
+                        cur[i] += dt * cur_v[i]
                     continue
                 num, num_v, den = 0.0, 0.0, 0.0
                 for p in range(off[i], off[i + 1]):
@@ -163,7 +165,6 @@ def floor_chunk(
         for i in range(N):
             hist_y[r, i] = cur[i]
             hist_v[r, i] = cur_v[i]
-            prev[i] = cur[i]
             out_y[j, i] = cur[i]
             e = cur[i] - y0[j]
             sq_b[b, i] += e * e
@@ -179,7 +180,6 @@ class LagFloor:
 
     def __init__(self, scn, prep, links: list[tuple[int, int]], edges: np.ndarray):
         N = prep.n_agents
-        L = len(links)
         src = np.array([N if j == 0 else j - 1 for j, _ in links], np.int64)
         dst = np.array([i - 1 for _, i in links], np.int64)
         self.order = np.argsort(dst, kind="stable").astype(np.int64)
@@ -197,14 +197,14 @@ class LagFloor:
         self.sines = np.ascontiguousarray(np.asarray(scn.leader.sines, float).reshape(-1, 3))
         R = int(max(16, min(prep.n_samples, HISTORY_VALUES // max(N, 1))))
         self.hist_y, self.hist_v = np.zeros((R, N)), np.zeros((R, N))
-        self.cur, self.cur_v, self.prev = np.zeros(N), np.zeros(N), np.zeros(N)
+        self.cur, self.cur_v = np.zeros(N), np.zeros(N)
         self.edges = edges
         B = edges.size - 1
         self.sq_b, self.n_b = np.zeros((B, N)), np.zeros(B)
         self.t0, self.t1 = scn.settle_window
         self.sq_win = np.zeros(N)
         self.acc = np.zeros(len(FLOOR))
-        self.L, self.N = L, N
+        self.N = N
 
     @classmethod
     def of(cls, scn, prep, edges: np.ndarray) -> LagFloor | None:
@@ -226,29 +226,25 @@ class LagFloor:
                 np.ascontiguousarray(view["net_link_age"], np.float64),
                 np.ascontiguousarray(view["net_link_weight"], np.float64), self.src, self.dst, self.off, self.order,
                 self.off_src, self.order_src, self.sines, self.dt, self.q_f, self.q_l, self.predict, self.hist_y,
-                self.hist_v, self.cur, self.cur_v, self.prev, self.reach, self.queue, self.edges, self.sq_b,
+                self.hist_v, self.cur, self.cur_v, self.reach, self.queue, self.edges, self.sq_b,
                 self.n_b, self.t0, self.t1, self.sq_win, self.acc, out,
             )  # fmt: skip
         view["y_floor"] = out
 
-    def rms(self, window: tuple[float, float], dt: float, planned: int, steps: int) -> np.ndarray:
-        """Per agent, the floor's RMS over the settled window the metrics used (``settle_window``): the
-        planned one for a completed run (exact), else from the bucket its start falls on."""
-        if steps >= planned or (0.0 <= self.t0 < steps * dt):
+    def rms(self, k_start: int | None) -> np.ndarray:
+        """Per agent, the floor's RMS over the settled window the metrics use: the planned one (exact) for
+        ``k_start`` None, else from the first bucket starting at or after ``k_start``
+        (:func:`arms.metrics.early_start`)."""
+        if k_start is None:
             n = self.acc[FLOOR.window]
             return np.sqrt(self.sq_win / n) if n else np.full(self.N, np.nan)
-        b = int(np.searchsorted(self.edges[:-1], int(round(window[0] / dt)), side="left"))
+        b = first_bucket(self.edges, k_start)
         n = self.n_b[b:].sum()
         return np.sqrt(self.sq_b[b:].sum(axis=0) / n) if n else np.full(self.N, np.nan)
 
-    def report(self, metrics: dict, dt: float, planned: int) -> dict:
-        """The floor's entries of ``metrics.json``'s ``network`` object."""
-        per = self.rms(tuple(metrics["settle_window"]), dt, planned, int(metrics["steps"]))
-        floor = float(np.max(per)) if np.all(np.isfinite(per)) else float("nan")
+    def counts(self) -> dict:
+        """How far back the floor's history reaches, and how many messages were older."""
         return {
-            "lag_floor_rms": floor,
-            "excess_over_floor": metrics["rms_tracking_error_settled"] - floor,
-            "lag_floor_rms_per_agent": per.tolist(),
-            "lag_floor_history_s": self.hist_y.shape[0] * dt,
+            "lag_floor_history_s": self.hist_y.shape[0] * self.dt,
             "lag_floor_clamped_messages": int(self.acc[FLOOR.clamped]),
         }
