@@ -24,12 +24,10 @@ import numpy as np
 from . import __version__
 from .metrics import ColumnEnvelopes
 from .processes import port_open
-from .scenario import SHORT_KEYS, Scenario, ScenarioError, load_scenario
+from .scenario import Scenario, ScenarioError, keyword_key, load_scenario
 from .simulate import RunInterrupted, simulate
 
 __all__ = ["load", "run", "compare", "validate", "write_run", "finish_command", "Validation"]
-
-_SHORT = SHORT_KEYS
 
 
 def load(name_or_path: str | Path | Scenario = "example2", *sets: str, **overrides: Any) -> Scenario:
@@ -43,7 +41,7 @@ def load(name_or_path: str | Path | Scenario = "example2", *sets: str, **overrid
     """
     if isinstance(name_or_path, Scenario):
         return name_or_path.replace(*sets, **overrides) if (sets or overrides) else name_or_path
-    direct = {_SHORT.get(k, k.replace("__", ".")): v for k, v in overrides.items()}
+    direct = {keyword_key(k): v for k, v in overrides.items()}
     return load_scenario(str(name_or_path), list(sets), **direct)
 
 

@@ -370,9 +370,9 @@ class Scenario(msgspec.Struct, frozen=True, kw_only=True, dict=True):
         a loaded one is.  Lists may be numpy arrays.  The scenario itself is unchanged (it is frozen)."""
         raw = self.as_dict()
         pairs = [parse_override(t) for t in sets]
-        pairs += [(SHORT_KEYS.get(k, k.replace("__", ".")), v) for k, v in overrides.items() if v is not None]
+        pairs += [(keyword_key(k), v) for k, v in overrides.items() if v is not None]
         for key, value in pairs:
-            _set_path(raw, key, plain(value))
+            _set_path(raw, key, value)  # (build_scenario makes numpy values plain)
         given_graph = any(k == "graph.file" for k, _ in pairs)
         return build_scenario(
             raw,
@@ -529,8 +529,15 @@ def _unknown(key: str, keys: list[str], chosen: dict[str, str] | None = None) ->
 SHORT_KEYS = {"duration": "simulation.duration", "dt": "simulation.dt", "seed": "simulation.seed"}
 
 
+def keyword_key(name: str) -> str:
+    """The dotted key of a keyword override: ``controller__eps`` -> ``controller.eps``; ``duration``,
+    ``dt``, ``seed`` are short for the ``simulation`` keys."""
+    return SHORT_KEYS.get(name, name.replace("__", "."))
+
+
 def plain(value: Any) -> Any:
-    """A value as TOML has it: numpy arrays and tuples as lists, numpy scalars as Python numbers."""
+    """A value as TOML has it, in new containers: numpy arrays and tuples as lists, numpy scalars as Python
+    numbers (the tables and lists are copies; the leaves, immutable, are shared)."""
     if isinstance(value, np.ndarray):
         return plain(value.tolist())
     if isinstance(value, (list, tuple)):
@@ -641,7 +648,7 @@ def load_scenario(name_or_path: str, overrides: list[str] | tuple = (), **direct
     raw = copy.deepcopy(raw)
     from_file_graph = _get(raw, ["graph", "file"])
     sets = [parse_override(t) for t in overrides]
-    sets += [(k, plain(v)) for k, v in direct.items() if v is not None]
+    sets += [(k, v) for k, v in direct.items() if v is not None]  # (build_scenario makes numpy values plain)
     for key, value in sets:
         _set_path(raw, key, value)
     graph_from_cli = any(k == "graph.file" for k, _ in sets)
@@ -686,7 +693,7 @@ def build_scenario(
 
     ``graph`` gives the communication graph by value (then ``graph.file`` is only its name).
     """
-    raw = copy.deepcopy(plain(raw))
+    raw = plain(raw)  # a copy: the caller's tables stay as they are
     plant_raw = raw.get("plant", {}) if isinstance(raw.get("plant", {}), dict) else {}
     model_name = plant_raw.get("model", PlantSection().model)
     if not isinstance(model_name, str):
