@@ -41,7 +41,7 @@ def _info(result) -> RunInfo:
 
 def _units(info: RunInfo) -> tuple[str, str, str]:
     """(unit of y, unit of ẏ, unit of u) of the run's plant model, as ' [rad]' or '' (dimensionless)."""
-    u, ui = info.output_unit, getattr(info, "input_unit", "")
+    u, ui = info.output_unit, info.input_unit
     return (f" [{u}]" if u else ""), (f" [{u}/s]" if u else ""), (f" [{ui}]" if ui else "")
 
 
@@ -82,11 +82,16 @@ def legend_beside(ax, n: int) -> None:
               borderaxespad=0.0, framealpha=0.9, handlelength=2.2)  # fmt: skip
 
 
+def stopped(metrics: dict) -> bool:
+    """The run stopped before its planned end (it diverged or was interrupted)."""
+    return metrics.get("status", "completed") not in ("completed", "failed_validation")
+
+
 def mark_stop(axes, metrics: dict) -> None:
     """A run that did not complete: a line where it stopped, and why, on every axes."""
-    status = metrics.get("status", "completed")
-    if status in ("completed", "failed_validation"):
+    if not stopped(metrics):
         return
+    status = metrics["status"]
     t = float(metrics.get("simulated_time", 0.0))
     for k, ax in enumerate(axes):
         ax.axvline(t, color="k", lw=1.0, ls="-.", zorder=5)
@@ -96,13 +101,15 @@ def mark_stop(axes, metrics: dict) -> None:
                     bbox={"facecolor": "white", "edgecolor": "none", "alpha": 0.8, "pad": 1.0})  # fmt: skip
 
 
-def _layout(fig, top: float = 0.94, left: float = 0.9, bottom: float = 0.55) -> None:
+def _layout(fig, top: float = 0.94, left: float = 0.9, bottom: float = 0.55, legends: bool | None = None) -> None:
     """A fixed layout (no ``tight_layout``, which draws the figure twice), few ticks, titles at a fixed
     height; the left and bottom margins in inches (room for the tick labels and the axis label
-    whatever the figure's size), the top one a fraction."""
+    whatever the figure's size), the top one a fraction; the right one holds the legends (``legends``:
+    whether it must, default whether an axes has one now)."""
     w, h = fig.get_size_inches()
-    room = getattr(fig, "_legend_room", False) or any(ax.get_legend() is not None for ax in fig.axes)
-    right = LEGEND_WIDTH if room else 0.2
+    if legends is None:
+        legends = any(ax.get_legend() is not None for ax in fig.axes)
+    right = LEGEND_WIDTH if legends else 0.2
     fig.subplots_adjust(left=left / w, right=1.0 - right / w, bottom=bottom / h, top=top, hspace=0.12)
     for ax in fig.axes:
         if ax.get_title():  # placed at a fixed height: matplotlib would measure every tick label for it
@@ -206,8 +213,7 @@ class RunFigures:
         # control signals
         fig, axes = plt.subplots(2, 1, figsize=(10.5, 6), sharex=True)
         self.u = _Panel(axes[0], "u", N)
-        what = getattr(info, "input_name", "input")
-        axes[0].set_ylabel(f"{what} u_i = H(v_i){uu}")
+        axes[0].set_ylabel(f"{info.input_name} u_i = H(v_i){uu}")
         _symlog(axes[0])
         axes[0].set_title(f"{name} on {plant}: control signals (symlog scale, linear within ±10)")
         self.v = _Panel(axes[1], "v", N)
@@ -219,8 +225,7 @@ class RunFigures:
         self.detail = detail
         for _, f, top in self.figs:
             f.set_dpi(DPI)  # laid out at the dpi it is saved at
-            f._legend_room = True  # the legends go right of the axes
-            _layout(f, top)
+            _layout(f, top, legends=True)  # the legends, added later, go right of the axes
             for ax in f.axes:
                 ax.set_xlim(0.0, self.duration)
         if detail:  # one line per agent: the legends are known now
@@ -241,11 +246,7 @@ class RunFigures:
             panel.fill(env, f"obs{k + 1}", worst)
         self.u.fill(env, "u", worst)
         self.v.fill(env, "v", worst)
-        complete = int(env.edges[env.reached]) >= env.K and metrics.get("status") in (
-            None,
-            "completed",
-            "failed_validation",
-        )
+        complete = int(env.edges[env.reached]) >= env.K and not stopped(metrics)
         t_end = float(env.K * env.dt) if complete else float(metrics.get("simulated_time") or t[-1])
         for _, fig, _ in self.figs:
             for ax in fig.axes:
@@ -340,7 +341,7 @@ def comparison_figures(res_a, res_b, out: Path, difference=None) -> list[Path]:
     axes[0].set_yscale("log")
     legend_beside(axes[0], 2)
     axes[0].set_title(f"{info.label}: {res_a.plant} plant (solid) vs {res_b.plant} plant (dashed)")
-    axes[1].set_ylabel(f"{getattr(info, 'input_name', 'input')} u_1{uu}")
+    axes[1].set_ylabel(f"{info.input_name} u_1{uu}")
     _symlog(axes[1])
     legend_beside(axes[1], 2)
     axes[2].set_ylabel(f"{label}{uy}")
