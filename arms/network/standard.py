@@ -289,8 +289,15 @@ def quantize(v, q):
     return q * math.floor(v / q + 0.5) if q > 0.0 else v
 
 
+@law(inline="always")
+def predicted(values, c, d, age):
+    """Entry c of a message ``values`` as the linear predictor sees it ``age`` seconds after it was sent:
+    extrapolated by entry d, its derivative (d < 0: none, the entry itself)."""
+    return values[c] + age * values[d] if d >= 0 else values[c]
+
+
 @law
-def _events(NP, INP, NS, k, sent, dt, trig, t_min, t_max, m, N, send_now):
+def _events(NP, INP, NS, k, sent, dt, send_now):
     """At a broadcast sample k: ``send_now[j]`` = 1 for each follower j that sends, the count returned.
 
     Without a trigger every follower sends.  With one, j sends when at least ``t_min`` broadcasts have
@@ -299,6 +306,8 @@ def _events(NP, INP, NS, k, sent, dt, trig, t_min, t_max, m, N, send_now):
     (``network.trigger``), or when it has been silent ``t_max`` samples (the heartbeat).  At k = 0
     every follower sends (the first message reaches everyone).
     """
+    N, m = INP[H.N], INP[H.m]
+    trig, t_min, t_max = INP[H.trigger_mode], INP[H.trigger_min], INP[H.trigger_max]
     last_sent = shaped(part(NS, INP, SF.last_sent), (N, INP[H.M]))
     last_event = part(NS, INP, SF.last_event)
     deriv = part(INP, INP, IF.deriv)
@@ -309,7 +318,7 @@ def _events(NP, INP, NS, k, sent, dt, trig, t_min, t_max, m, N, send_now):
         item(NP, INP, NF.trigger_switch),
     )
     period = INP[H.period_samples]
-    predicted = INP[H.trigger_predicted] == 1
+    from_prediction = INP[H.trigger_predicted] == 1
     count = 0.0
     for j in range(N):
         fire = True
@@ -318,10 +327,7 @@ def _events(NP, INP, NS, k, sent, dt, trig, t_min, t_max, m, N, send_now):
             dev2, mag2 = 0.0, 0.0
             age = since * dt
             for c in range(m):
-                ref = last_sent[j, c]
-                d = deriv[c]
-                if predicted and d >= 0:
-                    ref += age * last_sent[j, d]
+                ref = predicted(last_sent[j], c, deriv[c] if from_prediction else -1, age)
                 dev2 += (sent[j, c] - ref) ** 2
                 mag2 += sent[j, c] ** 2
             dev, mag = math.sqrt(dev2), math.sqrt(mag2)
@@ -373,11 +379,10 @@ def deliver_standard(NP, INP, NS, k, t, sent, lead_sent, recv, age, w, b, lead, 
         if seg_start[s] <= kk:
             seg = s
     broadcast = (k % period) == 0
-    trig, t_min, t_max = INP[H.trigger_mode], INP[H.trigger_min], INP[H.trigger_max]
     send_now = part(NS, INP, SF.send_now)
     n_events = 0.0
     if broadcast:  # which followers send now: every one, or those whose event trigger fires
-        n_events = _events(NP, INP, NS, k, sent, dt, trig, t_min, t_max, m, N, send_now)
+        n_events = _events(NP, INP, NS, k, sent, dt, send_now)
     per_agent = INP[H.Nstat] > 0
     agent_sent = part(stats, INP, TF.agent_sent)
     if per_agent:
@@ -468,13 +473,12 @@ def deliver_standard(NP, INP, NS, k, t, sent, lead_sent, recv, age, w, b, lead, 
                     ring_arrive[ln, r] = -1.0
         a_s = (k - held_k[ln]) * dt
         if is_leader:  # the predictor: y0 + age·ẏ0
-            lead[i, LEAD.y0] = held[ln, LEAD.y0] + (a_s * held[ln, LEAD.y0dot] if predict else 0.0)
+            lead[i, LEAD.y0] = predicted(held[ln], LEAD.y0, LEAD.y0dot if predict else -1, a_s)
             lead[i, LEAD.y0dot] = held[ln, LEAD.y0dot]
             lead[i, LEAD.age] = a_s
         else:
             for c in range(nv):  # the predictor: each entry plus its age times the entry of its derivative
-                d = deriv[c]
-                recv[i, slot[ln], c] = held[ln, c] + (a_s * held[ln, d] if predict and d >= 0 else 0.0)
+                recv[i, slot[ln], c] = predicted(held[ln], c, deriv[c] if predict else -1, a_s)
             age[i, slot[ln]] = a_s
         if per_link:
             link_age[ln] = a_s
