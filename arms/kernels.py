@@ -20,12 +20,9 @@ from arms.core.layout import columns
 __all__ = ["envelope_chunk", "metrics_chunk", "bucket_extremes", "ACC", "BUCKET"]
 
 # the running values of metrics_chunk, in its ``acc`` array
-ACC = columns(
-    "MetricsAcc", "finite", "n_win", "max_win", "obs_win", "max_u_win", "max_applied_win", "max_ud", "max_u",
-    "max_inv", "max_x", "has_last",
-)  # fmt: skip
+ACC = columns("MetricsAcc", "finite", "n_win", "max_ud", "max_u", "max_inv", "max_x", "has_last")
 BUCKET = columns("MetricsBucket", "e", "obs", "u", "applied", "ud")  # the maxima per bucket of metrics_chunk
-_MAXIMA = (ACC.max_win, ACC.obs_win, ACC.max_u_win, ACC.max_applied_win, ACC.max_ud, ACC.max_u, ACC.max_inv, ACC.max_x)
+_MAXIMA = (ACC.max_ud, ACC.max_u, ACC.max_inv, ACC.max_x)
 
 
 @law(inline="always")
@@ -145,7 +142,8 @@ def metrics_chunk(
     sample ``k0``): the sums of squared errors per agent ``sq_b`` (B, N), the samples ``n_b`` (B,) and the
     maxima per agent ``max_b`` (B, N, 5) of |e|, |x − x̂|, |u|, |applied| and |u_d| (columns :data:`BUCKET`),
     from which a run that stops early takes its settled window over what ran.  ``max_agent`` (N, 5): the
-    same maxima per agent over the settled window ``[t0, t1]`` (|u_d| over the whole run).
+    same maxima per agent over the settled window ``[t0, t1]`` (|u_d| over the whole run): the settled
+    window's maxima are these (a NaN value is passed over, one by one).
     """
     rows, N = y.shape
     n = x.shape[2]
@@ -167,7 +165,7 @@ def metrics_chunk(
                         if c < n_est and not math.isfinite(est[j, i, c]):
                             finite = False
     acc[ACC.finite] = 1.0 if finite else 0.0
-    m_win = m_obs = m_uw = m_aw = m_ud = m_u = m_inv = m_x = -math.inf
+    m_ud = m_u = m_inv = m_x = -math.inf
     any_win = False
     n_win = 0
     part_tot = np.zeros(N)
@@ -222,11 +220,6 @@ def metrics_chunk(
                 max_agent[i, BUCKET.ud] = a_ud
             if w:
                 part_win[i] += e * e
-                m_win = _upper(m_win, abs(e))
-                m_uw = _upper(m_uw, a_u)
-                m_aw = _upper(m_aw, abs(applied[j, i]))
-                for c in range(n_est):
-                    m_obs = _upper(m_obs, abs(x[j, i, c] - est[j, i, c]))
             if j > 0:
                 part_tv[i] += abs(ud[j, i] - ud[j - 1, i])
     for i in range(N):
@@ -240,8 +233,7 @@ def metrics_chunk(
         for i in range(N):
             sq_win[i] += part_win[i]
         acc[ACC.n_win] += n_win
-    # a maximum nothing was taken of (no window row, no estimate) is still −inf: it changes nothing
-    chunk_max = (m_win, m_obs, m_uw, m_aw, m_ud, m_u, m_inv, m_x)
+    chunk_max = (m_ud, m_u, m_inv, m_x)
     for k in range(len(_MAXIMA)):
         if chunk_max[k] > acc[_MAXIMA[k]]:
             acc[_MAXIMA[k]] = chunk_max[k]

@@ -25,7 +25,8 @@ class MetricsAccumulator:
     """
 
     KERNEL = ("time", "y", "y0", "x", "u_d", "u", "v", "theta", "applied")  # what metrics_chunk reads
-    FIELDS = ("max_win", "obs_win", "max_u_win", "max_applied_win", "max_ud", "max_u", "max_inv", "max_x")
+    FIELDS = ("max_ud", "max_u", "max_inv", "max_x")
+    WINDOW = {"max_win": "e", "obs_win": "obs", "max_u_win": "u", "max_applied_win": "applied"}  # of max_agent
 
     BUCKETS = 500  # spans of the planned run over which the settled window of an early stop is taken
 
@@ -58,6 +59,8 @@ class MetricsAccumulator:
     def __getattr__(self, name: str):
         if name in MetricsAccumulator.FIELDS:  # the maxima the kernel keeps
             return float(self.acc[getattr(ACC, name)])
+        if name in MetricsAccumulator.WINDOW:  # the settled window's: the worst agent's
+            return float(self.max_agent[:, getattr(BUCKET, MetricsAccumulator.WINDOW[name])].max())
         raise AttributeError(name)
 
     def tail(self, k_start: int) -> dict:
