@@ -137,6 +137,7 @@ def _recorder(scn, path, roots, *, connect=None, offsets=None, outputs=None):
         "settle": scn.settle_window,
         "connect": connect,
         "detail": scn.recording.detail_agents,
+        "events": scn.network_ref != "ideal",  # a tab of the messages sent per arm (where the model counts them)
     }
     if outputs is not None:
         return outputs.recorder(path, roots, scn.graph().n_agents, **kw)

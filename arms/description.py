@@ -110,6 +110,7 @@ def describe_run(scn, graph, plant_kind: str, network: dict | None = None, *, of
             "static_edges": not dynamic,
         },
         "links": [("leader" if a == 0 else str(a), str(b)) for a, b in network["links"]] if dynamic else None,
+        "events": dynamic,  # the model says which followers sent at each sample (net_agent_sent)
         "arms": _arm_spec(scn, N, offset, min(N, max(1, int(detail)))) if scn.plant_model.has_arms else None,
     }
     return desc
@@ -212,21 +213,28 @@ def describe_arms(N: int, J, K, w, g: float, link_length: float, offset: float, 
 class RecordingFeed:
     """Which samples of a run the recording keeps: every ``every``-th, counted over the whole run;
     and of which agents: every agent's outputs and actuator signals, the state and the controller's
-    signals of the first ``detail`` agents only (the others' are not recorded)."""
+    signals of the first ``detail`` agents only (the others' are not recorded).
+
+    A network model that says which followers sent at each sample (``net_agent_sent``) also gets
+    ``net_agent_events``: per follower, its events since the run began, up to each kept sample
+    (counted over every sample, so nothing between two kept ones is lost)."""
 
     NETWORK = ("net_sent", "net_arrived", "net_link_age", "net_link_weight", "net_link_sent", "net_link_arrived")
-    ALL_AGENTS = ("time", "y0", *SCALAR_SIGNALS, *NETWORK)
+    EVENTS = "net_agent_events"
+    ALL_AGENTS = ("time", "y0", *SCALAR_SIGNALS, *NETWORK, EVENTS)
 
     def __init__(self, every: int):
         self.every = max(1, int(every))
         self.k: dict[str, int] = {}
         self.names: dict[str, tuple[str, ...]] = {}
         self.detail: dict[str, int] = {}
+        self.events: dict[str, np.ndarray | None] = {}
 
     def begin(self, root: str, ctrl_signals, with_links: bool, detail: int | None = None) -> None:
         self.k[root] = 0
         self.names[root] = ("time", "y0", "x", *SCALAR_SIGNALS, *ctrl_signals, *(self.NETWORK if with_links else ()))
         self.detail[root] = detail
+        self.events[root] = None
 
     def select(self, root: str, c: dict) -> dict | None:
         """The kept rows of chunk ``c`` (copies), or None if it has none."""
@@ -234,10 +242,16 @@ class RecordingFeed:
         k0 = self.k[root]
         self.k[root] = k0 + rows
         first = (-k0) % self.every
+        counts = None
+        if "net_agent_sent" in c:  # per follower, events so far: summed over every sample, kept or not
+            sent = c["net_agent_sent"]
+            before = self.events[root] if self.events[root] is not None else np.zeros(sent.shape[1])
+            counts = before[None, :] + np.cumsum(sent, axis=0)
+            self.events[root] = counts[-1].copy() if rows else before
         if first >= rows:
             return None
         d = self.detail[root]
-        out = {}
+        out = {} if counts is None else {self.EVENTS: np.ascontiguousarray(counts[first :: self.every])}
         for n in self.names[root]:
             if n not in c:
                 continue

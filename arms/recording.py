@@ -63,13 +63,15 @@ def blueprint(
     spacing: float = 1.0,
     settle: tuple[float, float] | None = None,
     detail: int = 24,
+    events: bool = False,
 ) -> rrb.Blueprint:
     """A ready layout: 3D arms, the tracking errors (whole run, and the settled window on its own
     scale), the graph, a grid of per-arm plots, the parameters and metrics.
 
     Up to ``detail`` arms, every arm has its own entities and a plot in the grid; beyond, the grid
     shows the first ``detail`` arms and the error views show every arm from the packed entity
-    ``all_arms/tracking_error`` (one series per arm)."""
+    ``all_arms/tracking_error`` (one series per arm).  ``events``: a tab of the messages each arm
+    has sent so far (``network/messages_sent``: one series per arm; its slope is the arm's rate)."""
     names = names or {}
     packed = n_agents > detail
     error_contents = [f"/{r}all_arms/tracking_error" if packed else f"/{r}tracking_error/**" for r in roots]
@@ -123,6 +125,12 @@ def blueprint(
     docs = rrb.Tabs(
         *[rrb.TextDocumentView(name=f"{names.get(r, r) or 'run'} parameters", origin=f"/{r}params") for r in roots],
         *[rrb.TextDocumentView(name=f"{names.get(r, r) or 'run'} metrics", origin=f"/{r}metrics") for r in roots],
+        *[
+            rrb.TimeSeriesView(
+                name=f"{names.get(r, r) or 'run'} messages sent per arm", origin=f"/{r}network/messages_sent"
+            )
+            for r in (roots if events else [])
+        ],
     )
     left_col = rrb.Vertical(*left, row_shares=[4, 2, 2][: len(left)])
     return rrb.Blueprint(
@@ -169,6 +177,7 @@ class RunRecorder:
         settle: tuple[float, float] | None = None,
         connect: str | None = None,
         detail: int = 24,
+        events: bool = False,
     ):
         self.path = Path(path) if path is not None else None
         self.detail = max(1, int(detail))
@@ -177,7 +186,7 @@ class RunRecorder:
         self.flush_rows = max(1, int(flush_rows if connect is None else min(flush_rows, 50)))
         self.rec = rr.RecordingStream(application_id, recording_id=recording_id, send_properties=False)
         names = {r: r.rstrip("/") for r in roots}
-        bp = blueprint(roots, n_agents, with_3d, names, settle=settle, detail=self.detail)
+        bp = blueprint(roots, n_agents, with_3d, names, settle=settle, detail=self.detail, events=events)
         sinks = []
         if self.path is not None:
             self.path.parent.mkdir(parents=True, exist_ok=True)
@@ -241,6 +250,12 @@ class RunRecorder:
         if desc["arms"] is not None:
             state["arms"] = arms = describe_arms(**desc["arms"])
             self._log_arm_geometry(root, arms, N, detail)
+        if desc.get("events"):  # per follower, the messages it has sent so far (one series per arm)
+            rec.log(
+                f"{root}network/messages_sent",
+                rr.SeriesLines(names=[f"arm {i + 1}" for i in range(N)]),
+                static=True,
+            )
         if desc["links"]:
             state["links"] = desc["links"]
             state["up"] = None
@@ -365,6 +380,10 @@ class RunRecorder:
             send(f"{root}all_arms/tracking_error", indexes=idx, columns=rr.Scalars.columns(scalars=err))
             for name in SCALAR_SIGNALS:
                 send(f"{root}all_arms/{name}", indexes=idx, columns=rr.Scalars.columns(scalars=c[name]))
+        if RecordingFeed.EVENTS in c:
+            send(
+                f"{root}network/messages_sent", indexes=idx, columns=rr.Scalars.columns(scalars=c[RecordingFeed.EVENTS])
+            )
         if "net_link_age" in c and st.get("links"):
             self._send_links(root, st, c, idx)
         arms = st["arms"]

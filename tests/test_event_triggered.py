@@ -46,6 +46,41 @@ def test_the_least_interval_holds_and_the_counts_are_the_recorded_events():
             assert total[ln] == sent[1:, j - 1].sum()
 
 
+def test_the_recording_shows_each_arms_messages_so_far(tmp_path):
+    """network/messages_sent in run.rrd: per arm, its events since t = 0 at each logged sample,
+    counted over every sample (a logged sample every 7th, across the loop's chunks of 2000)."""
+    from rerun.chunk import RrdReader
+
+    res = arms.run("example2", "analytic", duration=5.0, record=True, figures=False, out=tmp_path,
+                   network__trigger="relative", network__trigger_sigma=0.05, network__trigger_floor=1e-3,
+                   recording__every=7, simulation__store_every=1)  # fmt: skip
+    sent = res["net_agent_sent"]
+    expect = np.cumsum(sent, axis=0)[::7]
+    times, rows = [], []
+    for ch in RrdReader(str(tmp_path / "run.rrd")).stream():
+        if str(ch.entity_path) == "/network/messages_sent" and not ch.is_static:
+            rb = ch.to_record_batch()
+            rows += rb.column("Scalars:scalars").to_pylist()
+            times += rb.column("sim_time").cast("int64").to_pylist()
+    got = np.array(rows)[np.argsort(times, kind="stable")]
+    assert got.shape == expect.shape == (len(range(0, 5000, 7)), 12)
+    np.testing.assert_array_equal(got, expect)
+    assert 0 < got[-1].min() < got[-1].max() < 5000  # the trigger sends some, not all, and not alike
+    assert "messages sent per arm" in " ".join(_view_names(tmp_path / "run.rrd"))
+
+
+def _view_names(path):
+    from rerun.chunk import RrdReader
+
+    reader = RrdReader(str(path))
+    names = []
+    for ch in reader.stream(store=reader.blueprints()[0]):
+        rb = ch.to_record_batch()
+        if "ViewBlueprint:display_name" in rb.schema.names:
+            names += [str(v) for v in rb.column("ViewBlueprint:display_name").to_pylist()]
+    return names
+
+
 def test_no_trigger_is_the_network_as_before():
     plain = arms.run("example2", "analytic", duration=1.0, network__delay=0.002)
     none = arms.run("example2", "analytic", duration=1.0, network__delay=0.002, network__trigger="none")
