@@ -28,7 +28,7 @@ from .api import compare, finish_command, load, run, validate, viewer_url
 from .campaigns import parse_grid, parse_seeds, parse_topology, sweep
 from .campaigns.league import league
 from .design.analyze import analyze, table
-from .design.tune import TuneSpec, tune
+from .design.tune import TuneSpec, parse_param, tune
 from .outputs import OutputError, OutputProcess
 from .processes import ViewerError, install_signal_handlers, scope, stop_all
 from .simulate import RunInterrupted
@@ -181,6 +181,25 @@ def build_parser() -> argparse.ArgumentParser:
     tu.add_argument("--parallel", type=int, default=2, help="trials evaluated at a time (default 2)")
     tu.add_argument("--score", choices=("worst", "p95"), default="worst", help="tracking score over the graphs")
     tu.add_argument("--max-torque", type=float, default=None, help="constraint: settled peak applied torque [N·m]")
+    tu.add_argument("--max-rms", type=float, default=None, help="constraint: the tracking score (settled RMS)")
+    tu.add_argument(
+        "--param",
+        action="append",
+        default=[],
+        metavar="KEY=LO:HI[:lin]",
+        help="also search this scenario key, on a log scale unless :lin (repeatable), e.g. "
+        "network.trigger_threshold=1e-3:0.1",
+    )
+    tu.add_argument("--no-gains", action="store_true", help="search the --param keys alone, with the scenario's gains")
+    tu.add_argument(
+        "--objectives",
+        default="tracking,chattering",
+        metavar="A,B",
+        help="what is minimised: tracking, chattering, messages (default tracking,chattering)",
+    )
+    tu.add_argument(
+        "--choose", default="tracking", help="the objective the chosen trial is least in (default tracking)"
+    )
     tu.add_argument("--plant", default=None, help="plant kind (default: the scenario's)")
     tu.add_argument("--sampler-seed", type=int, default=0, help="seed of the Optuna sampler")
     tu.add_argument("--no-report", action="store_true", help="skip the test-graph runs of report.md")
@@ -441,6 +460,11 @@ def cmd_tune(args) -> int:
         score=args.score,
         max_torque=math.inf if args.max_torque is None else args.max_torque,
         seed=args.sampler_seed,
+        params=tuple(parse_param(p) for p in args.param),
+        gains=not args.no_gains,
+        objectives=tuple(o.strip() for o in args.objectives.split(",") if o.strip()),
+        max_rms=math.inf if args.max_rms is None else args.max_rms,
+        choose=args.choose,
     )
     s = tune(
         spec,
@@ -460,7 +484,11 @@ def cmd_tune(args) -> int:
     else:
         t = b["train"]
         u = _unit(s)
-        print(f"best: trial {b['trial']}, {spec.score} settled RMS {t['tracking']:.4g}{u} over the training graphs")
+        more = f", {t['messages_per_s']:.4g} messages per follower per s" if "messages" in spec.objectives else ""
+        print(
+            f"chosen: trial {b['trial']}, {spec.score} settled RMS {t['tracking']:.4g}{u}{more} "
+            "over the training graphs"
+        )
         if b.get("test"):
             print(
                 f"  on the test graphs: {b['test']['diverged']} diverged, {spec.score} RMS "

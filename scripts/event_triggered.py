@@ -207,9 +207,30 @@ def main() -> None:
             f"{np.mean(n['messages_per_agent_per_s']):.4g} | {n['inter_event_min_s'] * 1e3:g}, "
             f"{n['inter_event_median_s'] * 1e3:g} |"
         )
-    lines += ["", "## Reading", "", *reading(data), ""]
+    lines += ["", "## Reading", "", *reading(data), "", *TAIL]
     (args.docs / "event-triggered.md").write_text("\n".join(lines))
     print("wrote", args.docs / "event-triggered.md")
+
+
+TAIL = [
+    "## Choosing a threshold, and seeing the events",
+    "",
+    "`arms tune` searches a threshold as it searches gains, with the messages per second as an",
+    "objective ([design.md](design.md#arms-tune)): for example the fewest messages under a tracking",
+    "bound, the gains left as they are,",
+    "",
+    "```",
+    "arms tune example2 --topology scenario --train-seeds 0:4 --trials 20 --plant analytic \\",
+    "    --set network.trigger=fixed --set network.trigger_threshold=0.02 \\",
+    "    --no-gains --param network.trigger_threshold=1e-3:0.1 \\",
+    "    --objectives tracking,messages --choose messages --max-rms 0.03 --out runs/tune-trigger",
+    "```",
+    "",
+    "The recording (`run.rrd`) has each arm's messages sent so far in `network/messages_sent`, one",
+    'series per arm (its slope is the arm\'s rate), in the tab "messages sent per arm"; the signals',
+    "`net_agent_sent` (per follower, 1 at a sample it sent) and `net_events` are in `signals.npz`.",
+    "",
+]
 
 
 def reading(data: dict) -> list[str]:

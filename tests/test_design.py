@@ -8,6 +8,7 @@ import sqlite3
 import subprocess
 import sys
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -221,6 +222,85 @@ def test_tune_bad_input_exit_2(tmp_path, capsys):
     assert main(["tune", "example2", "--trials", "2", "--graph", "/nope.toml", "--out", str(tmp_path / "c")]) == 2
 
 
+def _threshold_study(out, *extra):
+    return [
+        "tune", "example2", "--topology", "scenario", "--train-seeds", "0:2", "--trials", "5", "--serial",
+        "--no-report", "--no-progress", "--parallel", "1", "--set", "simulation.duration=2.0",
+        "--set", "network.trigger=fixed", "--set", "network.trigger_min_interval=0.002",
+        "--set", "network.trigger_threshold=0.02", "--no-gains", "--param", "network.trigger_threshold=1e-3:0.1",
+        "--objectives", "tracking,messages", "--out", str(out), *extra,
+    ]  # fmt: skip
+
+
+def test_tune_a_trigger_threshold_for_the_fewest_messages_under_an_rms_bound(tmp_path):
+    """--param searches a scenario key (the gains left alone); the trial chosen is the feasible one
+    sending the fewest messages, and its scores are what a plain run of that setting measures."""
+    import optuna
+
+    import arms
+
+    out = tmp_path / "thr"
+    assert main(_threshold_study(out, "--choose", "messages", "--max-rms", "0.1")) == 0
+    study = optuna.load_study(study_name="tune", storage=f"sqlite:///{out / 'study.db'}")
+    done = [t for t in study.trials if t.state.name == "COMPLETE"]
+    assert len(done) == 5 and len(study.directions) == 2
+    for t in done:
+        (key_value,) = t.user_attrs["sets"]  # the threshold and nothing else
+        assert key_value == f"network.trigger_threshold={t.params['network.trigger_threshold']!r}"
+        assert 1e-3 <= t.params["network.trigger_threshold"] <= 0.1
+        assert len(t.user_attrs["constraints"]) == 3  # diverged, torque, tracking over 0.1
+    feasible = [t for t in done if t.user_attrs["score"]["tracking"] <= 0.1 and t.user_attrs["score"]["diverged"] == 0]
+    assert feasible, [t.user_attrs["score"] for t in done]
+    s = json.loads((out / "summary.json").read_text())
+    chosen = min(feasible, key=lambda t: t.user_attrs["score"]["messages_per_s"])
+    assert s["best"]["trial"] == chosen.number and "least messages" in s["rule"]
+    # the chosen setting run plainly (on the scenario's plant, as the study): worst settled RMS and rate
+    thr = chosen.params["network.trigger_threshold"]
+    runs = [
+        arms.run(
+            "example2",
+            duration=2.0,
+            simulation__seed=seed,
+            network__trigger="fixed",
+            network__trigger_min_interval=0.002,
+            network__trigger_threshold=thr,
+        )  # fmt: skip
+        for seed in (0, 1)
+    ]
+    score = chosen.user_attrs["score"]
+    assert score["tracking"] == pytest.approx(max(r.metrics["rms_tracking_error_settled"] for r in runs), rel=1e-12)
+    rate = max(np.mean(r.metrics["network"]["messages_per_agent_per_s"]) for r in runs)
+    assert score["messages_per_s"] == pytest.approx(rate, rel=1e-12)
+    assert 0 < rate < 1000  # fewer than every sample
+    report = (out / "report.md").read_text()
+    assert "messages per follower per s" in report and "least messages" in report
+    assert f"network.trigger_threshold={thr!r}" in (out / "best.toml").read_text()
+
+
+@pytest.mark.parametrize(
+    ("extra", "says"),
+    [
+        (["--choose", "chattering"], "must be one of the objectives"),
+        (["--objectives", "tracking,speed"], "from tracking, chattering, messages"),
+        (["--param", "network.trigger_thresh=1e-3:0.1"], "trigger_threshold"),
+        (["--param", "network.trigger_threshold=0.1:1e-3"], "LO < HI"),
+        (["--param", "network.trigger_threshold=0:0.1"], "LO > 0 on a log scale"),
+        (["--param", "network.trigger_threshold"], "expected KEY=LO:HI"),
+        (["--max-rms", "0"], "--max-rms"),
+    ],
+)
+def test_tune_bad_search_exit_2_in_one_line(tmp_path, capsys, extra, says):
+    assert main(_threshold_study(tmp_path / "bad", *extra)) == 2
+    err = capsys.readouterr().err.strip()
+    assert says in err and "\n" not in err, err
+    assert not (tmp_path / "bad" / "study.db").exists()
+
+
+def test_tune_no_gains_needs_a_param(tmp_path, capsys):
+    assert main(["tune", "example2", "--trials", "2", "--no-gains", "--serial", "--out", str(tmp_path / "n")]) == 2
+    assert "--no-gains needs at least one --param" in capsys.readouterr().err
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize("plant", ["analytic", "mujoco"])
 def test_example2_random30_on_graphs_it_never_saw(tmp_path, plant):
@@ -283,3 +363,26 @@ def test_short_tune_end_to_end_on_dask(tmp_path):
         assert main(["run", str(out / "best.toml"), "--plant", "analytic", "--no-rrd", "--out", str(tmp_path / "r"),
                      "--no-progress"]) == 0  # fmt: skip
         assert "tuned, test seeds" in (out / "report.md").read_text()
+
+
+def test_the_documented_threshold_study_runs(tmp_path):
+    """The `arms tune` block of docs/design.md (the same as docs/event-triggered.md's), shortened:
+    2 trials, 1 graph, 2 s, serial; it must parse, run and choose by its rule."""
+    import re
+    import shlex
+
+    root = Path(__file__).resolve().parents[1]
+    blocks = []
+    for doc in ("design.md", "event-triggered.md"):
+        text = (root / "docs" / doc).read_text()
+        (block,) = [b for b in re.findall(r"```\n(.*?)```", text, re.S) if "tune-trigger" in b]
+        blocks.append(" ".join(line.strip().rstrip("\\") for line in block.splitlines()).strip())
+    assert blocks[0] == blocks[1]
+    argv = shlex.split(blocks[0])[1:]
+    argv[argv.index("--trials") + 1] = "2"
+    argv[argv.index("--train-seeds") + 1] = "0:1"
+    argv[argv.index("--out") + 1] = str(tmp_path / "t")
+    argv += ["--serial", "--no-report", "--no-progress", "--parallel", "1", "--set", "simulation.duration=2.0"]
+    assert main(argv) == 0
+    s = json.loads((tmp_path / "t" / "summary.json").read_text())
+    assert s["trials_complete"] == 2 and "least messages" in s["rule"] and "RMS ≤ 0.03" in s["rule"]

@@ -6,11 +6,18 @@ paper's scheme: ρ_k, the observer bandwidth, τ, ε, σ, Γ, η_1, γ_1; Remark
 loop runs on every training graph, run as campaign cases (:mod:`arms.campaigns`: a local Dask
 cluster by default, a running one with ``--scheduler``), ``parallel`` trials at a time.
 
-Objectives (both minimised): the tracking score, log10 of the worst (or p95) settled RMS
-tracking error over the training graphs, and the chattering, the worst control total variation
-per second.  Constraints (feasible when ≤ 0): the number of diverged cases, and the settled
-peak applied torque minus ``max_torque``.  A diverged case counts as a settled RMS between 10⁴
-(at once) and 10³ (at the end), by when it diverged (:func:`case_score`).
+Beyond the controller's space, ``--param KEY=LO:HI[:lin]`` searches any scenario key too (e.g.
+``network.trigger_threshold``), and ``--no-gains`` searches those keys alone, with the scenario's
+gains.
+
+Objectives (all minimised, as log10; :data:`OBJECTIVES`, ``--objectives``, default tracking and
+chattering): ``tracking``, the worst (or p95) settled RMS tracking error over the training graphs;
+``chattering``, the worst control total variation per second; ``messages``, the worst mean
+messages per follower per second (``network.send_fraction``/dt).  Constraints (feasible when
+≤ 0): the number of diverged cases, the settled peak applied torque minus ``max_torque``, and
+(with ``max_rms``) the tracking score minus ``max_rms``.  A diverged case counts as a settled RMS
+between 10⁴ (at once) and 10³ (at the end), by when it diverged (:func:`case_score`).  The trial
+chosen is the feasible one of least ``choose`` (one of the objectives; ties: the others in order).
 
 The study is an SQLite file (``DIR/study.db``): rerunning the same command resumes it, keeping
 every finished trial; a trial that was running when the command was killed is marked failed
@@ -38,10 +45,49 @@ from ..campaigns.engine import make_engine
 from ..progress import progress_bar
 from ..scenario import ScenarioError, load_scenario
 
-__all__ = ["TuneSpec", "tune", "evaluate", "score"]
+__all__ = ["TuneSpec", "OBJECTIVES", "parse_param", "tune", "evaluate", "score"]
 
 DIVERGED_RMS = 1e3  # the settled RMS a diverged case counts as
 STUDY = "tune"
+
+
+@dataclass(frozen=True)
+class Objective:
+    """One thing a study minimises: the entry of a trial's score it reads, and how it is said."""
+
+    key: str  # of :func:`score`'s dict
+    label: str  # an axis label, "{out}"/"{inp}" the plant's output and input units
+
+
+OBJECTIVES = {
+    "tracking": Objective("tracking", "{how} settled RMS tracking error over the training graphs [{out}]"),
+    "chattering": Objective("chattering", "chattering: worst Σ|Δu_d|/T [{inp}/s]"),
+    "messages": Objective("messages_per_s", "worst mean messages per follower per second [1/s]"),
+}
+DEFAULT_OBJECTIVES = ("tracking", "chattering")
+
+
+def parse_param(text: str):
+    """``KEY=LO:HI`` (searched on a log scale) or ``KEY=LO:HI:lin``: a :class:`Dimension` over a
+    scenario key; ScenarioError for anything else."""
+    from ..core.section import Dimension
+
+    key, eq, rng = text.partition("=")
+    parts = rng.split(":")
+    if not eq or not key.strip() or len(parts) not in (2, 3) or (len(parts) == 3 and parts[2] not in ("log", "lin")):
+        raise ScenarioError(
+            f"--param {text!r}: expected KEY=LO:HI or KEY=LO:HI:lin, e.g. network.trigger_threshold=1e-3:0.1"
+        )
+    try:
+        lo, hi = float(parts[0]), float(parts[1])
+    except ValueError:
+        raise ScenarioError(f"--param {text!r}: LO and HI must be numbers") from None
+    log = len(parts) == 2 or parts[2] == "log"
+    if not (math.isfinite(lo) and math.isfinite(hi) and lo < hi) or (log and lo <= 0):
+        raise ScenarioError(
+            f"--param {text!r}: needs LO < HI" + (" and LO > 0 on a log scale (or :lin)" if log else "")
+        )
+    return Dimension(key.strip(), lo, hi, log=log, meaning=f"the scenario's {key.strip()}")
 
 
 @dataclass(frozen=True)
@@ -58,9 +104,28 @@ class TuneSpec:
     score: str = "worst"  # or p95
     max_torque: float = math.inf  # N·m, settled peak applied torque
     seed: int = 0  # the sampler's
+    params: tuple = ()  # Dimensions over scenario keys, searched beside the gains (parse_param)
+    gains: bool = True  # search the controller's tuning_space (False: the params alone)
+    objectives: tuple[str, ...] = DEFAULT_OBJECTIVES  # names of OBJECTIVES
+    max_rms: float = math.inf  # constraint on the tracking score
+    choose: str = "tracking"  # the objective the chosen trial is least in
+
+    def __post_init__(self):
+        bad = [o for o in self.objectives if o not in OBJECTIVES]
+        if bad or not self.objectives or len(set(self.objectives)) != len(self.objectives):
+            raise ScenarioError(f"--objectives {','.join(self.objectives)}: each once, from {', '.join(OBJECTIVES)}")
+        if self.choose not in self.objectives:
+            raise ScenarioError(f"--choose {self.choose}: must be one of the objectives ({', '.join(self.objectives)})")
+        if not self.gains and not self.params:
+            raise ScenarioError("--no-gains needs at least one --param: there would be nothing to search")
+        names = [d.name for d in self.params]
+        if len(set(names)) != len(names):
+            raise ScenarioError(f"--param: a key given twice ({', '.join(names)})")
+        if not self.max_rms > 0:
+            raise ScenarioError(f"--max-rms {self.max_rms}: must be > 0")
 
     def describe(self) -> dict:
-        return {
+        out = {
             "scenario": self.scenario,
             "overrides": list(self.overrides),
             "topology": f"random:{self.topology}" if self.topology else None,
@@ -70,6 +135,41 @@ class TuneSpec:
             "score": self.score,
             "max_torque": self.max_torque if math.isfinite(self.max_torque) else None,
         }
+        # what a study searched and chose by, where it is not the default (older studies stay resumable)
+        if self.params:
+            out["params"] = [[d.name, d.lo, d.hi, "log" if d.log else "lin"] for d in self.params]
+        if not self.gains:
+            out["gains"] = False
+        if self.objectives != DEFAULT_OBJECTIVES:
+            out["objectives"] = list(self.objectives)
+        if math.isfinite(self.max_rms):
+            out["max_rms"] = self.max_rms
+        if self.choose != "tracking":
+            out["choose"] = self.choose
+        return out
+
+    def rule(self) -> str:
+        """How the chosen trial is chosen, in words (the report states it)."""
+        limits = ["no training case diverged"]
+        if math.isfinite(self.max_torque):
+            limits.append(f"settled peak applied torque ≤ {self.max_torque:g}")
+        if math.isfinite(self.max_rms):
+            limits.append(f"{self.score} settled RMS ≤ {self.max_rms:g}")
+        ties = [o for o in self.objectives if o != self.choose]
+        return f"the trial of least {self.choose} among those where {', '.join(limits)}" + (
+            f" (ties: least {', then '.join(ties)})" if ties else ""
+        )
+
+    def space(self, kind, order: int, dt: float) -> list:
+        """Every Dimension searched: the controller's (with ``gains``), then the params."""
+        return [*(kind.tuning_space(order, dt) if self.gains else []), *self.params]
+
+    def sets(self, kind, values: dict, order: int) -> list[str]:
+        """The overrides of a point of :meth:`space`."""
+        mine = {d.name for d in self.params}
+        gains = {k: v for k, v in values.items() if k not in mine}
+        out = kind.tuning_sets(gains, order) if self.gains else []
+        return [*out, *(f"{d.name}={float(values[d.name])!r}" for d in self.params)]
 
 
 def _controller(scn):
@@ -101,12 +201,15 @@ def case_score(row: dict, total_steps: int | None = None) -> float:
     return DIVERGED_RMS * 10.0 ** (1.0 - frac)
 
 
-def score(rows: list[dict], how: str = "worst", total_steps: int | None = None) -> dict:
-    """A trial's objectives and constraints from its cases' rows."""
+def score(rows: list[dict], how: str = "worst", total_steps: int | None = None, dt: float | None = None) -> dict:
+    """A trial's objectives and constraints from its cases' rows (``dt``: their sample time, for
+    the messages per second; without it, or where the network model does not count, inf)."""
     rms = np.array([case_score(r, total_steps) for r in rows], float)
     ok = [r for r in rows if r.get("success")]
     tv = np.array([r["control_total_variation_per_s"] for r in ok], float)
     torque = np.array([r["max_abs_applied_torque_settled"] for r in ok], float)
+    sent = np.array([r.get("network.send_fraction", math.nan) for r in ok], float)
+    rate = sent / dt if dt else np.full(sent.shape, math.nan)
     stat = float(rms.max() if how == "worst" else np.percentile(rms, 95))
     return {
         "tracking": stat,
@@ -114,6 +217,7 @@ def score(rows: list[dict], how: str = "worst", total_steps: int | None = None) 
         "diverged": len(rows) - len(ok),
         "chattering": float(tv.max()) if tv.size else math.inf,
         "peak_torque_settled": float(torque.max()) if torque.size else math.inf,
+        "messages_per_s": float(rate.max()) if rate.size and np.all(np.isfinite(rate)) else math.inf,
         "cases": len(rows),
     }
 
@@ -128,7 +232,11 @@ def evaluate(spec: TuneSpec, batches: list[tuple[str, list[str], range]], engine
     rows: dict[str, list] = {tag: [] for tag, _, _ in batches}
     engine.run(cases, lambda r: rows[owner[r["key"]]].append(r))
     total = {c.key: _total_steps(c.raw) for c in cases}
-    return {tag: (score(rs, spec.score, total[rs[0]["key"]] if rs else None), rs) for tag, rs in rows.items()}
+    dt = {c.key: float(c.raw["simulation"]["dt"]) for c in cases}
+    return {
+        tag: (score(rs, spec.score, total[rs[0]["key"]] if rs else None, dt[rs[0]["key"]] if rs else None), rs)
+        for tag, rs in rows.items()
+    }
 
 
 def _total_steps(raw: dict) -> int:
@@ -137,14 +245,20 @@ def _total_steps(raw: dict) -> int:
     return max(1, round(sim["duration"] / sim["dt"]))
 
 
-def _objectives(s: dict) -> list[float]:
-    return [math.log10(max(s["tracking"], 1e-9)), math.log10(max(min(s["chattering"], 1e12), 1e-9))]
+def _objectives(s: dict, names=DEFAULT_OBJECTIVES) -> list[float]:
+    return [math.log10(max(min(s[OBJECTIVES[o].key], 1e12), 1e-9)) for o in names]
 
 
-def _constraints(s: dict, max_torque: float) -> list[float]:
+CONSTRAINTS = ("diverged", "torque_over_limit", "tracking_over_limit")
+
+
+def _constraints(s: dict, max_torque: float, max_rms: float = math.inf) -> list[float]:
     peak = s["peak_torque_settled"]
     over = (min(peak, 1e12) - max_torque) if math.isfinite(max_torque) else -1.0
-    return [float(s["diverged"]), float(over)]
+    out = [float(s["diverged"]), float(over)]
+    if math.isfinite(max_rms):
+        out.append(float(min(s["tracking"], 1e12) - max_rms))
+    return out
 
 
 def open_study(out: Path, spec: TuneSpec, fresh: bool = False):
@@ -161,7 +275,7 @@ def open_study(out: Path, spec: TuneSpec, fresh: bool = False):
         study_name=STUDY,
         storage=storage,
         sampler=sampler,
-        directions=["minimize", "minimize"],
+        directions=["minimize"] * len(spec.objectives),
         load_if_exists=True,
     )
     mine = spec.describe()
@@ -213,11 +327,22 @@ def tune(
     optuna.logging.set_verbosity(optuna.logging.WARNING)
     if trials < 1 or parallel < 1:
         raise ScenarioError("--trials and --parallel must be >= 1")
-    base = load_scenario(spec.scenario, list(spec.overrides))
-    kind = _controller(base)
+    try:
+        base = load_scenario(spec.scenario, list(spec.overrides))
+    except ScenarioError as exc:
+        if not spec.params:
+            raise
+        raise ScenarioError(
+            f"{exc}; the scenario with its --set overrides is the study's baseline, so it must be valid "
+            f"without the searched keys: give them a value with --set"
+        ) from None
+    kind = _controller(base) if spec.gains else base.controller_kind
     base.check_plant(spec.plant)
-    dims = kind.tuning_space(base.order, base.simulation.dt)
+    dims = spec.space(kind, base.order, base.simulation.dt)
     _cases(spec, [], spec.train_seeds[:1], "check")  # bad input fails here, before any study
+    for d in spec.params:  # a key the scenario does not have, or a range its rules refuse, fails here too
+        for v in (d.lo, d.hi):
+            load_scenario(spec.scenario, [*spec.overrides, f"{d.name}={v!r}"])
     out = Path(out)
     study = open_study(out, spec, fresh)
     recovered = _recover(study)
@@ -238,7 +363,7 @@ def tune(
             todo = []
             for tr in batch:
                 values = _suggest(tr, dims)
-                sets = kind.tuning_sets(values, base.order)
+                sets = spec.sets(kind, values, base.order)
                 tr.set_user_attr("sets", sets)
                 todo.append((f"t{tr.number}", sets, spec.train_seeds))
             try:
@@ -255,11 +380,11 @@ def tune(
                 s, rows = results[f"t{tr.number}"]
                 tr.set_user_attr("score", s)
                 tr.set_user_attr("per_graph_rms", [r.get("rms_tracking_error_settled") for r in rows])
-                cons = _constraints(s, spec.max_torque)
+                cons = _constraints(s, spec.max_torque, spec.max_rms)
                 tr.set_user_attr("constraints", cons)
-                for name, value in zip(("diverged", "torque_over_limit"), cons, strict=True):
+                for name, value in zip(CONSTRAINTS, cons, strict=False):
                     tr.set_constraint(name, value)  # feasible when <= 0; the sampler models it
-                study.tell(tr, _objectives(s))
+                study.tell(tr, _objectives(s, spec.objectives))
             bar.update(min(done(), trials))
             bar.set_postfix_str(_postfix(study, spec))
         bar.close()
@@ -284,15 +409,22 @@ def _feasible(study) -> list:
     ]
 
 
-def best_trial(study):
-    """The feasible trial of least tracking score (ties: least chattering); None if none is feasible."""
+def best_trial(study, spec: TuneSpec | None = None):
+    """The feasible trial of least ``spec.choose`` (default: tracking; ties: the other objectives in
+    order, :meth:`TuneSpec.rule`); None if none is feasible."""
+    spec = spec or TuneSpec("")
+    order = [spec.choose, *(o for o in spec.objectives if o != spec.choose)]
     ok = _feasible(study)
-    return min(ok, key=lambda t: (t.values[0], t.values[1])) if ok else None
+    return min(ok, key=lambda t: tuple(t.user_attrs["score"][OBJECTIVES[o].key] for o in order)) if ok else None
 
 
 def _postfix(study, spec) -> str:
-    b = best_trial(study)
-    return "no feasible trial yet" if b is None else f"best {spec.score} RMS {b.user_attrs['score']['tracking']:.3g}"
+    b = best_trial(study, spec)
+    if b is None:
+        return "no feasible trial yet"
+    s = b.user_attrs["score"]
+    more = f", {s['messages_per_s']:.4g} msg/s" if "messages" in spec.objectives else ""
+    return f"chosen: {spec.score} RMS {s['tracking']:.3g}{more}"
 
 
 def finish(study, spec: TuneSpec, base, kind, out: Path, command: str, engine) -> dict:
@@ -300,7 +432,7 @@ def finish(study, spec: TuneSpec, base, kind, out: Path, command: str, engine) -
     from optuna.trial import TrialState
 
     complete = study.get_trials(deepcopy=False, states=(TrialState.COMPLETE,))
-    best = best_trial(study)
+    best = best_trial(study, spec)
     summary = {
         "spec": spec.describe(),
         "output_unit": base.plant_model.output_unit,
@@ -308,6 +440,7 @@ def finish(study, spec: TuneSpec, base, kind, out: Path, command: str, engine) -
         "trials_failed": len(study.get_trials(deepcopy=False, states=(TrialState.FAIL,))),
         "feasible": len(_feasible(study)),
         "baseline_train": study.user_attrs.get("baseline"),
+        "rule": spec.rule(),
         "best": None,
     }
     pareto_figure(study, out / "pareto.png", spec, unit=base.plant_model.output_unit,
@@ -321,7 +454,7 @@ def finish(study, spec: TuneSpec, base, kind, out: Path, command: str, engine) -
         f"Tuned by: {command}\n"
         f"Trial {best.number} of {len(complete)}: {spec.score} settled RMS {best.user_attrs['score']['tracking']:.4g} "
         f"on {len(spec.train_seeds)} training graphs ({spec.describe()['topology'] or spec.graph}, seeds "
-        f"{spec.train_seeds.start}:{spec.train_seeds.stop}); overrides: {' '.join(sets)}"
+        f"{spec.train_seeds.start}:{spec.train_seeds.stop}); chosen as {spec.rule()}; overrides: {' '.join(sets)}"
     )
     (out / "best.toml").write_text(scn.to_toml(header=header))
     summary["best"] = {"trial": best.number, "params": best.params, "sets": sets, "train": best.user_attrs["score"]}
@@ -358,8 +491,10 @@ def importances(study) -> dict[str, float] | None:
 
 
 def pareto_figure(study, path: Path, spec: TuneSpec, unit: str = "", input_unit: str = "") -> Path | None:
-    """Tracking against chattering for every finished trial, coloured by the settled peak input
-    (``unit``, ``input_unit``: the plant's output and input units, e.g. "rad" and "N·m")."""
+    """Tracking against the study's next objective (chattering by default; messages per second if
+    it is one) for every finished trial, coloured by the settled peak input (``unit``,
+    ``input_unit``: the plant's output and input units, e.g. "rad" and "N·m"); the chosen trial
+    ringed."""
     from optuna.trial import TrialState
 
     trials = study.get_trials(deepcopy=False, states=(TrialState.COMPLETE,))
@@ -370,8 +505,10 @@ def pareto_figure(study, path: Path, spec: TuneSpec, unit: str = "", input_unit:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    other = next((o for o in spec.objectives if o != "tracking"), "chattering")
+    ykey = OBJECTIVES[other].key
     x = np.array([t.user_attrs["score"]["tracking"] for t in trials])
-    y = np.array([t.user_attrs["score"]["chattering"] for t in trials])
+    y = np.array([t.user_attrs["score"].get(ykey, math.inf) for t in trials])
     c = np.array([t.user_attrs["score"]["peak_torque_settled"] for t in trials])
     feas = np.array([all(v <= 0 for v in t.user_attrs["constraints"]) for t in trials])
     fig, ax = plt.subplots(figsize=(9.5, 4.5), constrained_layout=True)
@@ -382,7 +519,12 @@ def pareto_figure(study, path: Path, spec: TuneSpec, unit: str = "", input_unit:
     norm = LogNorm(vals.min(), vals.max()) if vals.size and vals.max() > vals.min() else None
     sc = ax.scatter(x[feas], y[feas], c=cf[feas], cmap="viridis", norm=norm, s=28, label="feasible trials")
     ax.scatter(
-        x[~feas], np.minimum(y[~feas], 1e12), marker="x", color="0.6", s=20, label="infeasible (diverged or torque)"
+        x[~feas],
+        np.minimum(y[~feas], 1e12),
+        marker="x",
+        color="0.6",
+        s=20,
+        label="infeasible (diverged, torque or RMS limit)",
     )
     order = np.argsort(x[feas])
     front, best_y = [], np.inf
@@ -393,15 +535,23 @@ def pareto_figure(study, path: Path, spec: TuneSpec, unit: str = "", input_unit:
     if front:
         ax.plot(x[feas][front], y[feas][front], "-", color="C3", lw=1.2, label="Pareto front")
     b = study.user_attrs.get("baseline")
-    if b:
+    if b and ykey in b:
         ax.scatter(
-            [b["tracking"]], [min(b["chattering"], 1e12)], marker="*", s=160, color="C1", label="scenario's own gains"
+            [b["tracking"]], [min(b[ykey], 1e12)], marker="*", s=160, color="C1", label="scenario's own settings"
         )
+    chosen = best_trial(study, spec)
+    if chosen is not None:
+        cs = chosen.user_attrs["score"]
+        ax.scatter([cs["tracking"]], [cs[ykey]], s=140, facecolors="none", edgecolors="C3", lw=1.6,
+                   label=f"chosen: least {spec.choose}")  # fmt: skip
+    if math.isfinite(spec.max_rms):
+        ax.axvline(spec.max_rms, color="0.4", ls="--", lw=1.0, label=f"max RMS {spec.max_rms:g}")
     ax.set_xscale("log")
     ax.set_yscale("log")
-    uy, uu = (f" [{unit}]" if unit else ""), input_unit
-    ax.set_xlabel(f"{spec.score} settled RMS tracking error over the training graphs{uy}")
-    ax.set_ylabel(f"chattering: worst Σ|Δu_d|/T [{uu + '/s' if uu else '1/s'}]")
+    uu = input_unit
+    fill = {"how": spec.score, "out": unit or "-", "inp": uu or "1"}
+    ax.set_xlabel(OBJECTIVES["tracking"].label.format(**fill))
+    ax.set_ylabel(OBJECTIVES[other].label.format(**fill))
     if feas.any():
         fig.colorbar(sc, ax=ax, label="settled peak applied input" + (f" [{uu}]" if uu else ""))
     ax.legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.25, 1.0), borderaxespad=0.0)
@@ -413,13 +563,15 @@ def pareto_figure(study, path: Path, spec: TuneSpec, unit: str = "", input_unit:
 
 def write_report(summary: dict, path: Path, command: str, spec: TuneSpec, input_unit: str = "") -> None:
     per_s = f"{input_unit}/s" if input_unit else "1/s"  # Σ|Δu_d| per second, in u_d's unit per second
+    msgs = "messages" in spec.objectives
 
     def row(name, s):
         if not s:
-            return f"| {name} | - | - | - | - | - |"
+            return f"| {name} | - | - | - | - | - |" + (" - |" if msgs else "")
         return (
             f"| {name} | {s['diverged']} / {s['cases']} | {s['tracking']:.4g} | {s['median_rms']:.4g} | "
             f"{s['peak_torque_settled']:.4g} | {s['chattering']:.4g} |"
+            + (f" {s.get('messages_per_s', math.inf):.4g} |" if msgs else "")
         )
 
     b = summary["best"]
@@ -428,12 +580,14 @@ def write_report(summary: dict, path: Path, command: str, spec: TuneSpec, input_
         "",
         f"Command: `{command}`",
         "",
-        f"{summary['trials_complete']} finished trials ({summary['feasible']} feasible), best: trial {b['trial']}.",
+        f"{summary['trials_complete']} finished trials ({summary['feasible']} feasible), chosen: trial {b['trial']}.",
         f"Score: the {spec.score} settled RMS tracking error; a diverged case counts as 10^3 to 10^4 "
         "(later is better).",
+        f"Objectives: {', '.join(spec.objectives)}. Chosen: {spec.rule()}.",
         "",
-        f"| gains, graphs | diverged | score RMS | median RMS | settled peak torque | chattering [{per_s}] |",
-        "|---|---|---|---|---|---|",
+        f"| settings, graphs | diverged | score RMS | median RMS | settled peak torque | chattering [{per_s}] |"
+        + (" messages per follower per s (worst) |" if msgs else ""),
+        "|---|---|---|---|---|---|" + ("---|" if msgs else ""),
         row(
             f"scenario's own, training seeds {spec.train_seeds.start}:{spec.train_seeds.stop}",
             summary["baseline_train"],
