@@ -12,6 +12,8 @@
   2/τ_{i,k} − max{d_i + b_i, 1} > 0 (necessary, not sufficient); and
   Q̄_i = Q_i − ½(2 + d_i + b_i + Σ_j k_j)·I_n > 0 with k_j = Σ_{l∈N_j} a_jl² (20)
   (the reading of the printed (45) written down in docs/design.md);
+- the followers' digraph's r- and (r, s)-robustness and the largest F a W-MSR filter tolerates
+  on it, with the leader's part (:mod:`arms.design.robustness`);
 - a measured risk: where the graph's quantities fall among random graphs of the same size
   (percentiles over ``REFERENCE_GRAPHS`` draws of ``--topology random:N``), and, where the
   project's shipped reference campaign (``assets/campaigns/random_graphs.csv``, made by
@@ -34,6 +36,7 @@ from controllers.observer import observer_matrix
 
 from ..campaigns.cases import random_topology
 from ..paths import asset_dir
+from .robustness import robustness
 
 __all__ = ["graph_quantities", "conditions_45", "analyze", "risk", "REFERENCE_GRAPHS", "reference_campaign"]
 
@@ -187,6 +190,9 @@ def analyze(scn, *, with_risk: bool = True) -> dict:
     """The analysis of a scenario's graph and gains (``arms analyze``)."""
     g = scn.graph()
     out = {"scenario": scn.label, "plant_model": scn.plant.model, "order": scn.order, "graph": graph_quantities(g)}
+    rb = robustness(g.adjacency, g.pinning)
+    out["r_robustness"] = rb["r_robustness"]  # of the followers' digraph (the leader left out)
+    out["robustness"] = rb
     c = scn.controller
     if all(hasattr(c, k) for k in ("l_gain", "rho", "tau", "Q_diag")):
         eig = np.linalg.eigvals(observer_matrix(np.asarray(c.l_gain, float)))
@@ -222,6 +228,13 @@ def table(report: dict) -> str:
     row("min Re λ(H)", f"{q['H_min_real_part']:.4g}")
     row("σ_min(H)", f"{q['H_sigma_min']:.4g}")
     row("‖H⁻¹‖₂", f"{q['H_inverse_norm']:.4g}")
+    rb = report.get("robustness")
+    if rb:
+        r = rb["r_robustness"] if rb["r_exact"] else f"between {rb['r_bounds'][0]} and {rb['r_bounds'][1]}"
+        rs = f", (r, s) = ({rb['rs_robustness'][0]}, {rb['rs_robustness'][1]})" if rb["rs_robustness"] else ""
+        row("r-robustness (followers)", f"{r}{rs}")
+        loc = "" if rb["max_f_local"] is None else f", F-local {rb['max_f_local']}"
+        row("W-MSR tolerates", f"F-total {rb['max_f_total']}{loc}; leader trusted, pins {rb['leader']['pinned']}")
     ob = report.get("observer")
     if ob:
         poles = ", ".join(f"{re:.3g}{im:+.3g}j" if im else f"{re:.3g}" for re, im in ob["poles"])
