@@ -3,7 +3,9 @@
 Per control sample t_k = k·dt, for all agents at once:
 
 1. measure the state x (paper coordinates); y_i = x_{i,1}, plus sensor noise if set;
-2. every agent broadcasts its message; the network model delivers what each receiver gets;
+2. every agent broadcasts its message; the network model delivers what each receiver gets
+   (with an ``[attack]``, false messages before the delivery and denial of service or false data
+   on links after it; with ``controller.resilience``, the W-MSR filter then: :mod:`arms.attacks`);
 3. the controller steps and gives u_d (:mod:`arms.core.abi`);
 4. the controller-side inverse gives v = H^I(u_d) (6)–(7) (or (7) by Euler, or v = u_d/ρ1);
 5. the plant-side Bouc–Wen element gives u = H(v) (3)–(5), the actuator torque;
@@ -31,6 +33,7 @@ from arms.core.jit import law, unowned
 from arms.core.layout import columns
 from controllers.hysteresis import INV_EULER, INV_EXACT, INV_NONE, NEWTON_MAX_ITER, bouc_wen_sample, inverse_sample
 
+from .attacks.laws import corrupt_broadcast, deny_or_corrupt_links, wmsr_filter
 from .plants.analytic import rk4
 
 __all__ = [
@@ -103,6 +106,7 @@ class Work(NamedTuple):
     applied: np.ndarray  # (N,)
     flags: np.ndarray  # int64 (FLAGS)
     bounds: np.ndarray  # (BOUNDS)
+    att: Any  # the adversary's and the resilient filter's arrays (arms.attacks.laws.Attack)
 
 
 class Chunk(NamedTuple):
@@ -153,6 +157,7 @@ def sample(ctrl, net, act, work, ch, j, k, t):
     are checked agent by agent in the order u_d, v, u, the controller's state, x.
     """
     ctrl.broadcast(ctrl.P, ctrl.IP, ctrl.S, work.meas, work.sent)
+    corrupt_broadcast(work.att, work.sent, k, t)  # attacking followers' false messages (off: returns at once)
     work.lead_sent[LEAD.y0] = ch.y0[j]
     work.lead_sent[LEAD.y0dot] = ch.y0dot[j]
     net.deliver(
@@ -170,6 +175,8 @@ def sample(ctrl, net, act, work, ch, j, k, t):
         work.lead,
         ch.net[j],
     )
+    deny_or_corrupt_links(work.att, work.recv, work.age, work.lead, k, t)  # DoS, false data on links
+    wmsr_filter(work.att, work.sent, work.recv, work.w)  # controller.resilience = "wmsr"
     u_d = ch.u_d[j]
     code_c = ctrl.step(
         ctrl.P, ctrl.IP, ctrl.S, t, work.meas, work.recv, work.age, work.w, work.b, work.lead, u_d, ch.rec[j], 0

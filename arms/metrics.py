@@ -9,6 +9,7 @@ from importlib.metadata import version
 import numpy as np
 
 from . import __version__
+from .attacks import AS
 from .envelopes import Envelopes, signal_names
 from .kernels import ACC, BUCKET, bucket_extremes, envelope_chunk, metrics_chunk
 
@@ -251,6 +252,27 @@ def settled(scn, acc: MetricsAccumulator, steps: int, planned: int) -> dict:
     }
 
 
+def attack_metrics(scn, prep, steps: int) -> dict | None:
+    """metrics.json's ``attack`` object: who attacked how, the share of samples under denial of
+    service and the values the W-MSR filter discarded; None with no attack and no filter."""
+    at, ctrl = scn.attack, scn.controller
+    f = ctrl.resilience_f if getattr(ctrl, "resilience", "none") == "wmsr" else 0
+    if not at.active and not f:
+        return None
+    stats = prep.work.att.stats
+    return {
+        "kind": at.kind,
+        "agents": list(at.agents),
+        "links": [list(ln) for ln in at.links],
+        "magnitude": at.magnitude,
+        "start": at.start,
+        "dos_fraction": float(stats[AS.dos_samples]) / steps if steps and at.dos_frequency > 0 else 0.0,
+        "resilience": getattr(ctrl, "resilience", "none"),
+        "resilience_f": f,
+        "values_discarded_per_sample": float(stats[AS.discarded]) / steps if steps else 0.0,
+    }
+
+
 def compute_metrics(
     scn, prep, acc: MetricsAccumulator, steps: int, wall: float, failure, interruption=None, floor=None
 ) -> dict:
@@ -299,6 +321,12 @@ def compute_metrics(
         "max_W_norm": acc.max_w if have else nan,
         "all_signals_finite": acc.finite,
     }
+    # the normal agents (not attacking, [attack]): the metrics an attack is judged by; every agent without one
+    attackers = scn.attack.attackers()
+    normal = np.setdiff1d(np.arange(acc.sq_tot.size), attackers)
+    out["normal_agents"] = [int(i) + 1 for i in normal]
+    out["rms_tracking_error_settled_normal"] = float(np.max(rms[normal])) if win and normal.size else nan
+    out["max_abs_tracking_error_settled_normal"] = worst(mx[normal, BUCKET.e]) if normal.size else nan
     tv = acc.tv / sim_time if have else np.full(acc.tv.size, nan)
     out["metrics_per_agent"] = {  # each a list over agents 1..N; the metric above is its worst entry
         "rms_tracking_error_settled": rms.tolist(),
@@ -348,6 +376,7 @@ def compute_metrics(
         out["network"]["schedule"] = prep.network.info["schedule"]
     if prep.network.info.get("per_link"):  # the columns of the net_link_* signals: [from, to] (0: the leader)
         out["network"]["links"] = [list(pair) for pair in prep.network.info["links"]]
+    out["attack"] = attack_metrics(scn, prep, steps)
     out.update(prep.built.kind.metrics(scn.controller))
     out.update(
         {

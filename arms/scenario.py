@@ -40,6 +40,7 @@ from controllers import CONTROLLERS
 from controllers.graph import Graph, GraphError
 from controllers.hysteresis import BoucWenParams
 
+from .attacks import AttackSection
 from .network import NETWORKS, StandardNetwork
 from .paths import asset_dir
 from .plants import PLANTS
@@ -193,6 +194,7 @@ SECTIONS: dict[str, type] = {
     "recording": Recording,
     "mujoco": MujocoOptions,
     "reality": Reality,
+    "attack": AttackSection,
     "bounds": Bounds,
     "validate": Validate,
 }
@@ -224,6 +226,7 @@ class Scenario(msgspec.Struct, frozen=True, kw_only=True, dict=True):
     reality: Reality = Reality()
     network: Any = StandardNetwork()  # the network model's own section (``[network]``, ``model`` selects it)
     network_ref: str = "standard"  # the network.model as given: a registered name or package.module:Model
+    attack: AttackSection = AttackSection()
     bounds: Bounds = Bounds()
     validate: Validate = Validate()
     source: str = ""
@@ -332,6 +335,8 @@ class Scenario(msgspec.Struct, frozen=True, kw_only=True, dict=True):
             raise ScenarioError(
                 f"controller.rho = {ctrl.rho}: needs {model.order} entries for n = {model.order} ({model.name})"
             )
+        if getattr(ctrl, "resilience", "none") == "wmsr" and ctrl.resilience_f < 1:
+            raise ScenarioError("controller.resilience = 'wmsr' needs controller.resilience_f >= 1")
         sim = self.simulation
         tmin = ctrl.min_time_constant()  # (ControllerSection: None if the laws have none)
         if tmin is not None and sim.dt > tmin:
@@ -362,6 +367,8 @@ class Scenario(msgspec.Struct, frozen=True, kw_only=True, dict=True):
         out["network"] = {**msgspec.to_builtins(self.network), "model": self.network_ref}
         for key in ("initial", "simulation", "recording", "mujoco", "reality", "bounds", "validate"):
             out[key] = msgspec.to_builtins(getattr(self, key))
+        if self.attack != AttackSection():  # (absent when off: the scenarios without one stay as they were)
+            out["attack"] = msgspec.to_builtins(self.attack)
         return _drop_none(out)
 
     def replace(self, *sets: str, **overrides: Any) -> Scenario:

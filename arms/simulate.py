@@ -44,6 +44,7 @@ from arms.core.errors import ScenarioError
 from arms.core.jit import JIT_DISABLED, compiled
 from controllers.hysteresis import NumericalError
 
+from .attacks import build_attack
 from .loop import (
     BOUNDS,
     CTRL0,
@@ -204,6 +205,7 @@ class Prepared:
     chunk_rows: int
     noise_std: float
     noise_rng: np.random.Generator
+    attack_refill: Any = None  # draws a chunk's attack noise before it runs (arms.attacks.build_attack)
 
     @property
     def n_agents(self) -> int:
@@ -270,6 +272,9 @@ def prepare(scn: Scenario, plant_kind: str | None = None, chunk_steps: int = 200
     hp = scn.plant_hysteresis(kind).table(N)
     act = Actuator(INVERSE_MODES[scn.controller.inverse], hc, hp, *(np.zeros(N) for _ in range(5)))
     Ks, m = network.nbr_index.shape[1], built.message_size
+    att, attack_refill = build_attack(
+        scn, np.asarray(network.nbr_index), np.asarray(network.weights), m, ckind.message_derivatives(n), rows
+    )
     work = Work(
         np.zeros((N, n)),
         np.zeros((N, m)),
@@ -282,6 +287,7 @@ def prepare(scn: Scenario, plant_kind: str | None = None, chunk_steps: int = 200
         np.zeros(N),
         np.zeros(len(FLAGS), np.int64),
         np.array([getattr(scn.bounds, name) for name in BOUNDS._fields]),
+        att,
     )
     # the first messages (t0) reach every receiver; the controller initialises on them (ᾱ(0) = α(0))
     plant.state(work.meas)
@@ -302,6 +308,7 @@ def prepare(scn: Scenario, plant_kind: str | None = None, chunk_steps: int = 200
         rows,
         noise_std,
         np.random.default_rng([sim.seed, 1]),
+        attack_refill,
     )
 
 
@@ -632,6 +639,8 @@ class ChunkProducer:
                 ch.y0[:rows], ch.y0dot[:rows] = prep.scn.leader_signal((k + np.arange(rows)) * prep.scn.simulation.dt)
                 if prep.network.refill is not None:
                     prep.network.refill(k, rows)
+                if prep.attack_refill is not None:
+                    prep.attack_refill(k, rows)
                 noise = (
                     prep.noise_rng.normal(0.0, prep.noise_std, (rows, prep.n_agents))
                     if prep.noise_std > 0

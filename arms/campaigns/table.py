@@ -23,6 +23,7 @@ METRIC_COLUMNS = (
     "max_abs_tracking_error_settled",
     "rms_tracking_error_total",
     "max_observer_error_settled",
+    "rms_tracking_error_settled_normal",
     "max_abs_control",
     "max_abs_torque",
     "max_abs_torque_settled",

@@ -23,6 +23,7 @@ import math
 from dataclasses import dataclass, field
 from typing import Annotated, Any, ClassVar, Literal, NamedTuple, Protocol, runtime_checkable
 
+import msgspec
 import numpy as np
 
 from .registry import RegistryError
@@ -62,6 +63,14 @@ class ControllerSection(Section, frozen=True, tag_field="kind"):
         Literal["exact", "euler", "none"],
         doc("controller-side hysteresis inverse: exact discrete (6)–(7), (7) by forward Euler, or none (v = u_d/ρ1)"),
     ] = "exact"
+    resilience: Annotated[
+        Literal["none", "wmsr"],
+        doc(
+            "filter the neighbours' messages before the laws: W-MSR discards, per entry, up to resilience_f values "
+            "above the agent's own and resilience_f below (arms/attacks/laws.py); the leader is trusted"
+        ),
+    ] = "none"
+    resilience_f: Annotated[int, doc("F of the W-MSR filter (>= 1 with resilience = 'wmsr')"), msgspec.Meta(ge=0)] = 0
 
     @property
     def kind(self) -> str:

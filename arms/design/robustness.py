@@ -30,6 +30,7 @@ import itertools
 import math
 
 import numpy as np
+from scipy.optimize import Bounds, LinearConstraint, milp
 
 __all__ = ["r_robustness", "rs_robustness", "robustness", "EXACT_N", "ENUMERATE_N"]
 
@@ -50,8 +51,6 @@ def r_robustness(adjacency: np.ndarray, time_limit: float | None = None) -> dict
     Returns ``{"r": value or None, "exact": bool, "lower": int, "upper": int, "witness": [S1, S2]}``
     (the sets, 1-based, of a pair neither of which is (r + 1)-reachable, when the solver found one).
     """
-    from scipy.optimize import Bounds, LinearConstraint, milp
-
     a = _links(adjacency)
     n = a.shape[0]
     if n < 2:  # no two nonempty disjoint sets: every r holds vacuously; say 0 (nothing to filter)

@@ -42,6 +42,7 @@ import numpy as np
 
 from ..campaigns.cases import build_cases
 from ..campaigns.engine import make_engine
+from ..core.section import Dimension
 from ..progress import progress_bar
 from ..scenario import ScenarioError, load_scenario
 
@@ -70,8 +71,6 @@ DEFAULT_OBJECTIVES = ("tracking", "chattering")
 def parse_param(text: str):
     """``KEY=LO:HI`` (searched on a log scale) or ``KEY=LO:HI:lin``: a :class:`Dimension` over a
     scenario key; ScenarioError for anything else."""
-    from ..core.section import Dimension
-
     key, eq, rng = text.partition("=")
     parts = rng.split(":")
     if not eq or not key.strip() or len(parts) not in (2, 3) or (len(parts) == 3 and parts[2] not in ("log", "lin")):
