@@ -124,6 +124,7 @@ class Chunk(NamedTuple):
     applied: np.ndarray  # (C, N) torque the plant applied (after its limits)
     rec: np.ndarray  # (C, N, R) the controller's recorded signals
     net: np.ndarray  # (C, S) the network model's statistics
+    msg: np.ndarray  # (C, N, m) what each agent broadcast (after an attack's false data)
 
 
 @law(inline="always")
@@ -158,6 +159,7 @@ def sample(ctrl, net, act, work, ch, j, k, t):
     """
     ctrl.broadcast(ctrl.P, ctrl.IP, ctrl.S, work.meas, work.sent)
     corrupt_broadcast(work.att, work.sent, k, t)  # attacking followers' false messages (off: returns at once)
+    ch.msg[j, :, :] = work.sent
     work.lead_sent[LEAD.y0] = ch.y0[j]
     work.lead_sent[LEAD.y0dot] = ch.y0dot[j]
     net.deliver(

@@ -41,6 +41,7 @@ from controllers.graph import Graph, GraphError
 from controllers.hysteresis import BoucWenParams
 
 from .attacks import AttackSection
+from .attacks.detector import DetectorSection
 from .network import NETWORKS, StandardNetwork
 from .paths import asset_dir
 from .plants import PLANTS
@@ -195,6 +196,7 @@ SECTIONS: dict[str, type] = {
     "mujoco": MujocoOptions,
     "reality": Reality,
     "attack": AttackSection,
+    "detector": DetectorSection,
     "bounds": Bounds,
     "validate": Validate,
 }
@@ -227,6 +229,7 @@ class Scenario(msgspec.Struct, frozen=True, kw_only=True, dict=True):
     network: Any = StandardNetwork()  # the network model's own section (``[network]``, ``model`` selects it)
     network_ref: str = "standard"  # the network.model as given: a registered name or package.module:Model
     attack: AttackSection = AttackSection()
+    detector: DetectorSection = DetectorSection()
     bounds: Bounds = Bounds()
     validate: Validate = Validate()
     source: str = ""
@@ -367,8 +370,9 @@ class Scenario(msgspec.Struct, frozen=True, kw_only=True, dict=True):
         out["network"] = {**msgspec.to_builtins(self.network), "model": self.network_ref}
         for key in ("initial", "simulation", "recording", "mujoco", "reality", "bounds", "validate"):
             out[key] = msgspec.to_builtins(getattr(self, key))
-        if self.attack != AttackSection():  # (absent when off: the scenarios without one stay as they were)
-            out["attack"] = msgspec.to_builtins(self.attack)
+        for key, off in (("attack", AttackSection()), ("detector", DetectorSection())):
+            if getattr(self, key) != off:  # (absent when off: the scenarios without one stay as they were)
+                out[key] = msgspec.to_builtins(getattr(self, key))
         return _drop_none(out)
 
     def replace(self, *sets: str, **overrides: Any) -> Scenario:

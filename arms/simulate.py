@@ -45,6 +45,7 @@ from arms.core.jit import JIT_DISABLED, compiled
 from controllers.hysteresis import NumericalError
 
 from .attacks import build_attack
+from .attacks.detector import Detector
 from .loop import (
     BOUNDS,
     CTRL0,
@@ -332,9 +333,12 @@ class Chunks:
             np.zeros((C, N)),
             np.zeros((C, N, R)),
             np.zeros((C, S)),
+            np.zeros((C, N, prep.built.message_size)),
         )
         self.signals = prep.built.signals
         self.stats = prep.network.stats
+        # the broadcast messages are a signal where an attack or the detector needs them
+        self.messages = prep.scn.attack.active or prep.scn.detector.enabled
 
     def view(self, rows: int) -> dict[str, np.ndarray]:
         """The first ``rows`` rows as named signals (views)."""
@@ -351,6 +355,8 @@ class Chunks:
             "theta": ch.theta[:rows],
             "applied": ch.applied[:rows],
         }
+        if self.messages:
+            out["msg"] = ch.msg[:rows]
         col = 0
         for name, shape in self.stats.items():  # the network model's statistics, "net_" + their names
             width = math.prod(shape)
@@ -511,6 +517,10 @@ def _simulate(scn, plant_kind, progress, recorder, root, chunk_steps, sinks, sto
     if floor is not None:
         shapes["y_floor"] = np.zeros((0, N))
     env = LoopEnvelopes(K, dt, prep.built.kind.estimate, scn.order)
+    detector = (
+        Detector(scn.detector, prep.built.kind.message_derivatives(scn.order), N, dt) if scn.detector.enabled else None
+    )
+    sinks = (*sinks, detector) if detector is not None else sinks
     rec_time = rec_setup = 0.0
     if recorder is not None:
         t_rec = time.perf_counter()
@@ -586,6 +596,7 @@ def _simulate(scn, plant_kind, progress, recorder, root, chunk_steps, sinks, sto
     wall = elapsed - rec_time
     sig = store.signals(shapes)
     metrics = compute_metrics(scn, prep, acc, k, wall, failure, interruption, floor)
+    metrics["detector"] = detector.result() if detector is not None else None
     metrics["backend"] = backends[0].name
     metrics["loop_elapsed_s"] = elapsed
     metrics["recording_wall_time_s"] = rec_time + rec_setup
