@@ -328,6 +328,40 @@ def test_the_local_cluster_listens_on_127_0_0_1_only():
         engine.close()
 
 
+def test_a_plain_client_cannot_submit_to_the_local_cluster():
+    """The local cluster speaks TLS with certificates made for it: a plain TCP client, a TLS client
+    without certificates and one with certificates of another authority are all refused; the
+    campaign's own client runs a task."""
+    import subprocess
+    import sys
+
+    from arms.campaigns.engine import DaskEngine
+
+    engine = DaskEngine(jobs=1)
+    try:
+        addr = engine.client.scheduler.address
+        assert addr.startswith("tls://127.0.0.1:")
+        assert engine.client.submit(sum, [1, 2]).result(timeout=60) == 3
+        probe = (
+            "import sys\n"
+            "from distributed import Client\n"
+            "from distributed.security import Security\n"
+            "addr, how = sys.argv[1], sys.argv[2]\n"
+            "sec = Security.temporary() if how == 'other' else None\n"
+            "target = addr.replace('tls://', 'tcp://') if how == 'plain' else addr\n"
+            "try:\n"
+            "    c = Client(target, timeout=5, security=sec)\n"
+            "    print('SUBMITTED', c.submit(sum, [1, 2]).result(timeout=10))\n"
+            "except Exception as exc:\n"
+            "    print('REFUSED', type(exc).__name__)\n"
+        )
+        for how in ("plain", "tls-without-certificates", "other"):
+            r = subprocess.run([sys.executable, "-c", probe, addr, how], capture_output=True, text=True, timeout=120)
+            assert "REFUSED" in r.stdout and "SUBMITTED" not in r.stdout, (how, r.stdout, r.stderr[-500:])
+    finally:
+        engine.close()
+
+
 def test_a_grid_over_list_valued_and_scalar_keys_is_their_product(tmp_path):
     out = tmp_path / "grid"
     argv = ["sweep", "example2", "--seeds", "0:2", "--set", "simulation.duration=0.5", "--serial"]

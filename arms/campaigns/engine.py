@@ -3,7 +3,8 @@
 - ``serial``: one case after another in this process (debugging, and the reference the tests
   hold the parallel engines to).
 - ``local`` (the default): a Dask ``LocalCluster`` of ``jobs`` worker processes, one thread each
-  (MuJoCo's and numba's state is per process), every port bound to 127.0.0.1, started and ended
+  (MuJoCo's and numba's state is per process), every port bound to 127.0.0.1, its connections TLS
+  with certificates made for the run (another user's client cannot submit to it), started and ended
   by the command; each worker dies with the command even if the command is killed (SIGKILL)
   (``PR_SET_PDEATHSIG``).
 - ``--scheduler ADDRESS``: the cases go to a cluster that is already running (``dask scheduler`` /
@@ -203,6 +204,7 @@ class DaskEngine(Engine):
     def __init__(self, jobs: int = 2, scheduler: str | None = None):
         import dask
         from distributed import Client, LocalCluster, WorkerPlugin
+        from distributed.security import Security
 
         class DieWithParent(WorkerPlugin):
             name = "arms-die-with-parent"
@@ -229,6 +231,9 @@ class DaskEngine(Engine):
                         threads_per_worker=1,
                         processes=True,
                         host="127.0.0.1",
+                        # TLS with temporary certificates made now (Security.temporary): a client of
+                        # another user of the machine, without them, cannot submit work to this cluster
+                        security=True,
                         dashboard_address="127.0.0.1:0",  # its HTTP endpoints on a free local port
                         worker_dashboard_address=None,
                         silence_logs=50,
@@ -240,7 +245,8 @@ class DaskEngine(Engine):
             self.client.register_plugin(DieWithParent())
         else:
             self.name = "scheduler"
-            self.client = Client(scheduler, timeout=20)
+            # Dask's own security configuration (distributed.comm.tls.*, require-encryption; docs/campaigns.md)
+            self.client = Client(scheduler, timeout=20, security=Security())
             workers = self.client.scheduler_info(n_workers=-1).get("workers", {})
             threaded = {addr: w.get("nthreads") for addr, w in workers.items() if w.get("nthreads") != 1}
             if threaded:
