@@ -33,7 +33,7 @@ from arms.core.jit import law, unowned
 from arms.core.layout import columns
 from controllers.hysteresis import INV_EULER, INV_EXACT, INV_NONE, NEWTON_MAX_ITER, bouc_wen_sample, inverse_sample
 
-from .attacks.laws import corrupt_broadcast, deny_or_corrupt_links, wmsr_filter
+from .attacks.laws import corrupt_broadcast, deny_or_corrupt_links, wmsr_filter, wmsr_restore
 from .plants.analytic import rk4
 
 __all__ = [
@@ -183,6 +183,7 @@ def sample(ctrl, net, act, work, ch, j, k, t):
     code_c = ctrl.step(
         ctrl.P, ctrl.IP, ctrl.S, t, work.meas, work.recv, work.age, work.w, work.b, work.lead, u_d, ch.rec[j], 0
     )
+    wmsr_restore(work.att, work.w)  # the links a filter by link dropped for this sample, back
     code_a = actuate(act, u_d, ch.v[j], ch.u[j], ch.theta[j])
     if code_c != 0:
         code_c += CTRL0  # the controller's signal indices follow the loop's

@@ -65,8 +65,8 @@ from arms.attacks import NOISE_BLOCK, build_attack  # noqa: E402
 from arms.attacks.laws import AI, AS, corrupt_broadcast, deny_or_corrupt_links, dos_active, smooth_step, wmsr_filter  # noqa: E402
 
 
-def _attack(**sets):
-    scn = arms.load("example2-resilient", **{f"attack__{k}": v for k, v in sets.items()})
+def _attack(by="link", **sets):
+    scn = arms.load("example2-resilient", controller__resilience_by=by, **{f"attack__{k}": v for k, v in sets.items()})
     g = scn.graph()
     idx, w = _slots(g)
     att, refill = build_attack(scn, idx, w, 2, scn.controller_kind.message_derivatives(2), 3000)
@@ -204,7 +204,8 @@ def _wmsr_reference(own, vals, up, F):
 @pytest.mark.parametrize("F", [1, 2, 3])
 def test_wmsr_drops_the_f_largest_above_and_f_smallest_below(F):
     rng = np.random.default_rng(F)
-    _, att, _, _, _ = _attack()
+    _, att, _, _, _ = _attack(by="entry")
+    assert att.I[AI.wmsr_links] == 0
     att.I[AI.wmsr_f] = F
     N, K, m = 12, 7, 2
     sent = rng.normal(size=(N, m))
@@ -259,9 +260,11 @@ def test_attacks_are_the_same_in_another_process_and_for_another_chunk_size():
         "print(repr(r.metrics['rms_tracking_error_settled']))"
     )
     out = subprocess.run([sys.executable, "-c", code, json.dumps(sets)], capture_output=True, text=True, check=True)
-    assert a.metrics["rms_tracking_error_settled"] == b.metrics["rms_tracking_error_settled"]
-    assert float(out.stdout.strip()) == a.metrics["rms_tracking_error_settled"]
-    np.testing.assert_array_equal(a["y"], b["y"])
+    assert float(out.stdout.strip()) == a.metrics["rms_tracking_error_settled"]  # the same, bit for bit
+    # another chunking: the same signals, bit for bit (the metrics' sums are grouped by chunk: to rounding)
+    for name in ("y", "u_d", "msg"):
+        np.testing.assert_array_equal(a[name], b[name])
+    assert b.metrics["rms_tracking_error_settled"] == pytest.approx(a.metrics["rms_tracking_error_settled"], rel=1e-13)
     att = a.metrics["attack"]
     assert att["agents"] == [2, 9] and att["dos_fraction"] == pytest.approx(0.2, abs=0.01)
     assert a.metrics["normal_agents"] == [1, 3, 4, 5, 6, 7, 8, 10, 11, 12]
@@ -306,3 +309,27 @@ def test_bad_attacks_are_one_line(sets, says):
     with pytest.raises(ScenarioError, match=says) as exc:
         arms.run("example2-resilient", "analytic", duration=0.1, **sets)
     assert "\n" not in str(exc.value)
+
+
+@pytest.mark.parametrize("F", [1, 2])
+def test_wmsr_by_link_drops_the_links_of_the_f_extreme_outputs_for_one_sample(F):
+    """By link: ranked by the output entry, the F largest above y_i and the F smallest below lose their
+    link for this sample (weight 0, every entry kept as received); the step after puts them back."""
+    from arms.attacks.laws import wmsr_restore
+
+    rng = np.random.default_rng(10 + F)
+    _, att, _, _, _ = _attack(by="link")
+    assert att.I[AI.wmsr_links] == 1 and att.I[AI.wmsr_f] == 1
+    att.I[AI.wmsr_f] = F
+    N, K = 12, att.w_kept.shape[1]
+    sent = rng.normal(size=(N, 2))
+    recv = rng.normal(size=(N, K, 2))
+    w0 = (rng.random((N, K)) < 0.8) * rng.uniform(0.5, 2.0, (N, K))
+    w, got = w0.copy(), recv.copy()
+    wmsr_filter(att, sent, got, w)
+    np.testing.assert_array_equal(got, recv)  # the messages are untouched
+    for i in range(N):
+        kept = _wmsr_reference(sent[i, 0], recv[i, :, 0], w0[i] > 0, F) == recv[i, :, 0]
+        np.testing.assert_array_equal(w[i], np.where(kept, w0[i], 0.0))
+    wmsr_restore(att, w)
+    np.testing.assert_array_equal(w, w0)

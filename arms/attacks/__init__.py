@@ -116,6 +116,7 @@ def build_attack(scn, nbr_index: np.ndarray, weights: np.ndarray, message_size: 
     I[AI.hist] = lag + 1
     I[AI.dos] = 1 if at.dos_frequency > 0 else 0
     I[AI.wmsr_f] = f
+    I[AI.wmsr_links] = 1 if f and getattr(ctrl, "resilience_by", "entry") == "link" else 0
     F = np.zeros(len(AF))
     F[AF.magnitude], F[AF.start], F[AF.ramp_time] = at.magnitude, at.start, at.ramp_time
     F[AF.dos_frequency], F[AF.dos_duration], F[AF.dt] = at.dos_frequency, at.dos_duration, dt
@@ -144,6 +145,7 @@ def build_attack(scn, nbr_index: np.ndarray, weights: np.ndarray, message_size: 
         np.zeros((N, K) if hold else (1, 1)),
         np.zeros((N, 3) if hold else (1, 3)),
         np.zeros(len(AS)),
+        np.zeros((N, K) if I[AI.wmsr_links] else (1, 1)),
     )
     if not noisy:
         return att, None

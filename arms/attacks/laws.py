@@ -9,10 +9,12 @@ Per sample, between the controllers' broadcast and their step:
 3. :func:`deny_or_corrupt_links`: during a denial-of-service interval nothing arrives (every
    receiver holds what it last received, the leader's message too, and its age grows); outside
    them, the messages on the attacked links are falsified;
-4. :func:`wmsr_filter`: with ``controller.resilience = "wmsr"``, each agent discards, per message
-   entry, up to F received values above its own and F below (LeBlanc et al. 2013); a discarded
-   value is replaced by the agent's own, so its term a_ij(m_i − m_j) is zero and its weight goes
-   to the agent itself, as in W-MSR.  The leader's message is trusted and never filtered.
+4. :func:`wmsr_filter`: with ``controller.resilience = "wmsr"``, each agent discards up to F
+   received values above its own and F below (LeBlanc et al. 2013).  ``resilience_by = "entry"``:
+   per message entry, a discarded value replaced by the agent's own (its term a_ij(m_i − m_j) is
+   zero, its weight goes to the agent itself); ``"link"``: ranked by the output entry, a discarded
+   neighbour's link is down for the sample (weight 0), so it leaves every law, d_i included.  The
+   leader's message is trusted and never filtered.
 
 The false messages, with τ = t − start and M = ``attack.magnitude``:
 
@@ -38,11 +40,21 @@ from arms.core.abi import LEAD
 from arms.core.jit import law
 from arms.core.layout import columns
 
-__all__ = ["Attack", "AI", "AF", "AS", "KINDS", "corrupt_broadcast", "deny_or_corrupt_links", "wmsr_filter"]
+__all__ = [
+    "Attack",
+    "AI",
+    "AF",
+    "AS",
+    "KINDS",
+    "corrupt_broadcast",
+    "deny_or_corrupt_links",
+    "wmsr_filter",
+    "wmsr_restore",
+]
 
 KINDS = ("none", "bias", "ramp", "noise", "replay", "consistent")
 NONE, BIAS, RAMP, NOISE, REPLAY, CONSISTENT = range(len(KINDS))
-AI = columns("AttackInt", "kind", "n_agents", "n_links", "lag", "hist", "dos", "wmsr_f", "k0")
+AI = columns("AttackInt", "kind", "n_agents", "n_links", "lag", "hist", "dos", "wmsr_f", "wmsr_links", "k0")
 AF = columns("AttackFloat", "magnitude", "start", "ramp_time", "dos_frequency", "dos_duration", "dt")
 AS = columns("AttackStat", "dos_samples", "discarded")
 
@@ -62,6 +74,7 @@ class Attack(NamedTuple):
     hold_age: np.ndarray  # (N, K)
     hold_lead: np.ndarray  # (N, 3)
     stats: np.ndarray  # (AS)
+    w_kept: np.ndarray  # (N, K) wmsr by link: the link weights as delivered, put back after the step
 
 
 @law(inline="always")
@@ -165,13 +178,32 @@ def deny_or_corrupt_links(att, recv, age, lead, k, t):
 
 @law(inline="always")
 def wmsr_filter(att, sent, recv, w):
-    """Step 4, W-MSR with parameter F: per agent i and entry e, among the values received on links
-    that are up (w > 0), the F largest above m_i,e (all of them if fewer) and the F smallest below
-    are replaced by m_i,e."""
+    """Step 4, W-MSR with parameter F.  By entry: per agent i and entry e, among the values received
+    on links that are up (w > 0), the F largest above m_i,e (all of them if fewer) and the F
+    smallest below are replaced by m_i,e.  By link: the links whose output entries are the F largest
+    above y_i and the F smallest below are down for this sample (weight 0: every law leaves that
+    neighbour out, d_i included); :func:`wmsr_restore` puts the weights back after the step."""
     F = att.I[AI.wmsr_f]
     if F == 0:
         return
     N, K, m = recv.shape
+    if att.I[AI.wmsr_links] != 0:  # by link: ranked by the output entry, a dropped link is out of every law
+        att.w_kept[:, :] = w
+        for i in range(N):
+            own = sent[i, 0]
+            for side in range(2):
+                for _ in range(F):
+                    best, bv = -1, own
+                    for s in range(K):
+                        v = recv[i, s, 0]
+                        if w[i, s] > 0.0 and ((side == 0 and v > bv) or (side == 1 and v < bv)):
+                            bv = v
+                            best = s
+                    if best < 0:
+                        break
+                    w[i, best] = 0.0
+                    att.stats[AS.discarded] += 1.0
+        return
     for i in range(N):
         for e in range(m):
             own = sent[i, e]
@@ -195,3 +227,10 @@ def wmsr_filter(att, sent, recv, w):
                     break
                 recv[i, best, e] = own
                 att.stats[AS.discarded] += 1.0
+
+
+@law(inline="always")
+def wmsr_restore(att, w):
+    """After the step: the link weights the filter by link set to 0 for this sample, back as delivered."""
+    if att.I[AI.wmsr_f] != 0 and att.I[AI.wmsr_links] != 0:
+        w[:, :] = att.w_kept

@@ -71,6 +71,13 @@ class ControllerSection(Section, frozen=True, tag_field="kind"):
         ),
     ] = "none"
     resilience_f: Annotated[int, doc("F of the W-MSR filter (>= 1 with resilience = 'wmsr')"), msgspec.Meta(ge=0)] = 0
+    resilience_by: Annotated[
+        Literal["link", "entry"],
+        doc(
+            "W-MSR per link (ranked by the output entry; a dropped neighbour's link down for the sample, out of "
+            "every law), or per message entry (a dropped value replaced by the agent's own; docs/resilience.md)"
+        ),
+    ] = "link"
 
     @property
     def kind(self) -> str:
