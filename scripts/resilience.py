@@ -292,38 +292,63 @@ def _flags(det: dict) -> str:
 def reading(rows, rob, place, cost, grid) -> list[str]:
     """Plain statements computed from the tables."""
     out = []
-    held, broke = [], []
-    for g, b in rob.items():
-        for nf in (1, 2):
-            for f, fname in ((1, "W-MSR F=1"), (2, "W-MSR F=2"), (1, "W-MSR F=1, entry"), (2, "W-MSR F=2, entry")):
-                worst = max(_val(r) for kind in KINDS for r in rows[f"att/{g}/{fname}/{kind}/{nf}"])
-                case = f"{g} (r = {b['r_robustness']}), {nf} attacker(s), {fname}: worst {_g(worst)} rad"
-                (held if worst <= TARGET else broke).append((nf <= f and b["r_robustness"] >= 2 * f + 1, case))
-    theory = [c for ok, c in held if ok] + [c for ok, c in broke if ok]
+    for by, suffix in (("link", ""), ("entry", ", entry")):
+        inside, outside = [], []  # (held, case, the placements that failed and how many of their agents are pinned)
+        for g, b in rob.items():
+            for nf in (1, 2):
+                for f in (1, 2):
+                    fname = f"W-MSR F={f}{suffix}"
+                    worst_of = {}
+                    for kind in KINDS:
+                        for r in rows[f"att/{g}/{fname}/{kind}/{nf}"]:
+                            agents = tuple(r["grid"]["attack.agents"])
+                            worst_of[agents] = max(worst_of.get(agents, 0.0), _val(r))
+                    worst = max(worst_of.values())
+                    bad = [a for a, v in worst_of.items() if v > TARGET]
+                    case = f"{g} (r = {b['r_robustness']}), {nf} attacker(s), F = {f}: worst {_g(worst)} rad"
+                    covered = nf <= f and b["r_robustness"] >= 2 * f + 1
+                    (inside if covered else outside).append((worst <= TARGET, case, bad))
+        fails = [(c, bad) for ok, c, bad in inside if not ok]
+        text = (
+            f"- **W-MSR by {by}, where the followers' robustness covers it** (at most F attackers, r ≥ 2F + 1): "
+            f"{sum(ok for ok, _, _ in inside)} of {len(inside)} graph/attacker/F cases keep every normal agent "
+            f"within {TARGET} rad over every kind and placement"
+        )
+        if fails:
+            parts = []
+            for c, bad in fails:
+                pins = [sum(a in PINNED for a in placement) for placement in bad]
+                parts.append(
+                    f"{c}, at placements {', '.join(str(list(a)) for a in bad)} "
+                    f"({', '.join(str(n) for n in pins)} of them pinned followers)"
+                )
+            text += "; not: " + "; ".join(parts)
+        out.append(text + ".")
+        held_out = [c for ok, c, _ in outside if ok]
+        out.append(
+            f"- **W-MSR by {by}, outside it** (more attackers than F, or r < 2F + 1): {len(held_out)} of "
+            f"{len(outside)} cases still hold" + (": " + "; ".join(held_out) if held_out else "") + "."
+        )
     out.append(
-        "- **Where the theory covers it** (at most F attackers, r ≥ 2F + 1): "
-        f"{sum(ok for ok, _ in held)} of {len(theory)} graph/attacker/F cases keep every normal agent within "
-        f"{TARGET} rad over every kind and placement"
-        + ("" if not [c for ok, c in broke if ok] else "; not: " + "; ".join(c for ok, c in broke if ok))
-        + "."
-    )
-    outside = [c for ok, c in held if not ok]
-    out.append(
-        f"- **Outside it** (more attackers than F, or r < 2F + 1): {len(outside)} of "
-        f"{len(outside) + len([c for ok, c in broke if not ok])} cases still hold"
-        + (": " + "; ".join(outside) if outside else "")
-        + "."
+        "- The robustness above is of the followers' digraph with the leader left out; the leader reaches the "
+        f"others only through the pinned followers ({', '.join(map(str, PINNED))} on the rings and the complete "
+        "digraph). Where a case inside it fails, the count of pinned followers among the failing placements' "
+        "attackers is given; no cause is claimed beyond that count."
     )
     unf = [max(_val(r) for r in rows[f"att/{g}/none/bias/1"]) for g in rob]
     out.append(
         f"- **Without the filter** one attacker's 0.5 rad bias moves the normal agents by {_g(min(unf))} to "
         f"{_g(max(unf))} rad (worst over placements, per graph)."
     )
-    ratios = [cost[(g, "W-MSR F=1")] / cost[(g, "none")] for g in rob]
-    out.append(
-        f"- **The filter's cost** with no attack: F = 1 multiplies the settled RMS by {min(ratios):.2g} to "
-        f"{max(ratios):.2g} over the graphs (including those where F exceeds what the graph tolerates)."
-    )
+    for fname in ("W-MSR F=1", "W-MSR F=1, entry"):
+        tolerated = [g for g, b in rob.items() if b["r_robustness"] >= 3]
+        ratios = [cost[(g, fname)] / cost[(g, "none")] for g in tolerated]
+        others = [g for g in rob if g not in tolerated]
+        out.append(
+            f"- **The filter's cost** with no attack, {fname}: the settled RMS times {min(ratios):.2g} to "
+            f"{max(ratios):.2g} on the graphs that tolerate F = 1 ({', '.join(tolerated)}); on the others "
+            f"({', '.join(others)}) it is {', '.join(_g(cost[(g, fname)]) for g in others)} rad."
+        )
     ok = np.where(grid <= TARGET)
     if ok[0].size:
         largest = {DOS_FREQ[i]: max(DOS_DUR[j] for ii, j in zip(*ok, strict=True) if ii == i) for i in set(ok[0])}

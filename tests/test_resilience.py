@@ -333,3 +333,15 @@ def test_wmsr_by_link_drops_the_links_of_the_f_extreme_outputs_for_one_sample(F)
         np.testing.assert_array_equal(w[i], np.where(kept, w0[i], 0.0))
     wmsr_restore(att, w)
     np.testing.assert_array_equal(w, w0)
+
+
+def test_the_docs_table_of_the_bundled_scenario_is_what_a_run_gives():
+    """docs/resilience.md (scripts/resilience.py): two cells of its table against fresh runs."""
+    from pathlib import Path
+
+    text = (Path(__file__).resolve().parents[1] / "docs" / "resilience.md").read_text()
+    table = text.split("## The bundled scenario `example2-resilient`")[1].split("## Reading")[0]
+    cells = {ln.split("|")[1].strip(): ln.split("|")[2].strip() for ln in table.splitlines() if ln.startswith("| ")}
+    assert float(cells["clean"]) == pytest.approx(_normal("analytic"), rel=5e-3)
+    biased = _normal("analytic", attack__kind="bias", attack__agents=[3], attack__magnitude=1.0)
+    assert float(cells["bias 1"]) == pytest.approx(biased, rel=5e-3)
