@@ -345,3 +345,23 @@ def test_the_docs_table_of_the_bundled_scenario_is_what_a_run_gives():
     assert float(cells["clean"]) == pytest.approx(_normal("analytic"), rel=5e-3)
     biased = _normal("analytic", attack__kind="bias", attack__agents=[3], attack__magnitude=1.0)
     assert float(cells["bias 1"]) == pytest.approx(biased, rel=5e-3)
+
+
+@pytest.mark.parametrize("kind", ["coop-nn", "coop-observer"])
+def test_the_filter_serves_every_controller_kind(kind):
+    """W-MSR sits in the loop between the network and any controller: a baseline on the resilient graph
+    (its [controller] as the league builds it, with the filter carried over) keeps the normal arms where
+    they are without the attack, while without the filter a 0.5 rad bias moves them beyond 0.1 rad."""
+    from arms.campaigns.league import controller_table
+    from arms.scenario import build_scenario
+
+    raw = arms.load("example2-resilient").as_dict()
+    raw["controller"] = controller_table(raw["controller"], kind)
+    assert raw["controller"]["resilience"] == "wmsr" and raw["controller"]["resilience_f"] == 1
+    filtered = build_scenario(raw)
+    plain = filtered.replace("controller.resilience='none'", "controller.resilience_f=0")
+    bias = ("attack.kind='bias'", "attack.agents=[3]", "attack.magnitude=0.5")
+    clean = arms.run(plain, "analytic").metrics["rms_tracking_error_settled_normal"]
+    assert arms.run(plain.replace(*bias), "analytic").metrics["rms_tracking_error_settled_normal"] > 0.1
+    defended = arms.run(filtered.replace(*bias), "analytic").metrics["rms_tracking_error_settled_normal"]
+    assert defended <= 1.1 * clean

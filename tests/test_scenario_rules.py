@@ -18,6 +18,17 @@ GOOD_GRAPH = "n_agents = 3\npinning = { 1 = 4.0 }\nedges = [[1, 2, 1.0], [2, 3, 
 
 # rule -> cases: ("set", scenario, [overrides]) or ("graph", graph file text), and what the line says
 RULES = {
+    "attack": [
+        (("set", "example2", ["attack.kind=bias", "attack.agents=[3]"]), "needs magnitude > 0"),
+        (("set", "example2", ["attack.kind=bias", "attack.magnitude=0.5"]), "needs attack.agents or attack.links"),
+        (("set", "example2", ["attack.agents=[3]"]), "say the kind"),
+        (("set", "example2", ["attack.kind=bias", "attack.magnitude=0.5", "attack.agents=[3, 3]"]), "listed twice"),
+        (("set", "example2", ["attack.kind=replay", "attack.magnitude=0.5", "attack.links=[[1, 2]]"]), "not links"),
+        (("set", "example2", ["attack.kind=bias", "attack.magnitude=0.5", "attack.links=[[1, 2, 3]]"]), "[from, to]"),
+        (("set", "example2", ["attack.dos_frequency=1.0"]), "both dos_frequency"),
+        (("set", "example2", ["attack.dos_frequency=1.0", "attack.dos_duration=1.0"]), "attack.dos_duration"),
+    ],
+    "resilience": [(("set", "example2", ["controller.resilience=wmsr"]), "resilience_f >= 1")],
     "lengths": [(("set", "example2", ["controller.rho=[1.0, 2.0, 3.0]"]), "controller.rho")],
     "sample time": [
         (("set", "example2", ["simulation.dt=0.1"]), "simulation.dt"),

@@ -57,6 +57,10 @@ NONE, BIAS, RAMP, NOISE, REPLAY, CONSISTENT = range(len(KINDS))
 AI = columns("AttackInt", "kind", "n_agents", "n_links", "lag", "hist", "dos", "wmsr_f", "wmsr_links", "k0")
 AF = columns("AttackFloat", "magnitude", "start", "ramp_time", "dos_frequency", "dos_duration", "dt")
 AS = columns("AttackStat", "dos_samples", "discarded")
+# the entry a filter by link ranks messages by: the first, the agent's output (y_i, or its estimate
+# x̂_{i,1}, in every controller kind of the project)
+OUT = columns("MessageOutput", "y")
+LINK = columns("AttackedLink", "receiver", "slot")  # a row of Attack.links
 
 
 class Attack(NamedTuple):
@@ -65,7 +69,7 @@ class Attack(NamedTuple):
     I: np.ndarray  # int64 (AI)
     F: np.ndarray  # (AF)
     agents: np.ndarray  # int64 (A,) the attacking followers, 0-based
-    links: np.ndarray  # int64 (L, 2) attacked links: receiver, its slot
+    links: np.ndarray  # int64 (L, LINK) attacked links: the receiver, its slot
     is_derivative: np.ndarray  # (m,) 1.0 where the entry is another entry's time derivative
     hist: np.ndarray  # (H, A, m) replay: the attackers' true messages, a ring
     noise: np.ndarray  # (C, A + L, m) noise: this chunk's draws (row k − k0)
@@ -167,7 +171,7 @@ def deny_or_corrupt_links(att, recv, age, lead, k, t):
         row = k - att.I[AI.k0]
         A = att.I[AI.n_agents]
         for ln in range(L):
-            i, s = att.links[ln, 0], att.links[ln, 1]
+            i, s = att.links[ln, LINK.receiver], att.links[ln, LINK.slot]
             for e in range(recv.shape[2]):
                 recv[i, s, e] += false_offset(att, kind, tau, row, A + ln, e)
     if att.I[AI.dos] != 0:
@@ -190,12 +194,12 @@ def wmsr_filter(att, sent, recv, w):
     if att.I[AI.wmsr_links] != 0:  # by link: ranked by the output entry, a dropped link is out of every law
         att.w_kept[:, :] = w
         for i in range(N):
-            own = sent[i, 0]
+            own = sent[i, OUT.y]
             for side in range(2):
                 for _ in range(F):
                     best, bv = -1, own
                     for s in range(K):
-                        v = recv[i, s, 0]
+                        v = recv[i, s, OUT.y]
                         if w[i, s] > 0.0 and ((side == 0 and v > bv) or (side == 1 and v < bv)):
                             bv = v
                             best = s

@@ -58,7 +58,8 @@ def controller_table(ctrl: dict, kind_name: str) -> dict:
             if f.name in base and f.default != base[f.name]:
                 out.pop(f.name, None)
         return {**out, "kind": kind_name}
-    return {"kind": kind_name, "inverse": ctrl.get("inverse", "exact")}
+    common = ("inverse", "resilience", "resilience_f", "resilience_by")  # every controller's keys (ControllerSection)
+    return {"kind": kind_name, **{k: ctrl[k] for k in common if k in ctrl}}
 
 
 def _cases(scenario, controllers, seeds, overrides, topologies, grid, plants) -> tuple[object, list[Case]]:
