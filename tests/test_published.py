@@ -19,6 +19,8 @@ FILES = {  # sha256 of the published files: a new version is a new file, never a
     "scenarios/example1-random30-v1.toml": "4680f57a1803047bb9a16694a7f5e89ac91a9fa8ee6f312b9a08e2bb62efa9e3",
     "scenarios/example2-random30-limited-v1.toml": "11a22da7d07c7b30c2bc5eb145108cf5f415ce03316c2dd71a9e26c0e2ec4dfa",
     "graphs/fig4_reconstruction.toml": "cb8834237edbf7cfd9872bcf6de93fb9dfa2f1814895dcbb83279613c5a1c3ea",
+    "scenarios/example2-resilient-v1.toml": "9b4de525e42b9cd242871de868addf69dcdaf4af6027a6aedf4b090fe3f49f83",
+    "graphs/ring12_k3.toml": "30cbd58609cef4152603175baf20ae0e023c685094f3e4b85294bf301c9fe258",
 }
 
 METRICS = {  # (scenario, plant): the published tracking metrics (seed 0, 20 s)
@@ -71,6 +73,16 @@ METRICS = {  # (scenario, plant): the published tracking metrics (seed 0, 20 s)
         "rms_tracking_error_settled": 0.03909974663460895,
         "max_abs_tracking_error_settled": 0.11512044319292802,
         "max_abs_control": 53295.75240471858,
+    },
+    ("example2-resilient-v1", "analytic"): {  # W-MSR's selections amplify the plants' 1e-8 difference
+        "rms_tracking_error_settled": 0.0035445171551976478,
+        "max_abs_tracking_error_settled": 0.00651129457208266,
+        "max_abs_control": 1303.4926835470721,
+    },
+    ("example2-resilient-v1", "mujoco"): {
+        "rms_tracking_error_settled": 0.0035637737071264335,
+        "max_abs_tracking_error_settled": 0.0065246281682660445,
+        "max_abs_control": 1303.4926313175527,
     },
     ("example2-random30-limited-v1", "mujoco"): {
         "rms_tracking_error_settled": 0.008720666370575909,
