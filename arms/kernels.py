@@ -20,7 +20,7 @@ from arms.core.layout import columns
 __all__ = ["envelope_chunk", "metrics_chunk", "bucket_extremes", "ACC", "BUCKET"]
 
 # the running values of metrics_chunk, in its ``acc`` array
-ACC = columns("MetricsAcc", "finite", "n_win", "max_ud", "max_u", "max_inv", "max_x", "has_last")
+ACC = columns("MetricsAcc", "finite", "n_win", "max_ud", "max_u", "max_inv", "max_x", "has_last", "last_in_win")
 BUCKET = columns("MetricsBucket", "e", "obs", "u", "applied", "ud")  # the maxima per bucket of metrics_chunk
 _MAXIMA = (ACC.max_ud, ACC.max_u, ACC.max_inv, ACC.max_x)
 
@@ -130,6 +130,10 @@ def metrics_chunk(
     n_b,
     max_b,
     max_agent,
+    ud2_tot,
+    tv_win,
+    tv_b,
+    tv_first_b,
 ):
     """One chunk into the running metrics of :class:`arms.metrics.MetricsAccumulator`, in place.
 
@@ -143,7 +147,11 @@ def metrics_chunk(
     maxima per agent ``max_b`` (B, N, 5) of |e|, |x − x̂|, |u|, |applied| and |u_d| (columns :data:`BUCKET`),
     from which a run that stops early takes its settled window over what ran.  ``max_agent`` (N, 5): the
     same maxima per agent over the settled window ``[t0, t1]`` (|u_d| over the whole run): the settled
-    window's maxima are these (a NaN value is passed over, one by one).
+    window's maxima are these (a NaN value is passed over, one by one).  The effort: ``ud2_tot`` (N) the
+    sum of u_d² over the run; the total variation Σ|u_d(k) − u_d(k−1)| per agent over the pairs of
+    samples both in the settled window, ``tv_win`` (N), and per bucket of the later sample, ``tv_b``
+    (B, N), with the pair that enters each bucket (its first sample and the one before) in
+    ``tv_first_b`` (B, N), so that a window from a bucket's start leaves it out.
     """
     rows, N = y.shape
     n = x.shape[2]
@@ -171,6 +179,8 @@ def metrics_chunk(
     part_tot = np.zeros(N)
     part_win = np.zeros(N)
     part_tv = np.zeros(N)
+    part_ud2 = np.zeros(N)
+    prev_in = acc[ACC.last_in_win] == 1.0 and acc[ACC.has_last] == 1.0
     b = 0
     while edges[b + 1] <= k0 and b + 2 < edges.size:
         b += 1
@@ -220,15 +230,26 @@ def metrics_chunk(
                 max_agent[i, BUCKET.ud] = a_ud
             if w:
                 part_win[i] += e * e
-            if j > 0:
-                part_tv[i] += abs(ud[j, i] - ud[j - 1, i])
+            part_ud2[i] += ud[j, i] * ud[j, i]
+            if j > 0 or acc[ACC.has_last] == 1.0:
+                d_ud = abs(ud[j, i] - (ud[j - 1, i] if j > 0 else last_ud[i]))
+                if j > 0:
+                    part_tv[i] += d_ud
+                tv_b[b, i] += d_ud
+                if k0 + j == edges[b]:
+                    tv_first_b[b, i] = d_ud
+                if w and prev_in:
+                    tv_win[i] += d_ud
+        prev_in = w
     for i in range(N):
+        ud2_tot[i] += part_ud2[i]
         sq_tot[i] += part_tot[i]
         if acc[ACC.has_last] == 1.0:
             tv[i] += abs(ud[0, i] - last_ud[i])
         tv[i] += part_tv[i]
         last_ud[i] = ud[rows - 1, i]
     acc[ACC.has_last] = 1.0
+    acc[ACC.last_in_win] = 1.0 if prev_in else 0.0
     if any_win:
         for i in range(N):
             sq_win[i] += part_win[i]

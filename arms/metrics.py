@@ -47,6 +47,10 @@ class MetricsAccumulator:
         self.sq_tot, self.n_tot = np.zeros(n_agents), 0
         self.tv = np.zeros(n_agents)
         self.last_ud = np.zeros(n_agents)
+        self.ud2_tot = np.zeros(n_agents)  # Σ u_d² over the run
+        self.tv_win = np.zeros(n_agents)  # total variation of u_d over the settled window
+        self.tv_b = np.zeros((B, n_agents))  # ... per bucket (of the later sample of each pair)
+        self.tv_first_b = np.zeros((B, n_agents))  # ... the pair entering each bucket
         self.acc = np.zeros(len(ACC))  # the kernel's running values (columns ACC)
         self.acc[ACC.finite] = 1.0
         self.max_w = 0.0
@@ -75,6 +79,7 @@ class MetricsAccumulator:
         if n:
             out["rms"] = np.sqrt(self.sq_b[used].sum(axis=0) / n)
             out["max"] = self.max_b[used].max(axis=0)  # (N, BUCKET)
+            out["tv"] = self.tv_b[used].sum(axis=0) - self.tv_first_b[b]  # the pair entering the window left out
         return out
 
     @property
@@ -94,7 +99,8 @@ class MetricsAccumulator:
         metrics_chunk(
             f64["time"], f64["y"], f64["y0"], x, f64["u_d"], f64["u"], f64["v"], f64["theta"], f64["applied"],
             est, n_est, self.t0, self.t1, self.acc, self.sq_tot, self.sq_win, self.tv, self.last_ud,
-            self.n_tot, self.edges, self.sq_b, self.n_b, self.max_b, self.max_agent,
+            self.n_tot, self.edges, self.sq_b, self.n_b, self.max_b, self.max_agent, self.ud2_tot, self.tv_win,
+            self.tv_b, self.tv_first_b,
         )  # fmt: skip
         self.n_tot += rows
         self.n_win = int(self.acc[ACC.n_win])
@@ -227,6 +233,7 @@ def settled(scn, acc: MetricsAccumulator, steps: int, planned: int) -> dict:
             "window": [acc.t0, min(acc.t1, reached)],
             "rms": np.sqrt(acc.sq_win / acc.n_win) if win else nan,
             "max": mx if win else np.full(mx.shape, np.nan),
+            "tv": acc.tv_win.copy() if win else nan,
             "samples": acc.n_win,
         }
         if steps < planned:
@@ -234,8 +241,8 @@ def settled(scn, acc: MetricsAccumulator, steps: int, planned: int) -> dict:
         return out
     tail = acc.tail(k_start)
     if not tail["samples"]:
-        return {"window": [reached, reached], "rms": nan, "max": np.full((N, len(BUCKET)), np.nan), "samples": 0,
-                "note": "the run stopped before its first sample"}  # fmt: skip
+        return {"window": [reached, reached], "rms": nan, "max": np.full((N, len(BUCKET)), np.nan), "tv": nan,
+                "samples": 0, "note": "the run stopped before its first sample"}  # fmt: skip
     start = tail["start_sample"] * dt
     mx = tail["max"].copy()
     if not acc.estimate:
@@ -244,6 +251,7 @@ def settled(scn, acc: MetricsAccumulator, steps: int, planned: int) -> dict:
         "window": [start, reached],
         "rms": tail["rms"],
         "max": mx,
+        "tv": tail["tv"],
         "samples": tail["samples"],
         "note": (
             f"the run stopped at t = {reached:g} s, before the end of its planned settled window [{acc.t0:g}, "
@@ -316,6 +324,8 @@ def compute_metrics(
         "max_abs_torque_settled": worst(mx[:, BUCKET.u]),
         "max_abs_applied_torque_settled": worst(mx[:, BUCKET.applied]),
         "control_total_variation_per_s": float(np.max(acc.tv)) / sim_time if have else nan,
+        "control_total_variation_settled_per_s": worst(st["tv"]) / (st["samples"] * dt) if win else nan,
+        "control_energy": float(np.max(acc.ud2_tot)) / acc.n_tot if have else nan,
         "hysteresis_inverse_max_error": acc.max_inv if have else nan,
         "max_abs_state": acc.max_x if have else nan,
         "max_W_norm": acc.max_w if have else nan,
@@ -337,6 +347,8 @@ def compute_metrics(
         "max_abs_torque_settled": mx[:, BUCKET.u].tolist(),
         "max_abs_applied_torque_settled": mx[:, BUCKET.applied].tolist(),
         "control_total_variation_per_s": tv.tolist(),
+        "control_total_variation_settled_per_s": (st["tv"] / (st["samples"] * dt) if win else nan * tv).tolist(),
+        "control_energy": (acc.ud2_tot / acc.n_tot if have else tv).tolist(),
     }
     model = prep.network.model
     ideal = model == "ideal"  # every message, at once: nothing to count

@@ -249,6 +249,10 @@ def test_the_metrics_kernel_is_numpy_on_the_chunks_of_a_run():
     np.testing.assert_allclose(acc.sq_win, np.sum(err[win] ** 2, axis=0), rtol=1e-12)
     np.testing.assert_allclose(acc.tv, np.sum(np.abs(np.diff(sig["u_d"], axis=0)), axis=0), rtol=1e-12)
     np.testing.assert_array_equal(acc.last_ud, sig["u_d"][-1])
+    # the effort: Σ u_d² over the run, and the total variation over the pairs both in the settled window
+    np.testing.assert_allclose(acc.ud2_tot, np.sum(sig["u_d"] ** 2, axis=0), rtol=1e-12)
+    pairs = win[1:] & win[:-1]
+    np.testing.assert_allclose(acc.tv_win, np.sum(np.abs(np.diff(sig["u_d"], axis=0))[pairs], axis=0), rtol=1e-12)
     assert acc.max_win == np.max(np.abs(err[win]))
     assert acc.obs_win == np.max(np.abs(sig["x"][win] - sig["xhat"][win])) > 0
     assert acc.max_ud == np.max(np.abs(sig["u_d"])) and acc.max_u == np.max(np.abs(sig["u"]))
@@ -271,6 +275,7 @@ def test_the_metrics_kernel_is_numpy_on_the_chunks_of_a_run():
     np.testing.assert_allclose(tail["rms"], np.sqrt(np.mean(err[k:] ** 2, axis=0)), rtol=1e-12)
     np.testing.assert_array_equal(tail["max"][:, BUCKET.e], np.max(np.abs(err[k:]), axis=0))
     np.testing.assert_array_equal(tail["max"][:, BUCKET.applied], np.max(np.abs(sig["applied"][k:]), axis=0))
+    np.testing.assert_allclose(tail["tv"], np.sum(np.abs(np.diff(sig["u_d"][k:], axis=0)), axis=0), rtol=1e-10)
     for where in ("u", "W_norm"):  # a signal the kernel reads, and one it does not
         bad = {name: a[:200].copy() for name, a in sig.items()}
         bad[where][150, 1] = np.nan

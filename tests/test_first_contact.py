@@ -80,12 +80,19 @@ def test_per_agent_metrics_and_their_worst():
     assert set(per) == set(res.metrics["metrics_per_agent"]) and all(v.shape == (12,) for v in per.values())
     for name in ("rms_tracking_error_settled", "max_abs_tracking_error_settled", "max_observer_error_settled",
                  "max_abs_control", "max_abs_torque_settled", "max_abs_applied_torque_settled",
-                 "control_total_variation_per_s", "rms_tracking_error_total"):  # fmt: skip
+                 "control_total_variation_per_s", "rms_tracking_error_total", "control_energy",
+                 "control_total_variation_settled_per_s"):  # fmt: skip
         assert per[name].max() == pytest.approx(res.metrics[name], rel=1e-12), name
     assert res.metrics["worst_agent"] == 1 + int(per["rms_tracking_error_settled"].argmax())
     e = res["y"].astype(float) - res["y0"].astype(float)[:, None]  # stored every 10th sample, float32
     rms = np.sqrt((e[res.time >= 1.0] ** 2).mean(axis=0))
     np.testing.assert_allclose(rms, per["rms_tracking_error_settled"], rtol=2e-2)
+    full = arms.run("example2", "analytic", duration=2.0, simulation__store_every=1, simulation__store_dtype="float64")
+    ud, t = full["u_d"], full.time
+    np.testing.assert_allclose(full.metrics_per_agent["control_energy"], np.mean(ud**2, axis=0), rtol=1e-12)
+    w = (t >= 1.0) & (t <= 2.0)
+    tv = np.sum(np.abs(np.diff(ud, axis=0))[w[1:] & w[:-1]], axis=0) / (w.sum() * 1e-3)
+    np.testing.assert_allclose(full.metrics_per_agent["control_total_variation_settled_per_s"], tv, rtol=1e-12)
 
 
 def test_a_loaded_scenario_is_varied_and_the_repr_is_short():

@@ -254,3 +254,39 @@ def test_league_bad_input_exit_2(tmp_path):
     assert (
         main(["league", "example2", "--controllers", "paper", "--plants", "gazebo", "--out", str(tmp_path / "c")]) == 2
     )
+
+
+def test_league_pairs_every_controller_with_paper_on_the_same_cases(tmp_path):
+    """vs_paper against an independent computation from league.csv: the share of the same cases with a
+    lower settled RMS and scipy's paired Wilcoxon p-value; the new effort columns and the medians'
+    intervals are written; equal pairs give no p-value."""
+    import csv
+    import json
+
+    from scipy.stats import wilcoxon
+
+    from arms.campaigns.engine import SerialEngine
+    from arms.campaigns.league import league, vs_paper
+
+    out = tmp_path / "lg"
+    s = league("example2", ["paper", "no-nn"], seeds=range(6), topologies=[12], plants=["analytic"],
+               overrides=["simulation.duration=5.0"], out=out, engine=SerialEngine(), progress=False)  # fmt: skip
+    rows = list(csv.DictReader(open(out / "league.csv")))
+    by = {name: {(r["seed"], r["topology"]): float(r["rms_tracking_error_settled"]) for r in rows
+                 if json.loads(r["grid:controller"]) == name} for name in ("paper", "no-nn")}  # fmt: skip
+    keys = sorted(by["paper"])
+    a, b = np.array([by["no-nn"][k] for k in keys]), np.array([by["paper"][k] for k in keys])
+    (g,) = [g for g in s["groups"] if g["controller"] == "no-nn"]
+    vp = g["vs_paper"]
+    assert vp["n"] == 6 and vp["win_fraction"] == pytest.approx(np.mean(a < b))
+    assert vp["p_value"] == pytest.approx(wilcoxon(a, b).pvalue, rel=1e-12)
+    assert [h for h in s["groups"] if h["controller"] == "paper"][0]["vs_paper"] is None
+    for r in rows:
+        assert float(r["control_energy"]) > 0 and float(r["control_total_variation_settled_per_s"]) > 0
+    ci = g["settled RMS (median) CI"]
+    assert ci[0] <= g["settled RMS (median)"] <= ci[1]
+    md = (out / "league.md").read_text()
+    assert "Wilcoxon" in md and "## Reading" in md and "`no-nn`" in md.split("## Reading")[1]
+    assert json.loads((out / "league.json").read_text())["groups"][1]["vs_paper"]["n"] == 6
+    same = {("0", "x"): 0.1, ("1", "x"): 0.2}
+    assert vs_paper(same, same) == {"n": 2, "win_fraction": 0.0, "p_value": None, "median_difference": 0.0}

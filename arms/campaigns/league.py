@@ -10,7 +10,16 @@ for; any other kind gets its own section with the plant model's defaults for it 
 
 Outputs in ``out``: ``league.csv`` (one row per case, resumable), ``league.md`` (per plant and grid
 point, one row per controller: settled RMS and max error, transient RMS, peak and settled torque,
-chattering, observer error, failures, wall time), ``league.png`` and ``league.json``.
+chattering over the whole run (``control_total_variation_per_s``) and over the settled window,
+control energy (the mean of u_d² over the run), observer error, failures, wall time; each median
+with its bootstrap 95 % interval), ``league.png`` and ``league.json``.
+
+Against ``paper`` (when it is in the league), per group (plant, grid point) and controller, on the
+same cases (seed and topology): ``vs_paper.win_fraction``, the share of the cases where the
+controller's settled RMS is lower; ``vs_paper.p_value``, the two-sided Wilcoxon signed-rank test of
+the paired settled RMS (scipy), with its ``n``; a case that diverged counts as ``DIVERGED_RMS``
+(worse than any finished one, ranked as such); no p-value where every pair is equal.  The plain
+reading of league.md is generated from these numbers.
 """
 
 from __future__ import annotations
@@ -29,9 +38,12 @@ from ..progress import progress_bar
 from ..scenario import ScenarioError, load_scenario
 from .cases import Case, _key, build_cases
 from .engine import run_cases
-from .table import Table, _f
+from .table import Table, _f, _median_ci
 
-__all__ = ["league", "controller_table", "COLUMNS"]
+__all__ = ["league", "controller_table", "COLUMNS", "vs_paper"]
+
+DIVERGED_RMS = 1e3  # the settled RMS a diverged case counts as in the paired comparison
+ALPHA = 0.05  # the level the plain reading calls a difference at
 
 COLUMNS = (  # (metric, heading, aggregate over the cases)
     ("rms_tracking_error_settled", "settled RMS (median)", "median"),
@@ -41,6 +53,8 @@ COLUMNS = (  # (metric, heading, aggregate over the cases)
     ("max_abs_torque", "peak torque (max)", "max"),
     ("max_abs_applied_torque_settled", "settled torque (max)", "max"),
     ("control_total_variation_per_s", "chattering (median)", "median"),
+    ("control_total_variation_settled_per_s", "settled chattering (median)", "median"),
+    ("control_energy", "control energy (median)", "median"),
     ("max_observer_error_settled", "observer error (median)", "median"),
     ("wall_time_s", "loop time [s] (median)", "median"),
 )
@@ -183,8 +197,48 @@ def summarise(rows: list[dict], controllers: list[str], plants: list[str], grid)
                     v = np.array([_f(r.get(metric)) for r in ok])
                     v = v[np.isfinite(v)]
                     g[heading] = (float(np.median(v)) if how == "median" else float(v.max())) if v.size else None
+                    if how == "median":
+                        _, lo, hi = _median_ci(v)
+                        g[heading + " CI"] = [lo, hi] if v.size >= 3 and np.isfinite(lo) else None
+                g["_cases"] = {_case_key(r): _settled(r) for r in rs}
                 groups.append(g)
+    for g in groups:  # paired against the paper's scheme on the same cases of its group
+        ref = next(
+            (h for h in groups if h["controller"] == "paper" and h["plant"] == g["plant"] and h["grid"] == g["grid"]),
+            None,
+        )
+        g["vs_paper"] = vs_paper(g["_cases"], ref["_cases"]) if ref is not None and g["controller"] != "paper" else None
+    for g in groups:
+        del g["_cases"]
     return {"groups": groups}
+
+
+def _case_key(r: dict) -> tuple:
+    return (r["seed"], r["topology"])
+
+
+def _settled(r: dict) -> float:
+    v = _f(r.get("rms_tracking_error_settled"))
+    return v if r["success"] == "True" and np.isfinite(v) else DIVERGED_RMS
+
+
+def vs_paper(mine: dict, paper: dict) -> dict | None:
+    """The paired comparison of one controller's settled RMS with the paper's on the cases both ran:
+    ``win_fraction`` (lower), ``p_value`` (two-sided Wilcoxon signed-rank; None where every pair is
+    equal), ``n``; None without a common case."""
+    from scipy.stats import wilcoxon
+
+    common = sorted(set(mine) & set(paper))
+    if not common:
+        return None
+    a = np.array([mine[k] for k in common])
+    b = np.array([paper[k] for k in common])
+    d = a - b
+    out = {"n": len(common), "win_fraction": float(np.mean(a < b)), "p_value": None,
+           "median_difference": float(np.median(d))}  # fmt: skip
+    if np.any(d != 0):
+        out["p_value"] = float(wilcoxon(a, b, zero_method="wilcox", alternative="two-sided").pvalue)
+    return out
 
 
 def _fmt(v) -> str:
@@ -203,19 +257,60 @@ def markdown(summary: dict) -> str:
         "",
     ]
     heads = [h for _, h, _ in COLUMNS]
+    paired = any(g.get("vs_paper") for g in summary["groups"])
     last = None
     for g in summary["groups"]:
         where = (g["plant"], json.dumps(g["grid"]))
         if where != last:
             grid = ", ".join(f"{k} = {v}" for k, v in g["grid"].items())
             lines += ["", f"## {g['plant']}{' — ' + grid if grid else ''}", ""]
-            lines.append("| controller | cases | failed | " + " | ".join(heads) + " |")
-            lines.append("|---" * (3 + len(heads)) + "|")
+            extra = ["lower RMS than paper (cases)", "Wilcoxon p (n)"] if paired else []
+            lines.append("| controller | cases | failed | " + " | ".join([*heads, *extra]) + " |")
+            lines.append("|---" * (3 + len(heads) + len(extra)) + "|")
             last = where
-        lines.append(
-            f"| {g['controller']} | {g['cases']} | {g['failed']} | " + " | ".join(_fmt(g[h]) for h in heads) + " |"
-        )
+        cells = [_fmt_ci(g[h], g.get(h + " CI")) for h in heads]
+        if paired:
+            vp = g.get("vs_paper")
+            cells += [f"{vp['win_fraction']:.0%}" if vp else "—", _fmt_p(vp)]
+        lines.append(f"| {g['controller']} | {g['cases']} | {g['failed']} | " + " | ".join(cells) + " |")
+    if paired:
+        lines += ["", "Medians with their bootstrap 95 % interval in brackets (3 or more cases). Against paper: "
+                  "the share of the same cases with a lower settled RMS, and the paired two-sided Wilcoxon "
+                  "signed-rank p-value (a diverged case counts as 10^3).", "", "## Reading", "",
+                  *reading(summary)]  # fmt: skip
     return "\n".join(lines) + "\n"
+
+
+def _fmt_ci(v, ci) -> str:
+    return _fmt(v) + (f" [{_fmt(ci[0])}, {_fmt(ci[1])}]" if ci else "")
+
+
+def _fmt_p(vp) -> str:
+    if not vp:
+        return "—"
+    return ("—" if vp["p_value"] is None else f"{vp['p_value']:.2g}") + f" ({vp['n']})"
+
+
+def reading(summary: dict) -> list[str]:
+    """Where each controller beats, matches or trails the paper's scheme, from the paired numbers."""
+    out = []
+    for g in summary["groups"]:
+        vp = g.get("vs_paper")
+        if not vp:
+            continue
+        grid = ", ".join(f"{k} = {v}" for k, v in g["grid"].items())
+        where = f"{g['plant']}{', ' + grid if grid else ''}"
+        p = vp["p_value"]
+        if p is None:
+            verdict = "the same settled RMS as paper on every case"
+        elif p >= ALPHA:
+            verdict = f"no difference from paper at the {ALPHA:g} level (p = {p:.2g}, n = {vp['n']})"
+        elif vp["median_difference"] < 0:
+            verdict = f"**beats** paper (lower on {vp['win_fraction']:.0%} of the cases, p = {p:.2g}, n = {vp['n']})"
+        else:
+            verdict = f"trails paper (lower on {vp['win_fraction']:.0%} of the cases, p = {p:.2g}, n = {vp['n']})"
+        out.append(f"- {where}: `{g['controller']}` {verdict}.")
+    return out
 
 
 def figure(summary: dict, path: Path) -> Path:

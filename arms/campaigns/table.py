@@ -29,6 +29,8 @@ METRIC_COLUMNS = (
     "max_abs_torque_settled",
     "max_abs_applied_torque_settled",
     "control_total_variation_per_s",
+    "control_total_variation_settled_per_s",
+    "control_energy",
     "hysteresis_inverse_max_error",
     "max_abs_state",
     "max_W_norm",
