@@ -175,6 +175,12 @@ def build_parser() -> argparse.ArgumentParser:
     where.add_argument("--graph", type=Path, default=None, metavar="FILE", help="tune for this one graph instead")
     tu.add_argument("--train-seeds", default="0:8", metavar="A:B", help="training graphs (or initial conditions)")
     tu.add_argument(
+        "--val-seeds",
+        default=None,
+        metavar="E:F",
+        help="validation graphs: the trial is chosen on these among the front (default: none, chosen on train)",
+    )
+    tu.add_argument(
         "--test-seeds", default="1000:1020", metavar="C:D", help="graphs the report checks, never trained on"
     )
     tu.add_argument("--trials", type=int, required=True, help="finished trials wanted in all (a rerun resumes)")
@@ -195,10 +201,14 @@ def build_parser() -> argparse.ArgumentParser:
         "--objectives",
         default="tracking,chattering",
         metavar="A,B",
-        help="what is minimised: tracking, chattering, messages (default tracking,chattering)",
+        help="what is minimised: tracking, chattering, messages, peak_input, energy, settled_chattering "
+        "(default tracking,chattering)",
     )
     tu.add_argument(
         "--choose", default="tracking", help="the objective the chosen trial is least in (default tracking)"
+    )
+    tu.add_argument(
+        "--require-45", action="store_true", help="constraint: the checkable conditions of (45) hold on every graph"
     )
     tu.add_argument("--plant", default=None, help="plant kind (default: the scenario's)")
     tu.add_argument("--sampler-seed", type=int, default=0, help="seed of the Optuna sampler")
@@ -465,6 +475,8 @@ def cmd_tune(args) -> int:
         objectives=tuple(o.strip() for o in args.objectives.split(",") if o.strip()),
         max_rms=math.inf if args.max_rms is None else args.max_rms,
         choose=args.choose,
+        val_seeds=None if args.val_seeds is None else parse_seeds(args.val_seeds),
+        require_45=args.require_45,
     )
     s = tune(
         spec,

@@ -386,3 +386,64 @@ def test_the_documented_threshold_study_runs(tmp_path):
     assert main(argv) == 0
     s = json.loads((tmp_path / "t" / "summary.json").read_text())
     assert s["trials_complete"] == 2 and "least messages" in s["rule"] and "RMS ≤ 0.03" in s["rule"]
+
+
+@pytest.mark.parametrize(
+    ("seeds", "says"),
+    [
+        (["--train-seeds", "0:8", "--test-seeds", "5:20"], "--test-seeds 5:20 overlaps --train-seeds 0:8"),
+        (["--train-seeds", "0:8", "--val-seeds", "7:9"], "--val-seeds 7:9 overlaps --train-seeds 0:8"),
+        (["--val-seeds", "100:110", "--test-seeds", "105:120"], "--test-seeds 105:120 overlaps --val-seeds"),
+    ],
+)
+def test_tune_refuses_test_or_validation_seeds_it_trains_on(tmp_path, capsys, seeds, says):
+    assert main(["tune", "example2", "--trials", "2", "--serial", "--out", str(tmp_path / "o"), *seeds]) == 2
+    err = capsys.readouterr().err.strip()
+    assert says in err and "\n" not in err, err
+
+
+def test_tune_chooses_on_validation_cases_with_effort_and_45_counted(tmp_path):
+    """A short study with --val-seeds, effort objectives and --require-45: the chosen trial is the front's
+    candidate the rule picks on the validation cases (checked from the summary); the peak |u_d|
+    objective and the (45) constraint are what a plain run and conditions_45 give."""
+    import optuna
+
+    import arms
+    from arms.design.analyze import conditions_45
+
+    out = tmp_path / "v"
+    cmd = ["tune", "example2", "--topology", "random:6", "--train-seeds", "0:2", "--val-seeds", "10:12",
+           "--test-seeds", "20:21", "--trials", "4", "--serial", "--no-progress", "--parallel", "1",
+           "--objectives", "tracking,peak_input", "--require-45", "--set", "simulation.duration=2.0",
+           "--set", "controller.Q_diag=[100.0, 100.0]", "--out", str(out)]  # fmt: skip
+    assert main(cmd) == 0
+    s = json.loads((out / "summary.json").read_text())
+    assert s["seeds"] == "train 0:2, validation 10:12, test 20:21" and "validation seeds 10:12" in s["rule"]
+    study = optuna.load_study(study_name="tune", storage=f"sqlite:///{out / 'study.db'}")
+    t0 = [t for t in study.trials if t.state.name == "COMPLETE"][0]
+    assert t0.user_attrs["constraint_names"] == ["diverged", "torque_over_limit", "graphs_failing_45"]
+    scn = arms.load("example2", "controller.Q_diag=[100.0, 100.0]", *t0.user_attrs["sets"])
+    from arms.campaigns.cases import random_topology
+
+    failing = 0
+    for seed in (0, 1):
+        c = conditions_45(random_topology(6, seed), scn.controller.rho, scn.controller.tau, scn.controller.Q_diag)
+        failing += not all(c[k]["held"] for k in ("rho_bar", "tau_bar_known_part", "Q_bar"))
+    assert t0.user_attrs["constraints"][2] == failing
+    runs = [arms.run(scn.replace(f'graph.file="{_graph_file(tmp_path, seed)}"'), duration=2.0, seed=seed)
+            for seed in (0, 1)]  # fmt: skip
+    assert t0.user_attrs["score"]["peak_input"] == pytest.approx(max(r.metrics["max_abs_control"] for r in runs))
+    report = (out / "report.md").read_text()
+    assert "Seeds: train 0:2, validation 10:12, test 20:21" in report and "(45) of the chosen gains" in report
+    assert s["best"] is not None and s["validation"]
+    ok = [r for r in s["validation"] if r["feasible"]]
+    pick = min(ok, key=lambda r: (r["validation"]["tracking"], r["validation"]["peak_input"]))
+    assert s["best"]["trial"] == pick["trial"] and set(r["trial"] for r in s["validation"]) <= set(s["front"])
+
+
+def _graph_file(tmp_path, seed):
+    from arms.campaigns.cases import random_topology
+
+    path = tmp_path / f"g{seed}.toml"
+    random_topology(6, seed).to_toml(path)
+    return path

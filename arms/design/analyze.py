@@ -36,6 +36,7 @@ from controllers.observer import observer_matrix
 
 from ..campaigns.cases import random_topology
 from ..paths import asset_dir
+from ..scenario import load_scenario
 from .robustness import robustness
 
 __all__ = ["graph_quantities", "conditions_45", "analyze", "risk", "REFERENCE_GRAPHS", "reference_campaign"]
@@ -150,8 +151,22 @@ def _random_class(n: int, count: int) -> dict[str, np.ndarray]:
 KEYS = ("H_min_real_part", "H_inverse_norm", "max_d_plus_b", "max_depth")
 
 
-def risk(q: dict, model: str) -> dict:
-    """Where a graph (its :func:`graph_quantities`) falls among random graphs of its size."""
+REFERENCE_SCENARIOS = {"numerical_mas": "example1", "robot_arm": "example2"}  # what the campaign ran, per model
+
+
+def own_gains(scn) -> bool:
+    """Whether ``scn`` runs the gains the shipped reference campaign ran (its model's example, the
+    paper's): the controller table and the hysteresis inverse alike."""
+    ref = REFERENCE_SCENARIOS.get(scn.plant.model)
+    if ref is None:
+        return False
+    base = load_scenario(ref)
+    return scn.controller_ref == base.controller_ref and scn.controller == base.controller
+
+
+def risk(q: dict, model: str, paper_gains: bool = True) -> dict:
+    """Where a graph (its :func:`graph_quantities`) falls among random graphs of its size, and, for the
+    paper's gains (``paper_gains``), what they did on the nearest graphs of the shipped campaign."""
     n = q["n_agents"]
     count = REFERENCE_GRAPHS if n <= 200 else 20
     cls = _random_class(n, count)
@@ -161,6 +176,13 @@ def risk(q: dict, model: str) -> dict:
         "note": "percent of random graphs of the same size at or below this graph "
         "(larger ‖H⁻¹‖, d+b, depth are harder)",
     }
+    if not paper_gains:
+        out["outcome"] = None
+        out["outcome_note"] = (
+            "the shipped reference campaign ran the paper's gains; this scenario's differ and no campaign of "
+            "its own gains is shipped: no measured outcome (run `arms sweep SCENARIO --topology random:N`)"
+        )
+        return out
     rows = [r for r in _reference_rows() if int(r["n_agents"]) == n and r["model"] == model]
     if not rows:
         out["outcome"] = None
@@ -207,7 +229,7 @@ def analyze(scn, *, with_risk: bool = True) -> dict:
         out["observer"] = None
         out["conditions_45"] = None
     if with_risk:
-        out["risk"] = risk(out["graph"], scn.plant.model)
+        out["risk"] = risk(out["graph"], scn.plant.model, paper_gains=own_gains(scn))
     return out
 
 

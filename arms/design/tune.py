@@ -45,6 +45,7 @@ from ..campaigns.engine import make_engine
 from ..core.section import Dimension
 from ..progress import progress_bar
 from ..scenario import ScenarioError, load_scenario
+from .analyze import conditions_45
 
 __all__ = ["TuneSpec", "OBJECTIVES", "parse_param", "tune", "evaluate", "score"]
 
@@ -64,6 +65,9 @@ OBJECTIVES = {
     "tracking": Objective("tracking", "{how} settled RMS tracking error over the training graphs [{out}]"),
     "chattering": Objective("chattering", "chattering: worst Σ|Δu_d|/T [{inp}/s]"),
     "messages": Objective("messages_per_s", "worst mean messages per follower per second [1/s]"),
+    "peak_input": Objective("peak_input", "transient peak |u_d|: worst max_abs_control [{inp}]"),
+    "energy": Objective("energy", "control energy: worst mean u_d² [{inp}²]"),
+    "settled_chattering": Objective("settled_chattering", "settled chattering: worst Σ|Δu_d|/T, settled [{inp}/s]"),
 }
 DEFAULT_OBJECTIVES = ("tracking", "chattering")
 
@@ -108,6 +112,8 @@ class TuneSpec:
     objectives: tuple[str, ...] = DEFAULT_OBJECTIVES  # names of OBJECTIVES
     max_rms: float = math.inf  # constraint on the tracking score
     choose: str = "tracking"  # the objective the chosen trial is least in
+    val_seeds: range | None = None  # validation cases: the chosen trial is chosen on these, among the front
+    require_45: bool = False  # constraint: the checkable conditions of (45) hold on every training graph
 
     def __post_init__(self):
         bad = [o for o in self.objectives if o not in OBJECTIVES]
@@ -122,6 +128,21 @@ class TuneSpec:
             raise ScenarioError(f"--param: a key given twice ({', '.join(names)})")
         if not self.max_rms > 0:
             raise ScenarioError(f"--max-rms {self.max_rms}: must be > 0")
+        roles = [
+            ("--train-seeds", self.train_seeds),
+            ("--val-seeds", self.val_seeds),
+            ("--test-seeds", self.test_seeds),
+        ]
+        roles = [(name, r) for name, r in roles if r is not None]
+        for i, (a, ra) in enumerate(roles):
+            for b, rb in roles[i + 1 :]:
+                both = sorted(set(ra) & set(rb))
+                if both:
+                    few = ", ".join(map(str, both[:5])) + (", ..." if len(both) > 5 else "")
+                    raise ScenarioError(
+                        f"{b} {rb.start}:{rb.stop} overlaps {a} {ra.start}:{ra.stop} (seeds {few}): train, "
+                        "validation and test cases must be apart"
+                    )
 
     def describe(self) -> dict:
         out = {
@@ -145,19 +166,38 @@ class TuneSpec:
             out["max_rms"] = self.max_rms
         if self.choose != "tracking":
             out["choose"] = self.choose
+        if self.val_seeds is not None:
+            out["val_seeds"] = [self.val_seeds.start, self.val_seeds.stop]
+        if self.require_45:
+            out["require_45"] = True
         return out
+
+    def seeds_said(self) -> str:
+        """The seeds of each role, in words (every report states them)."""
+        r = lambda x: f"{x.start}:{x.stop}"  # noqa: E731
+        val = f", validation {r(self.val_seeds)}" if self.val_seeds is not None else ", no validation seeds"
+        return f"train {r(self.train_seeds)}{val}, test {r(self.test_seeds)}"
 
     def rule(self) -> str:
         """How the chosen trial is chosen, in words (the report states it)."""
-        limits = ["no training case diverged"]
+        limits = ["no case diverged"]
         if math.isfinite(self.max_torque):
             limits.append(f"settled peak applied torque ≤ {self.max_torque:g}")
         if math.isfinite(self.max_rms):
             limits.append(f"{self.score} settled RMS ≤ {self.max_rms:g}")
+        if self.require_45:
+            limits.append("the checkable conditions of (45) hold on every graph")
         ties = [o for o in self.objectives if o != self.choose]
-        return f"the trial of least {self.choose} among those where {', '.join(limits)}" + (
+        rule = f"the trial of least {self.choose} among those where, on the training cases, {', '.join(limits)}" + (
             f" (ties: least {', then '.join(ties)})" if ties else ""
         )
+        if self.val_seeds is not None:
+            rule = (
+                f"among the feasible trials of the Pareto front (up to {FRONT_CANDIDATES}, least {self.choose} "
+                f"first), run on the validation seeds {self.val_seeds.start}:{self.val_seeds.stop}: "
+                + rule.replace("on the training cases", "on the validation cases")
+            )
+        return rule
 
     def space(self, kind, order: int, dt: float) -> list:
         """Every Dimension searched: the controller's (with ``gains``), then the params."""
@@ -207,6 +247,11 @@ def score(rows: list[dict], how: str = "worst", total_steps: int | None = None, 
     ok = [r for r in rows if r.get("success")]
     tv = np.array([r["control_total_variation_per_s"] for r in ok], float)
     torque = np.array([r["max_abs_applied_torque_settled"] for r in ok], float)
+
+    def worst_of(key: str) -> float:
+        v = np.array([r.get(key, math.nan) for r in ok], float)
+        return float(v.max()) if v.size and np.all(np.isfinite(v)) else math.inf
+
     sent = np.array([r.get("network.send_fraction", math.nan) for r in ok], float)
     rate = sent / dt if dt else np.full(sent.shape, math.nan)
     stat = float(rms.max() if how == "worst" else np.percentile(rms, 95))
@@ -217,6 +262,9 @@ def score(rows: list[dict], how: str = "worst", total_steps: int | None = None, 
         "chattering": float(tv.max()) if tv.size else math.inf,
         "peak_torque_settled": float(torque.max()) if torque.size else math.inf,
         "messages_per_s": float(rate.max()) if rate.size and np.all(np.isfinite(rate)) else math.inf,
+        "peak_input": worst_of("max_abs_control"),
+        "energy": worst_of("control_energy"),
+        "settled_chattering": worst_of("control_total_variation_settled_per_s"),
         "cases": len(rows),
     }
 
@@ -248,16 +296,36 @@ def _objectives(s: dict, names=DEFAULT_OBJECTIVES) -> list[float]:
     return [math.log10(max(min(s[OBJECTIVES[o].key], 1e12), 1e-9)) for o in names]
 
 
-CONSTRAINTS = ("diverged", "torque_over_limit", "tracking_over_limit")
+FRONT_CANDIDATES = 12  # Pareto-front trials a validation run holds to the rule
 
 
-def _constraints(s: dict, max_torque: float, max_rms: float = math.inf) -> list[float]:
+def _constraints(s: dict, max_torque: float, max_rms: float = math.inf, failing_45: int | None = None) -> dict:
     peak = s["peak_torque_settled"]
     over = (min(peak, 1e12) - max_torque) if math.isfinite(max_torque) else -1.0
-    out = [float(s["diverged"]), float(over)]
-    if math.isfinite(max_rms):
-        out.append(float(min(s["tracking"], 1e12) - max_rms))
+    out = {"diverged": float(s["diverged"]), "torque_over_limit": float(over)}
+    if math.isfinite(max_rms):  # (a study's constraints are the same for all its trials: its spec names them)
+        out["tracking_over_limit"] = float(min(s["tracking"], 1e12) - max_rms)
+    if failing_45 is not None:
+        out["graphs_failing_45"] = float(failing_45)
     return out
+
+
+def verdict_45(spec: TuneSpec, sets: list[str], seeds: range) -> dict | None:
+    """The checkable conditions of (45) for the gains of ``sets`` on the graphs of ``seeds``: per
+    condition, on how many graphs it held for every agent; None for a controller without ρ, τ, Q."""
+    cases = _cases(spec, sets, seeds, "c45")
+    held = {"rho_bar": 0, "tau_bar_known_part": 0, "Q_bar": 0}
+    all_held = 0
+    for c in cases:
+        scn = c.scenario()
+        ctrl = scn.controller
+        if not all(hasattr(ctrl, k) for k in ("rho", "tau", "Q_diag")):
+            return None
+        res = conditions_45(scn.graph(), ctrl.rho, ctrl.tau, ctrl.Q_diag)
+        for k in held:
+            held[k] += bool(res[k]["held"])
+        all_held += all(res[k]["held"] for k in held)
+    return {"graphs": len(cases), "held": held, "all_held": all_held}
 
 
 def open_study(out: Path, spec: TuneSpec, fresh: bool = False):
@@ -379,15 +447,18 @@ def tune(
                 s, rows = results[f"t{tr.number}"]
                 tr.set_user_attr("score", s)
                 tr.set_user_attr("per_graph_rms", [r.get("rms_tracking_error_settled") for r in rows])
-                cons = _constraints(s, spec.max_torque, spec.max_rms)
-                tr.set_user_attr("constraints", cons)
-                for name, value in zip(CONSTRAINTS, cons, strict=False):
+                v45 = verdict_45(spec, tr.user_attrs["sets"], spec.train_seeds) if spec.require_45 else None
+                failing = (v45["graphs"] - v45["all_held"]) if v45 else None
+                cons = _constraints(s, spec.max_torque, spec.max_rms, failing)
+                tr.set_user_attr("constraints", list(cons.values()))
+                tr.set_user_attr("constraint_names", list(cons))
+                for name, value in cons.items():
                     tr.set_constraint(name, value)  # feasible when <= 0; the sampler models it
                 study.tell(tr, _objectives(s, spec.objectives))
             bar.update(min(done(), trials))
             bar.set_postfix_str(_postfix(study, spec))
         bar.close()
-        summary = finish(study, spec, base, kind, out, command, engine if report else None)
+        summary = finish(study, spec, base, kind, out, command, engine, test=report)
     finally:
         bar.close()
         if own and engine is not None:
@@ -426,26 +497,71 @@ def _postfix(study, spec) -> str:
     return f"chosen: {spec.score} RMS {s['tracking']:.3g}{more}"
 
 
-def finish(study, spec: TuneSpec, base, kind, out: Path, command: str, engine) -> dict:
-    """best.toml, pareto.png, report.md (the report's test runs need ``engine``)."""
+def front(study, spec: TuneSpec) -> list:
+    """The feasible trials no other feasible trial beats in every objective (on the training cases),
+    least ``spec.choose`` first."""
+    ok = _feasible(study)
+    keys = [OBJECTIVES[o].key for o in spec.objectives]
+    vals = [tuple(t.user_attrs["score"][k] for k in keys) for t in ok]
+    dominated = lambda a, b: all(x <= y for x, y in zip(b, a, strict=True)) and b != a  # noqa: E731  (b beats a)
+    out = [t for t, v in zip(ok, vals, strict=True) if not any(dominated(v, w) for w in vals)]
+    c = OBJECTIVES[spec.choose].key
+    return sorted(out, key=lambda t: t.user_attrs["score"][c])
+
+
+def choose_on_validation(study, spec: TuneSpec, engine) -> tuple[object | None, list[dict]]:
+    """The chosen trial by the rule applied to the validation cases, among the front's first
+    ``FRONT_CANDIDATES``; and each candidate's validation score."""
+    cands = front(study, spec)[:FRONT_CANDIDATES]
+    if not cands:
+        return None, []
+    res = evaluate(spec, [(f"v{t.number}", t.user_attrs["sets"], spec.val_seeds) for t in cands], engine)
+    table = []
+    for t in cands:
+        sc = res[f"v{t.number}"][0]
+        v45 = verdict_45(spec, t.user_attrs["sets"], spec.val_seeds) if spec.require_45 else None
+        cons = _constraints(sc, spec.max_torque, spec.max_rms, (v45["graphs"] - v45["all_held"]) if v45 else None)
+        table.append({"trial": t.number, "validation": sc, "feasible": all(v <= 0 for v in cons.values())})
+    order = [spec.choose, *(o for o in spec.objectives if o != spec.choose)]
+    ok = [row for row in table if row["feasible"]]
+    if not ok:
+        return None, table
+    pick = min(ok, key=lambda row: tuple(row["validation"][OBJECTIVES[o].key] for o in order))
+    return next(t for t in cands if t.number == pick["trial"]), table
+
+
+def finish(study, spec: TuneSpec, base, kind, out: Path, command: str, engine, test: bool = True) -> dict:
+    """best.toml, pareto.png, report.md; with validation seeds the choice runs cases on ``engine``, and
+    with ``test`` the report's test cases do."""
     from optuna.trial import TrialState
 
     complete = study.get_trials(deepcopy=False, states=(TrialState.COMPLETE,))
-    best = best_trial(study, spec)
+    validation = []
+    if spec.val_seeds is not None and engine is not None:
+        best, validation = choose_on_validation(study, spec, engine)
+    else:
+        best = best_trial(study, spec)
     summary = {
         "spec": spec.describe(),
+        "seeds": spec.seeds_said(),
         "output_unit": base.plant_model.output_unit,
         "trials_complete": len(complete),
         "trials_failed": len(study.get_trials(deepcopy=False, states=(TrialState.FAIL,))),
         "feasible": len(_feasible(study)),
+        "front": [t.number for t in front(study, spec)],
+        "validation": validation,
         "baseline_train": study.user_attrs.get("baseline"),
         "rule": spec.rule(),
         "best": None,
     }
     pareto_figure(study, out / "pareto.png", spec, unit=base.plant_model.output_unit,
-                  input_unit=base.plant_model.input_unit)  # fmt: skip
+                  input_unit=base.plant_model.input_unit, chosen=best)  # fmt: skip
     if best is None:
-        (out / "report.md").write_text(f"# arms tune\n\n`{command}`\n\nNo feasible trial in {len(complete)}.\n")
+        (out / "report.md").write_text(
+            f"# arms tune\n\n`{command}`\n\nSeeds: {spec.seeds_said()}.\n\nNo feasible trial in {len(complete)}"
+            + (" on the validation cases" if validation else "")
+            + ".\n"
+        )
         return summary
     sets = best.user_attrs["sets"]
     scn = load_scenario(spec.scenario, [*spec.overrides, *sets])
@@ -453,17 +569,22 @@ def finish(study, spec: TuneSpec, base, kind, out: Path, command: str, engine) -
         f"Tuned by: {command}\n"
         f"Trial {best.number} of {len(complete)}: {spec.score} settled RMS {best.user_attrs['score']['tracking']:.4g} "
         f"on {len(spec.train_seeds)} training graphs ({spec.describe()['topology'] or spec.graph}, seeds "
-        f"{spec.train_seeds.start}:{spec.train_seeds.stop}); chosen as {spec.rule()}; overrides: {' '.join(sets)}"
+        f"{spec.train_seeds.start}:{spec.train_seeds.stop}); seeds {spec.seeds_said()}; chosen as {spec.rule()}; "
+        f"overrides: {' '.join(sets)}"
     )
     (out / "best.toml").write_text(scn.to_toml(header=header))
     summary["best"] = {"trial": best.number, "params": best.params, "sets": sets, "train": best.user_attrs["score"]}
-    if engine is not None:
+    if validation:
+        summary["best"]["validation"] = next(r["validation"] for r in validation if r["trial"] == best.number)
+    summary["verdict_45"] = {"train": verdict_45(spec, sets, spec.train_seeds)}
+    if engine is not None and test:
         res = evaluate(
             spec,
             [("baseline_test", [], spec.test_seeds), ("best_test", sets, spec.test_seeds)],
             engine,
         )
         summary["baseline_test"], summary["best"]["test"] = res["baseline_test"][0], res["best_test"][0]
+        summary["verdict_45"]["test"] = verdict_45(spec, sets, spec.test_seeds)
     summary["importance"] = importances(study)
     write_report(summary, out / "report.md", command, spec, base.plant_model.input_unit)
     return summary
@@ -489,7 +610,7 @@ def importances(study) -> dict[str, float] | None:
     return {k: float(v) for k, v in imp.items()}
 
 
-def pareto_figure(study, path: Path, spec: TuneSpec, unit: str = "", input_unit: str = "") -> Path | None:
+def pareto_figure(study, path: Path, spec: TuneSpec, unit: str = "", input_unit: str = "", chosen=None) -> Path | None:
     """Tracking against the study's next objective (chattering by default; messages per second if
     it is one) for every finished trial, coloured by the settled peak input (``unit``,
     ``input_unit``: the plant's output and input units, e.g. "rad" and "N·m"); the chosen trial
@@ -538,7 +659,7 @@ def pareto_figure(study, path: Path, spec: TuneSpec, unit: str = "", input_unit:
         ax.scatter(
             [b["tracking"]], [min(b[ykey], 1e12)], marker="*", s=160, color="C1", label="scenario's own settings"
         )
-    chosen = best_trial(study, spec)
+    chosen = chosen if chosen is not None else best_trial(study, spec)
     if chosen is not None:
         cs = chosen.user_attrs["score"]
         ax.scatter([cs["tracking"]], [cs[ykey]], s=140, facecolors="none", edgecolors="C3", lw=1.6,
@@ -560,17 +681,49 @@ def pareto_figure(study, path: Path, spec: TuneSpec, unit: str = "", input_unit:
     return path
 
 
+def _verdict_lines(v: dict | None) -> list[str]:
+    if not v or not v.get("train"):
+        return []
+    out = []
+    for role, r in v.items():
+        if r:
+            h = r["held"]
+            out.append(
+                f"(45) of the chosen gains on the {r['graphs']} {role} graphs: ρ̄ > 0 on {h['rho_bar']}, "
+                f"2/τ − max(d+b, 1) > 0 on {h['tau_bar_known_part']}, Q̄ > 0 on {h['Q_bar']}; all three on "
+                f"{r['all_held']}."
+            )
+    return out
+
+
+def _validation_lines(summary: dict) -> list[str]:
+    rows = summary.get("validation") or []
+    if not rows:
+        return []
+    out = ["", "Validation of the front's candidates (trial: score RMS on the validation cases, feasible):", ""]
+    out += [
+        f"- trial {r['trial']}: {r['validation']['tracking']:.4g}, {'yes' if r['feasible'] else 'no'}" for r in rows
+    ]
+    return out
+
+
 def write_report(summary: dict, path: Path, command: str, spec: TuneSpec, input_unit: str = "") -> None:
     per_s = f"{input_unit}/s" if input_unit else "1/s"  # Σ|Δu_d| per second, in u_d's unit per second
-    msgs = "messages" in spec.objectives
+    extra = [o for o in spec.objectives if o not in ("tracking", "chattering")]
+    heads = {
+        "messages": "messages per follower per s (worst)",
+        "peak_input": "peak |u_d| (worst)",
+        "energy": "control energy (worst)",
+        "settled_chattering": f"settled chattering [{per_s}] (worst)",
+    }
 
     def row(name, s):
         if not s:
-            return f"| {name} | - | - | - | - | - |" + (" - |" if msgs else "")
+            return f"| {name} | - | - | - | - | - |" + " - |" * len(extra)
         return (
             f"| {name} | {s['diverged']} / {s['cases']} | {s['tracking']:.4g} | {s['median_rms']:.4g} | "
             f"{s['peak_torque_settled']:.4g} | {s['chattering']:.4g} |"
-            + (f" {s.get('messages_per_s', math.inf):.4g} |" if msgs else "")
+            + "".join(f" {s.get(OBJECTIVES[o].key, math.inf):.4g} |" for o in extra)
         )
 
     b = summary["best"]
@@ -583,10 +736,13 @@ def write_report(summary: dict, path: Path, command: str, spec: TuneSpec, input_
         f"Score: the {spec.score} settled RMS tracking error; a diverged case counts as 10^3 to 10^4 "
         "(later is better).",
         f"Objectives: {', '.join(spec.objectives)}. Chosen: {spec.rule()}.",
+        f"Seeds: {spec.seeds_said()} (the test cases are run once, for this report).",
+        *_verdict_lines(summary.get("verdict_45")),
+        *_validation_lines(summary),
         "",
         f"| settings, graphs | diverged | score RMS | median RMS | settled peak torque | chattering [{per_s}] |"
-        + (" messages per follower per s (worst) |" if msgs else ""),
-        "|---|---|---|---|---|---|" + ("---|" if msgs else ""),
+        + "".join(f" {heads[o]} |" for o in extra),
+        "|---|---|---|---|---|---|" + "---|" * len(extra),
         row(
             f"scenario's own, training seeds {spec.train_seeds.start}:{spec.train_seeds.stop}",
             summary["baseline_train"],
