@@ -304,7 +304,7 @@ def reading(summary: dict) -> list[str]:
         if p is None:
             verdict = "the same settled RMS as paper on every case"
         elif p >= ALPHA:
-            verdict = f"no difference from paper at the {ALPHA:g} level (p = {p:.2g}, n = {vp['n']})"
+            verdict = f"is not distinguishable from paper at the {ALPHA:g} level (p = {p:.2g}, n = {vp['n']})"
         elif vp["median_difference"] < 0:
             verdict = f"**beats** paper (lower on {vp['win_fraction']:.0%} of the cases, p = {p:.2g}, n = {vp['n']})"
         else:

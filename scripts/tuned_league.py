@@ -1,0 +1,193 @@
+"""Tuned against tuned, on graphs no tuning saw: writes docs/league-tuned.md.
+
+    python scripts/tuned_league.py [--example 2] [--trials 80] [--jobs 2] [--out runs/tuned-league]
+
+Every controller of the comparison (the paper's scheme and the two published baselines) is tuned by
+`arms tune` with the same budget and rules: the same trials, the same training graphs
+(`--topology random:30`, seeds 0-11), the same validation graphs (seeds 100-105: the trial is chosen
+among each study's Pareto front on them), the same constraints (no case diverged, settled peak
+applied torque <= 20 N·m for Example 2) and the same objectives (tracking and the transient peak
+|u_d|), the analytic plant.  Each chosen controller then runs on the test graphs (seeds 300-339), which
+no study saw; the table gives, per controller, the median settled RMS with its bootstrap interval, the
+worst, the effort (peak |u_d|, control energy, settled chattering) and, paired on the same graphs,
+the share of graphs where it beats `paper` and the Wilcoxon signed-rank p-value.  The studies
+resume (the same command continues them); the wall time is stated.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import shlex
+import time
+from pathlib import Path
+
+import numpy as np
+
+from arms.campaigns import sweep
+from arms.campaigns.engine import DaskEngine
+from arms.campaigns.league import controller_table, vs_paper
+from arms.campaigns.table import _median_ci
+from arms.design.tune import TuneSpec, tune
+from arms.scenario import build_scenario, load_scenario
+
+ROOT = Path(__file__).resolve().parents[1]
+CONTROLLERS = ("paper", "coop-observer", "coop-nn")
+TRAIN, VAL, TEST = range(0, 12), range(100, 106), range(300, 340)
+N = 30
+EXAMPLES = {1: ("example1", float("inf")), 2: ("example2", 20.0)}  # scenario, settled torque limit
+OBJECTIVES = ("tracking", "peak_input")
+DIVERGED = 1e3
+
+
+def scenario_file(example: str, kind: str, folder: Path) -> Path:
+    """The example with ``kind``'s [controller] (its defaults for a baseline), as a file a study names."""
+    raw = load_scenario(example).as_dict()
+    raw["controller"] = controller_table(raw["controller"], kind)
+    raw["name"] = f"{example}-{kind}"
+    scn = build_scenario(raw)
+    path = folder / f"{example}-{kind}.toml"
+    path.write_text(scn.to_toml(header=f"{example} with controller.kind = {kind} (scripts/tuned_league.py)"))
+    return path
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--example", type=int, choices=(1, 2), default=2)
+    ap.add_argument("--trials", type=int, default=80)
+    ap.add_argument("--jobs", type=int, default=2)
+    ap.add_argument("--out", type=Path, default=ROOT / "runs" / "tuned-league")
+    ap.add_argument("--docs", type=Path, default=ROOT / "docs")
+    ap.add_argument("--smoke", action="store_true", help="2 training graphs, 1 validation, 2 test, 2 s runs (tests)")
+    args = ap.parse_args()
+    global TRAIN, VAL, TEST, N
+    if args.smoke:
+        TRAIN, VAL, TEST, N = range(0, 2), range(100, 101), range(300, 302), 6
+    example, torque = EXAMPLES[args.example]
+    out = args.out / example
+    out.mkdir(parents=True, exist_ok=True)
+    t0 = time.perf_counter()
+    engine = DaskEngine(jobs=args.jobs)
+    studies, rows = {}, {}
+    try:
+        for kind in CONTROLLERS:
+            spec = TuneSpec(
+                scenario=str(scenario_file(example, kind, out)),
+                overrides=("simulation.duration=2.0",) if args.smoke else (),
+                topology=N,
+                train_seeds=TRAIN,
+                val_seeds=VAL,
+                test_seeds=range(TEST.start, TEST.start + 1),  # the report's own test run: one graph; the table below
+                plant="analytic",
+                max_torque=torque,
+                objectives=OBJECTIVES,
+            )
+            t_kind = time.perf_counter()
+            s = tune(spec, args.trials, out / f"tune-{kind}", engine=engine, progress=True,
+                     command=f"scripts/tuned_league.py --example {args.example} ({kind})")  # fmt: skip
+            s["wall_s"] = time.perf_counter() - t_kind
+            studies[kind] = s
+            if s["best"] is None:
+                rows[kind] = []
+                continue
+            r, _ = sweep(str(out / f"tune-{kind}" / "best.toml"), TEST, [], [N], [], "analytic",
+                         out=out / f"test-{kind}", engine=engine, progress=False)  # fmt: skip
+            rows[kind] = r
+    finally:
+        engine.close()
+    wall = time.perf_counter() - t0
+    write(args, example, studies, rows, wall, torque)
+
+
+def _settled(r) -> float:
+    v = float(r["rms_tracking_error_settled"])
+    return v if r["success"] == "True" and np.isfinite(v) else DIVERGED
+
+
+def write(args, example, studies, rows, wall, torque) -> None:
+    path = args.docs / "league-tuned.md"
+    duration = 2.0 if args.smoke else load_scenario(example).simulation.duration
+    head = (
+        "# Tuned against tuned, on graphs no tuning saw\n\n"
+        "Regenerated by `python scripts/tuned_league.py --example N` (each example its own section). "
+        "Every controller is tuned by `arms tune` with the same budget and rules; the seeds of each role:\n\n"
+        f"- **train** (the trials are scored on them): `--topology random:{N}`, seeds "
+        f"{TRAIN.start}–{TRAIN.stop - 1};\n"
+        f"- **validation** (the trial is chosen on them, among the study's Pareto front): seeds "
+        f"{VAL.start}–{VAL.stop - 1};\n"
+        f"- **test** (this table, run once): seeds {TEST.start}–{TEST.stop - 1}.\n\n"
+        "A diverged case counts as 10³ in the paired comparison (worse than any finished one).\n"
+    )
+    text = path.read_text() if path.exists() else head
+    marker = f"\n## {example}\n"
+    sec = [marker.strip(), ""]
+    limit = f"settled peak applied torque ≤ {torque:g} N·m, " if np.isfinite(torque) else ""
+    walls = ", ".join(f"{k} {s.get('wall_s', 0) / 60:.1f}" for k, s in studies.items())
+    sec.append(
+        f"{args.trials} trials per controller on {len(TRAIN)} training graphs, objectives "
+        f"{', '.join(OBJECTIVES)}, constraints: no case diverged, {limit}chosen on {len(VAL)} validation graphs "
+        f"by least tracking; analytic plant, {duration:g} s. Wall time of the whole command: "
+        f"{wall / 60:.1f} min on 2 cores ({walls} min, each with its test runs)."
+    )
+    sec += [
+        "",
+        "| controller | chosen trial | bounded | median settled RMS [95 % CI] | max | peak abs(u_d) (max) | "
+        "control energy (median) | settled chattering (median) | beats paper on | Wilcoxon p (n) |",
+        "|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    paper = {r["seed"]: _settled(r) for r in rows.get("paper", [])}
+    for kind in CONTROLLERS:
+        rs, s = rows.get(kind, []), studies.get(kind, {})
+        if not rs:
+            sec.append(f"| {kind} | none feasible | — | — | — | — | — | — | — | — |")
+            continue
+        ok = [r for r in rs if r["success"] == "True"]
+        rms = np.array([float(r["rms_tracking_error_settled"]) for r in ok])
+        med, lo, hi = _median_ci(rms)
+
+        def col(key, how="median", ok=ok):
+            v = np.array([float(r[key]) for r in ok])
+            return (np.median(v) if how == "median" else v.max()) if v.size else float("nan")
+
+        vp = vs_paper({r["seed"]: _settled(r) for r in rs}, paper) if kind != "paper" and paper else None
+        beat = f"{vp['win_fraction']:.0%}" if vp else "—"
+        pv = "—" if not vp else ("—" if vp["p_value"] is None else f"{vp['p_value']:.2g}") + f" ({vp['n']})"
+        sec.append(
+            f"| {kind} | {s['best']['trial']} | {len(ok)} / {len(rs)} | {med:.3g} [{lo:.3g}, {hi:.3g}] | "
+            f"{rms.max():.3g} | {col('max_abs_control', 'max'):.3g} | {col('control_energy'):.3g} | "
+            f"{col('control_total_variation_settled_per_s'):.3g} | {beat} | {pv} |"
+        )
+    sec += ["", "Reading (from the table):", ""]
+    for kind in CONTROLLERS[1:]:
+        rs = rows.get(kind, [])
+        if not rs or not paper:
+            continue
+        vp = vs_paper({r["seed"]: _settled(r) for r in rs}, paper)
+        p = vp["p_value"]
+        if p is None or p >= 0.05:
+            verdict = f"is not distinguishable from `paper` at the 0.05 level (p = {p if p is None else f'{p:.2g}'})"
+        elif vp["median_difference"] < 0:
+            verdict = f"**beats** `paper` (lower settled RMS on {vp['win_fraction']:.0%} of the graphs, p = {p:.2g})"
+        else:
+            verdict = f"trails `paper` (lower settled RMS on {vp['win_fraction']:.0%} of the graphs, p = {p:.2g})"
+        sec.append(f"- `{kind}` {verdict}, n = {vp['n']}.")
+    sec += ["", "The chosen settings (each study's best.toml):", ""]
+    for kind, s in studies.items():
+        if s.get("best"):
+            sec.append(f"- {kind}: `{' '.join(shlex.quote(x) for x in s['best']['sets'])}`")
+    sec.append("")
+    if marker in text:  # replace this example's section, keep the other's
+        before, _, rest = text.partition(marker)
+        nxt = rest.find("\n## ")
+        text = before + "\n" + "\n".join(sec) + ("\n" + rest[nxt + 1 :] if nxt >= 0 else "")
+    else:
+        text = text.rstrip("\n") + "\n\n" + "\n".join(sec)
+    path.write_text(text)
+    (args.out / example / "tuned_league.json").write_text(
+        json.dumps({"studies": studies, "wall_s": wall}, indent=2, default=str) + "\n"
+    )
+    print("wrote", path)
+
+
+if __name__ == "__main__":
+    main()
