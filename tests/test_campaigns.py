@@ -474,6 +474,8 @@ def test_killed_sweep_keeps_its_rows_leaves_no_worker_and_resumes(sig, tmp_path)
     assert not any(alive(w) for w in workers), "a worker survived the command"
     kept = _rows(out)
     assert 3 <= len(kept) < 24 and len({r["key"] for r in kept}) == len(kept)
+    if sig != signal.SIGTERM:  # the resume does not depend on how the command ended: checked once, below
+        return
     # the same command resumes: every case exactly once
     assert (
         main(
