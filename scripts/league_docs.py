@@ -29,17 +29,20 @@ EFFECTS = [  # (label, grid key, value)
 ]
 
 E2R, E1R = "example2-random30", "example1-random30"
-T_E2R = "Example 2 with the tuned gains of example2-random30, random digraphs of 30 followers (20 graphs)"
-T_E1R = "Example 1 with the tuned gains of example1-random30, random digraphs of 30 followers (20 graphs)"
+T_E2R = "Example 2 with the tuned gains of example2-random30, random digraphs of 30 followers (seeds 100–119)"
+T_E1R = "Example 1 with the tuned gains of example1-random30, random digraphs of 30 followers (seeds 100–119)"
 T_STRONG = "Strong hysteresis (example2-strong-hysteresis: ρ2/ρ1 = 10, χ = 0.8), Fig. 4 graph"
 T_HET = "Arms that differ (example2-heterogeneous: per-arm J, K, w and Bouc–Wen), Fig. 4 graph"
 HET = ["paper", "no-inverse", "no-nn", "coop-observer", "coop-nn", "oracle"]
 RUNS = {  # name: (title, scenario, controllers, seeds, topologies, plants, overrides, grid)
-    "ex2_fig4": ("Example 2, the Fig. 4 graph (5 initial conditions)", "example2", ALL, range(5), [None], None, [], []),
-    "ex2_random": ("Example 2, random digraphs of 30 followers (20 graphs), the paper's gains", "example2", ALL,
-                   range(20), [30], ["analytic"], [], []),
+    "ex2_fig4": ("Example 2, the Fig. 4 graph (5 initial conditions, seeds 0–4)", "example2", ALL, range(5), [None],
+                 None, [], []),
+    # seeds 300-319: no study saw them (the tuned scenarios and the baselines' gains trained on random:30 0-11)
+    "ex2_random": ("Example 2, random digraphs of 30 followers (seeds 300–319), the paper's gains", "example2", ALL,
+                   range(300, 320), [30], ["analytic"], [], []),
     "ex2t_random": (T_E2R, E2R, [*ALL[:5], "oracle"], range(100, 120), [30], ["analytic"], [], []),
-    "ex1_fig4": ("Example 1, the Fig. 4 graph (5 initial conditions)", "example1", ALL, range(5), [None], None, [], []),
+    "ex1_fig4": ("Example 1, the Fig. 4 graph (5 initial conditions, seeds 0–4)", "example1", ALL, range(5), [None],
+                 None, [], []),
     "ex1t_random": (T_E1R, E1R, ALL, range(100, 120), [30], None, [], []),
     "strong": (T_STRONG, "example2-strong-hysteresis", ["paper", "no-inverse", "coop-observer", "coop-nn"],
                range(5), [None], None, [], []),
@@ -51,6 +54,8 @@ COLS = [
     ("settled RMS (max)", "max"),
     ("settled torque (max)", "settled torque, max"),
     ("chattering (median)", "chattering"),
+    ("settled chattering (median)", "settled chattering"),
+    ("control energy (median)", "control energy"),
     ("observer error (median)", "observer error"),
 ]
 
@@ -63,10 +68,14 @@ def _fmt(v) -> str:
 
 def table(summary: dict, plant: str, grid: dict | None = None) -> list[str]:
     gs = [g for g in summary["groups"] if g["plant"] == plant and (grid is None or g["grid"] == grid)]
-    lines = ["| controller | failed | " + " | ".join(h for _, h in COLS) + " |", "|---" * (2 + len(COLS)) + "|"]
+    lines = ["| controller | failed | " + " | ".join(h for _, h in COLS) + " | vs paper: lower on, p (n) |",
+             "|---" * (3 + len(COLS)) + "|"]  # fmt: skip
     for g in gs:
         cells = " | ".join(_fmt(g[k]) for k, _ in COLS)
-        lines.append(f"| {g['controller']} | {g['failed']} / {g['cases']} | {cells} |")
+        vp = g.get("vs_paper")
+        pair = "—" if not vp else f"{vp['win_fraction']:.0%}, " + (
+            "—" if vp["p_value"] is None else f"{vp['p_value']:.2g}") + f" ({vp['n']})"  # fmt: skip
+        lines.append(f"| {g['controller']} | {g['failed']} / {g['cases']} | {cells} | {pair} |")
     return lines
 
 
@@ -82,6 +91,9 @@ def _ratio(summary, plant, a, b="paper", grid=None) -> str:
     vb, _, _ = _get(summary, plant, b, grid=grid)
     if va is None or vb is None or not vb:
         return f"{fa} failed" if fa else "—"
+    vp = _get(summary, plant, a, key="vs_paper", grid=grid)[0] if b == "paper" else None
+    if vp and vp["p_value"] is not None:
+        return f"{va / vb:.2f}× (p = {vp['p_value']:.2g}, n = {vp['n']})"
     return f"{va / vb:.2f}×"
 
 
@@ -119,8 +131,12 @@ def main() -> None:
         "  budget the tuned paper scheme had (80 trials on 12 random graphs of 30 followers, torque ≤ 20 N·m);",
         "- `oracle`: every agent also hears the leader (pinning 4): **not distributed**, what the network costs.",
         "",
-        "Budgets: the baselines' gains had 80 trials each on Example 1 and on Example 2; the tuned paper scheme",
-        "had 80 (Example 2) and 400 (Example 1). Not in the league: an exact-derivative ablation (the virtual",
+        "Budgets: the baselines' gains had 80 trials each on Example 1 and on Example 2 (random:30, seeds 0–11);",
+        "the tuned paper scheme had 80 (Example 2) and 400 (Example 1), on the same seeds. These tables compare",
+        "controllers as shipped: the paper's own gains (chosen for Fig. 4) against baselines tuned for random",
+        "graphs. Tuned against tuned, with the same budget and held-out test graphs, is",
+        "[league-tuned.md](league-tuned.md). No table here scores a tuned controller on a graph its study saw",
+        "(tests/test_seed_roles.py). Not in the league: an exact-derivative ablation (the virtual",
         "controls differentiated exactly instead of filtered): α_{i,1}' needs the neighbours' x̂_{j,2}', which no",
         "agent has. On the Fig. 4 graph the settled error hardly depends on the initial conditions (the five",
         "seeds agree to about 1e-6), so median and max coincide there.",
@@ -128,7 +144,10 @@ def main() -> None:
         "Columns: settled RMS tracking error (max over agents, window 10–20 s; median and max over the cases),",
         "settled peak applied torque (max), chattering: the control total variation per second Σ|Δu_d|/T (median;",
         "N·m/s for the arms, per second of the dimensionless input for Example 1), settled observer error",
-        "(median). A failed case (diverged) is counted and left out of the other columns.",
+        "(median), settled chattering (the same over the settled window), control energy (the mean of u_d² over",
+        "the run; median). Against paper, on the same cases: the share where the controller's settled RMS is",
+        "lower and the paired two-sided Wilcoxon signed-rank p-value (a diverged case counts as 10³). A failed",
+        "case (diverged) is counted and left out of the other columns.",
         "",
     ]
     for name, (title, *_rest) in RUNS.items():
@@ -165,9 +184,10 @@ def main() -> None:
         f"- **The network** against the oracle: {_ratio(a, 'mujoco', 'oracle')} on Fig. 4, "
         f"{_ratio(b, 'analytic', 'oracle')} on random graphs with the paper's gains, "
         f"{_ratio(t, 'analytic', 'oracle')} with the tuned ones.",
-        f"- **The baselines**: coop-observer {_ratio(a, 'mujoco', 'coop-observer')} and coop-nn "
-        f"{_ratio(a, 'mujoco', 'coop-nn')} on Fig. 4; on random graphs {_ratio(b, 'analytic', 'coop-observer')} "
-        f"and {_ratio(b, 'analytic', 'coop-nn')} of the paper's gains.",
+        f"- **The baselines** (their gains tuned for random:30, the paper's chosen for Fig. 4): coop-observer "
+        f"{_ratio(a, 'mujoco', 'coop-observer')} and coop-nn {_ratio(a, 'mujoco', 'coop-nn')} on Fig. 4; on random "
+        f"graphs {_ratio(b, 'analytic', 'coop-observer')} and {_ratio(b, 'analytic', 'coop-nn')} of the paper's "
+        "gains. Tuned against tuned: [league-tuned.md](league-tuned.md).",
         "",
         "What the ratios are measured on: seeds, graphs and plants as in the section titles; "
         "`runs/league-docs/<table>/league.json` has every aggregate.",

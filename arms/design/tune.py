@@ -31,6 +31,7 @@ from __future__ import annotations
 
 import json
 import math
+import re
 import shlex
 import sys
 import time
@@ -70,6 +71,24 @@ OBJECTIVES = {
     "settled_chattering": Objective("settled_chattering", "settled chattering: worst Σ|Δu_d|/T, settled [{inp}/s]"),
 }
 DEFAULT_OBJECTIVES = ("tracking", "chattering")
+
+
+def tuned_on(path) -> dict | None:
+    """The training (and validation) cases a tuned scenario file was chosen on, read from the command its
+    header records (``# Tuned by: arms tune ... --topology random:N --train-seeds A:B``); None for a
+    file no study made."""
+    head = [ln for ln in Path(path).read_text().splitlines() if ln.startswith("#")]
+    line = next((ln for ln in head if "Tuned by:" in ln), None)
+    if line is None:
+        return None
+    get = lambda flag: re.search(rf"{flag}[ =](\S+)", line)  # noqa: E731
+    topo, train, val = get("--topology"), get("--train-seeds"), get("--val-seeds")
+    rng = lambda m: range(*map(int, m.group(1).split(":")))  # noqa: E731
+    return {
+        "topology": int(topo.group(1).split(":")[1]) if topo else None,
+        "train": rng(train) if train else range(0, 8),  # (arms tune's default)
+        "validation": rng(val) if val else None,
+    }
 
 
 def parse_param(text: str):

@@ -38,6 +38,11 @@ __all__ = [
     "rk4",
 ]
 
+# where the baselines' default gains (controller_defaults below) were tuned: `arms tune --topology random:30
+# --train-seeds 0:12` for both models (arms/plants/analytic.py). A table that scores them on random:30 graphs
+# takes other seeds (tests/test_seed_roles.py).
+BASELINES_TUNED_ON = {"topology": 30, "seeds": range(0, 12)}
+
 PLANTS: Registry[PlantModel] = Registry("plant model", "arms.plants", check=check_plant_model)
 PLANTS.register(
     "numerical_mas",
