@@ -252,7 +252,12 @@ def _summary(res) -> str:
         f"{m['scenario']} on {m['plant']}: {steps}; tracking error (RMS over the settled window "
         f"[{m['settle_window'][0]:g}, {m['settle_window'][1]:g}] s, worst agent) "
         f"{m['rms_tracking_error_settled']:.4g}{u}; "
-        f"max |u_d| {m['max_abs_control']:.3g}; inverse error {m['hysteresis_inverse_max_error']:.2g}; "
+        + (
+            f"over the normal agents (not attacking) {m['rms_tracking_error_settled_normal']:.4g}{u}; "
+            if m.get("attack") and m["attack"]["agents"]
+            else ""
+        )
+        + f"max |u_d| {m['max_abs_control']:.3g}; inverse error {m['hysteresis_inverse_max_error']:.2g}; "
         f"loop {m['wall_time_s']:.2f} s (x{m['real_time_factor']:.1f} real time)"
         + (
             f", command {m['command_wall_time_s']:.2f} s (x{m['command_real_time_factor']:.1f})"

@@ -171,6 +171,19 @@ def write(args, example, studies, rows, wall, torque) -> None:
         else:
             verdict = f"trails `paper` (lower settled RMS on {vp['win_fraction']:.0%} of the graphs, p = {p:.2g})"
         sec.append(f"- `{kind}` {verdict}, n = {vp['n']}.")
+        mine_ok = [r for r in rs if r["success"] == "True"]
+        paper_ok = [r for r in rows["paper"] if r["success"] == "True"]
+        if mine_ok and paper_ok:
+            worst = max(float(r["rms_tracking_error_settled"]) for r in mine_ok)
+            worst_p = max(float(r["rms_tracking_error_settled"]) for r in paper_ok)
+            med = lambda rr, k: float(np.median([float(r[k]) for r in rr]))  # noqa: E731
+            peak = lambda rr: max(float(r["max_abs_control"]) for r in rr)  # noqa: E731
+            sec.append(
+                f"  Its worst graph: {worst:.3g} rad against paper's {worst_p:.3g} "
+                f"({'lower' if worst < worst_p else 'higher'}). Effort: paper's median control energy is "
+                f"{med(paper_ok, 'control_energy') / med(mine_ok, 'control_energy'):.2g}× its own, paper's "
+                f"worst peak |u_d| {peak(paper_ok) / peak(mine_ok):.2g}× its own."
+            )
     sec += ["", "The chosen settings (each study's best.toml):", ""]
     for kind, s in studies.items():
         if s.get("best"):

@@ -365,3 +365,14 @@ def test_the_filter_serves_every_controller_kind(kind):
     assert arms.run(plain.replace(*bias), "analytic").metrics["rms_tracking_error_settled_normal"] > 0.1
     defended = arms.run(filtered.replace(*bias), "analytic").metrics["rms_tracking_error_settled_normal"]
     assert defended <= 1.1 * clean
+
+
+def test_the_command_line_says_the_normal_agents_error_under_an_attack(tmp_path, capsys):
+    argv = ["run", "example2-resilient", "--plant", "analytic", "--duration", "2", "--no-rrd", "--no-progress",
+            "--set", "attack.kind=bias", "--set", "attack.agents=[3]", "--set", "attack.magnitude=0.5",
+            "--out", str(tmp_path / "r")]  # fmt: skip
+    assert main(argv) == 0
+    m = json.loads((tmp_path / "r" / "metrics.json").read_text())
+    assert f"over the normal agents (not attacking) {m['rms_tracking_error_settled_normal']:.4g} rad" in (
+        capsys.readouterr().out
+    )
