@@ -96,6 +96,12 @@ def main() -> None:
     finally:
         engine.close()
     wall = time.perf_counter() - t0
+    prev = out / "tuned_league.json"  # a resumed command adds its time to the earlier runs'
+    if prev.exists():
+        old = json.loads(prev.read_text())
+        wall += old.get("wall_s", 0.0)
+        for kind, s in studies.items():
+            s["wall_s"] = s.get("wall_s", 0.0) + old.get("studies", {}).get(kind, {}).get("wall_s", 0.0)
     write(args, example, studies, rows, wall, torque)
 
 
@@ -126,8 +132,8 @@ def write(args, example, studies, rows, wall, torque) -> None:
     sec.append(
         f"{args.trials} trials per controller on {len(TRAIN)} training graphs, objectives "
         f"{', '.join(OBJECTIVES)}, constraints: no case diverged, {limit}chosen on {len(VAL)} validation graphs "
-        f"by least tracking; analytic plant, {duration:g} s. Wall time of the whole command: "
-        f"{wall / 60:.1f} min on 2 cores ({walls} min, each with its test runs)."
+        f"by least tracking; analytic plant, {duration:g} s. Wall time of the command, summed over its runs "
+        f"(a rerun resumes the studies): {wall / 60:.1f} min on 2 cores ({walls} min, each with its test runs)."
     )
     sec += [
         "",
