@@ -191,8 +191,13 @@ def _kill_in_first_case(addr: str, out: Path, cases: int) -> tuple[list[dict], i
 
 @pytest.mark.parametrize(
     "config, cases",
-    [({}, 12), ({"WORKER_SATURATION": "inf"}, 12), ({}, 4)],
-    ids=["queued", "scheduler-without-queue", "small-campaign"],
+    [
+        ({"WORKER_SATURATION": "inf"}, 12),
+        # the other two modes of the engine, each ~25 s: run on purpose with -m slow (the suite's time)
+        pytest.param({}, 12, marks=pytest.mark.slow),
+        pytest.param({}, 4, marks=pytest.mark.slow),
+    ],
+    ids=["scheduler-without-queue", "queued", "small-campaign"],
 )
 def test_a_remote_worker_killed_in_its_first_case_fails_that_case_only(config, cases, tmp_path):
     """A worker killed the moment it is handed its first case, on a scheduler of default configuration
@@ -216,6 +221,7 @@ def test_a_remote_worker_killed_in_its_first_case_fails_that_case_only(config, c
 LONGER = ["simulation.duration=4"]
 
 
+@pytest.mark.slow  # ~22 s; the engine's scheduling, run on purpose with -m slow
 def test_a_worker_joining_a_campaign_on_a_scheduler_without_queue_gets_its_own_case(tmp_path):
     """On a scheduler started without queueing (worker saturation inf), Dask sends a graph's tasks of
     one group to one worker once the group is larger than twice the threads.  A campaign that starts
