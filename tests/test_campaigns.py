@@ -253,6 +253,7 @@ def test_a_worker_joining_a_campaign_on_a_scheduler_without_queue_gets_its_own_c
         sched.stop()
 
 
+@pytest.mark.slow  # ~15 s; the engine's scheduling, run on purpose with -m slow
 def test_a_case_never_waits_on_a_worker_behind_another(tmp_path):
     """A campaign too small for Dask to queue, and one it queues while two more workers join: at every
     sample, at most one case processing per worker (the local cluster's table against the serial one

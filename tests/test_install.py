@@ -12,6 +12,7 @@ import pytest
 ROOT = Path(__file__).resolve().parents[1]
 
 
+@pytest.mark.slow  # ~75 s (a wheel, a fresh venv, every dependency): run on purpose with -m slow
 def test_wheel_install_runs_a_bundled_scenario_and_reproduces_it(tmp_path):
     wheels = tmp_path / "wheels"
     r = subprocess.run(
