@@ -191,46 +191,36 @@ def wmsr_filter(att, sent, recv, w):
     if F == 0:
         return
     N, K, m = recv.shape
-    if att.I[AI.wmsr_links] != 0:  # by link: ranked by the output entry, a dropped link is out of every law
+    by_link = att.I[AI.wmsr_links] != 0
+    if by_link:
         att.w_kept[:, :] = w
-        for i in range(N):
-            own = sent[i, OUT.y]
-            for side in range(2):
-                for _ in range(F):
-                    best, bv = -1, own
-                    for s in range(K):
-                        v = recv[i, s, OUT.y]
-                        if w[i, s] > 0.0 and ((side == 0 and v > bv) or (side == 1 and v < bv)):
-                            bv = v
-                            best = s
-                    if best < 0:
-                        break
-                    w[i, best] = 0.0
-                    att.stats[AS.discarded] += 1.0
-        return
+    e0, e1 = (OUT.y, OUT.y + 1) if by_link else (0, m)  # by link: ranked by the output entry alone
     for i in range(N):
-        for e in range(m):
+        for e in range(e0, e1):
             own = sent[i, e]
-            for _ in range(F):  # above
-                best, bv = -1, own
-                for s in range(K):
-                    if w[i, s] > 0.0 and recv[i, s, e] > bv:
-                        bv = recv[i, s, e]
-                        best = s
-                if best < 0:
-                    break
-                recv[i, best, e] = own
-                att.stats[AS.discarded] += 1.0
-            for _ in range(F):  # below
-                best, bv = -1, own
-                for s in range(K):
-                    if w[i, s] > 0.0 and recv[i, s, e] < bv:
-                        bv = recv[i, s, e]
-                        best = s
-                if best < 0:
-                    break
-                recv[i, best, e] = own
-                att.stats[AS.discarded] += 1.0
+            for above in (True, False):
+                for _ in range(F):
+                    s = _extreme(recv, w, i, e, own, above)
+                    if s < 0:
+                        break
+                    if by_link:
+                        w[i, s] = 0.0  # out of every law for this sample
+                    else:
+                        recv[i, s, e] = own
+                    att.stats[AS.discarded] += 1.0
+
+
+@law(inline="always")
+def _extreme(recv, w, i, e, own, above):
+    """The slot of agent i's largest received value of entry e above ``own`` (``above``), or its smallest
+    below, among links that are up (w > 0); −1 if there is none."""
+    best, bv = -1, own
+    for s in range(recv.shape[1]):
+        v = recv[i, s, e]
+        if w[i, s] > 0.0 and ((above and v > bv) or (not above and v < bv)):
+            bv = v
+            best = s
+    return best
 
 
 @law(inline="always")
