@@ -16,7 +16,7 @@ import shutil
 from pathlib import Path
 
 from arms.campaigns.engine import make_engine
-from arms.campaigns.league import league
+from arms.campaigns.league import fmt_p, league
 
 ALL = ["paper", "no-inverse", "no-nn", "no-robust", "measured-velocity", "coop-observer", "coop-nn", "oracle"]
 SMALL = ["paper", "no-inverse", "coop-observer", "coop-nn", "oracle"]
@@ -73,8 +73,7 @@ def table(summary: dict, plant: str, grid: dict | None = None) -> list[str]:
     for g in gs:
         cells = " | ".join(_fmt(g[k]) for k, _ in COLS)
         vp = g.get("vs_paper")
-        pair = "—" if not vp else f"{vp['win_fraction']:.0%}, " + (
-            "—" if vp["p_value"] is None else f"{vp['p_value']:.2g}") + f" ({vp['n']})"  # fmt: skip
+        pair = f"{vp['win_fraction']:.0%}, {fmt_p(vp)}" if vp else "—"
         lines.append(f"| {g['controller']} | {g['failed']} / {g['cases']} | {cells} | {pair} |")
     return lines
 

@@ -26,7 +26,7 @@ import numpy as np
 
 from arms.campaigns import sweep
 from arms.campaigns.engine import DaskEngine
-from arms.campaigns.league import controller_table, vs_paper
+from arms.campaigns.league import controller_table, fmt_p, settled_or_diverged, verdict, vs_paper
 from arms.campaigns.table import _median_ci
 from arms.design.tune import TuneSpec, tune
 from arms.scenario import build_scenario, load_scenario
@@ -37,7 +37,6 @@ TRAIN, VAL, TEST = range(0, 12), range(100, 106), range(300, 340)
 N = 30
 EXAMPLES = {1: ("example1", float("inf")), 2: ("example2", 20.0)}  # scenario, settled torque limit
 OBJECTIVES = ("tracking", "peak_input")
-DIVERGED = 1e3
 
 
 def scenario_file(example: str, kind: str, folder: Path) -> Path:
@@ -105,11 +104,6 @@ def main() -> None:
     write(args, example, studies, rows, wall, torque)
 
 
-def _settled(r) -> float:
-    v = float(r["rms_tracking_error_settled"])
-    return v if r["success"] == "True" and np.isfinite(v) else DIVERGED
-
-
 def write(args, example, studies, rows, wall, torque) -> None:
     path = args.docs / "league-tuned.md"
     duration = 2.0 if args.smoke else load_scenario(example).simulation.duration
@@ -141,7 +135,7 @@ def write(args, example, studies, rows, wall, torque) -> None:
         "control energy (median) | settled chattering (median) | beats paper on | Wilcoxon p (n) |",
         "|---|---|---|---|---|---|---|---|---|---|",
     ]
-    paper = {r["seed"]: _settled(r) for r in rows.get("paper", [])}
+    paper = {r["seed"]: settled_or_diverged(r) for r in rows.get("paper", [])}
     for kind in CONTROLLERS:
         rs, s = rows.get(kind, []), studies.get(kind, {})
         if not rs:
@@ -155,9 +149,9 @@ def write(args, example, studies, rows, wall, torque) -> None:
             v = np.array([float(r[key]) for r in ok])
             return (np.median(v) if how == "median" else v.max()) if v.size else float("nan")
 
-        vp = vs_paper({r["seed"]: _settled(r) for r in rs}, paper) if kind != "paper" and paper else None
+        vp = vs_paper({r["seed"]: settled_or_diverged(r) for r in rs}, paper) if kind != "paper" and paper else None
         beat = f"{vp['win_fraction']:.0%}" if vp else "—"
-        pv = "—" if not vp else ("—" if vp["p_value"] is None else f"{vp['p_value']:.2g}") + f" ({vp['n']})"
+        pv = fmt_p(vp)
         sec.append(
             f"| {kind} | {s['best']['trial']} | {len(ok)} / {len(rs)} | {med:.3g} [{lo:.3g}, {hi:.3g}] | "
             f"{rms.max():.3g} | {col('max_abs_control', 'max'):.3g} | {col('control_energy'):.3g} | "
@@ -168,15 +162,8 @@ def write(args, example, studies, rows, wall, torque) -> None:
         rs = rows.get(kind, [])
         if not rs or not paper:
             continue
-        vp = vs_paper({r["seed"]: _settled(r) for r in rs}, paper)
-        p = vp["p_value"]
-        if p is None or p >= 0.05:
-            verdict = f"is not distinguishable from `paper` at the 0.05 level (p = {p if p is None else f'{p:.2g}'})"
-        elif vp["median_difference"] < 0:
-            verdict = f"**beats** `paper` (lower settled RMS on {vp['win_fraction']:.0%} of the graphs, p = {p:.2g})"
-        else:
-            verdict = f"trails `paper` (lower settled RMS on {vp['win_fraction']:.0%} of the graphs, p = {p:.2g})"
-        sec.append(f"- `{kind}` {verdict}, n = {vp['n']}.")
+        vp = vs_paper({r["seed"]: settled_or_diverged(r) for r in rs}, paper)
+        sec.append(f"- `{kind}` {verdict(vp, 'graphs')}.")
         mine_ok = [r for r in rs if r["success"] == "True"]
         paper_ok = [r for r in rows["paper"] if r["success"] == "True"]
         if mine_ok and paper_ok:

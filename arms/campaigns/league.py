@@ -40,7 +40,7 @@ from .cases import Case, _key, build_cases
 from .engine import run_cases
 from .table import Table, _f, _median_ci
 
-__all__ = ["league", "controller_table", "COLUMNS", "vs_paper"]
+__all__ = ["league", "controller_table", "COLUMNS", "vs_paper", "verdict", "settled_or_diverged"]
 
 DIVERGED_RMS = 1e3  # the settled RMS a diverged case counts as in the paired comparison
 ALPHA = 0.05  # the level the plain reading calls a difference at
@@ -200,7 +200,7 @@ def summarise(rows: list[dict], controllers: list[str], plants: list[str], grid)
                     if how == "median":
                         _, lo, hi = _median_ci(v)
                         g[heading + " CI"] = [lo, hi] if v.size >= 3 and np.isfinite(lo) else None
-                g["_cases"] = {_case_key(r): _settled(r) for r in rs}
+                g["_cases"] = {_case_key(r): settled_or_diverged(r) for r in rs}
                 groups.append(g)
     for g in groups:  # paired against the paper's scheme on the same cases of its group
         ref = next(
@@ -217,7 +217,8 @@ def _case_key(r: dict) -> tuple:
     return (r["seed"], r["topology"])
 
 
-def _settled(r: dict) -> float:
+def settled_or_diverged(r: dict) -> float:
+    """A table row's settled RMS, or DIVERGED_RMS for a case that did not finish (the paired comparison's)."""
     v = _f(r.get("rms_tracking_error_settled"))
     return v if r["success"] == "True" and np.isfinite(v) else DIVERGED_RMS
 
@@ -271,7 +272,7 @@ def markdown(summary: dict) -> str:
         cells = [_fmt_ci(g[h], g.get(h + " CI")) for h in heads]
         if paired:
             vp = g.get("vs_paper")
-            cells += [f"{vp['win_fraction']:.0%}" if vp else "—", _fmt_p(vp)]
+            cells += [f"{vp['win_fraction']:.0%}" if vp else "—", fmt_p(vp)]
         lines.append(f"| {g['controller']} | {g['cases']} | {g['failed']} | " + " | ".join(cells) + " |")
     if paired:
         lines += ["", "Medians with their bootstrap 95 % interval in brackets (3 or more cases). Against paper: "
@@ -285,7 +286,8 @@ def _fmt_ci(v, ci) -> str:
     return _fmt(v) + (f" [{_fmt(ci[0])}, {_fmt(ci[1])}]" if ci else "")
 
 
-def _fmt_p(vp) -> str:
+def fmt_p(vp) -> str:
+    """A :func:`vs_paper`'s p-value and n for a table cell."""
     if not vp:
         return "—"
     return ("—" if vp["p_value"] is None else f"{vp['p_value']:.2g}") + f" ({vp['n']})"
@@ -300,17 +302,19 @@ def reading(summary: dict) -> list[str]:
             continue
         grid = ", ".join(f"{k} = {v}" for k, v in g["grid"].items())
         where = f"{g['plant']}{', ' + grid if grid else ''}"
-        p = vp["p_value"]
-        if p is None:
-            verdict = "the same settled RMS as paper on every case"
-        elif p >= ALPHA:
-            verdict = f"is not distinguishable from paper at the {ALPHA:g} level (p = {p:.2g}, n = {vp['n']})"
-        elif vp["median_difference"] < 0:
-            verdict = f"**beats** paper (lower on {vp['win_fraction']:.0%} of the cases, p = {p:.2g}, n = {vp['n']})"
-        else:
-            verdict = f"trails paper (lower on {vp['win_fraction']:.0%} of the cases, p = {p:.2g}, n = {vp['n']})"
-        out.append(f"- {where}: `{g['controller']}` {verdict}.")
+        out.append(f"- {where}: `{g['controller']}` {verdict(vp)}.")
     return out
+
+
+def verdict(vp: dict, cases: str = "cases") -> str:
+    """Whether a controller beats, trails or is not told apart from paper, from its :func:`vs_paper`."""
+    p, n = vp["p_value"], vp["n"]
+    if p is None:
+        return f"the same settled RMS as paper on every one of the {n} {cases}"
+    if p >= ALPHA:
+        return f"is not distinguishable from paper at the {ALPHA:g} level (p = {p:.2g}, n = {n})"
+    lower = f"lower settled RMS on {vp['win_fraction']:.0%} of the {cases}, p = {p:.2g}, n = {n}"
+    return f"**beats** paper ({lower})" if vp["median_difference"] < 0 else f"trails paper ({lower})"
 
 
 def figure(summary: dict, path: Path) -> Path:

@@ -206,7 +206,7 @@ class TuneSpec:
             limits.append(f"{self.score} settled RMS ≤ {self.max_rms:g}")
         if self.require_45:
             limits.append("the checkable conditions of (45) hold on every graph")
-        ties = [o for o in self.objectives if o != self.choose]
+        ties = self.order()[1:]
         rule = f"the trial of least {self.choose} among those where, on the training cases, {', '.join(limits)}" + (
             f" (ties: least {', then '.join(ties)})" if ties else ""
         )
@@ -217,6 +217,10 @@ class TuneSpec:
                 + rule.replace("on the training cases", "on the validation cases")
             )
         return rule
+
+    def order(self) -> list[str]:
+        """The objectives in the order the chosen trial is ranked by: ``choose``, then the others (ties)."""
+        return [self.choose, *(o for o in self.objectives if o != self.choose)]
 
     def space(self, kind, order: int, dt: float) -> list:
         """Every Dimension searched: the controller's (with ``gains``), then the params."""
@@ -502,7 +506,7 @@ def best_trial(study, spec: TuneSpec | None = None):
     """The feasible trial of least ``spec.choose`` (default: tracking; ties: the other objectives in
     order, :meth:`TuneSpec.rule`); None if none is feasible."""
     spec = spec or TuneSpec("")
-    order = [spec.choose, *(o for o in spec.objectives if o != spec.choose)]
+    order = spec.order()
     ok = _feasible(study)
     return min(ok, key=lambda t: tuple(t.user_attrs["score"][OBJECTIVES[o].key] for o in order)) if ok else None
 
@@ -541,7 +545,7 @@ def choose_on_validation(study, spec: TuneSpec, engine) -> tuple[object | None, 
         v45 = verdict_45(spec, t.user_attrs["sets"], spec.val_seeds) if spec.require_45 else None
         cons = _constraints(sc, spec.max_torque, spec.max_rms, (v45["graphs"] - v45["all_held"]) if v45 else None)
         table.append({"trial": t.number, "validation": sc, "feasible": all(v <= 0 for v in cons.values())})
-    order = [spec.choose, *(o for o in spec.objectives if o != spec.choose)]
+    order = spec.order()
     ok = [row for row in table if row["feasible"]]
     if not ok:
         return None, table
