@@ -128,8 +128,8 @@ class Chunk(NamedTuple):
 
 
 @law(inline="always")
-def actuate(a, u_d, v_out, u_out, th_out):
-    """Steps 4–5 for every agent: the inverse, then the plant-side Bouc–Wen element.
+def invert(a, u_d, v_out):
+    """Step 4 for every agent, on the controller's side: v = H^I(u_d) (6)–(7) (or its variants).
 
     Returns 0, or the failure code of the first agent whose Newton iteration did not converge.
     """
@@ -141,12 +141,27 @@ def actuate(a, u_d, v_out, u_out, th_out):
         a.inv_theta[i] = th1
         a.inv_v[i] = v
         a.ud_prev[i] = u_d[i]
-        th, u = bouc_wen_sample(a.hp, i, a.act_theta[i], a.act_v[i], v)
-        a.act_theta[i] = th
-        a.act_v[i] = v
         v_out[i] = v
+    return code
+
+
+@law(inline="always")
+def hysteresis(a, v, u_out, th_out):
+    """Step 5 for every agent, on the plant's side: the Bouc–Wen element u = H(v) (3)–(5)."""
+    for i in range(v.size):
+        th, u = bouc_wen_sample(a.hp, i, a.act_theta[i], a.act_v[i], v[i])
+        a.act_theta[i] = th
+        a.act_v[i] = v[i]
         u_out[i] = u
         th_out[i] = th
+
+
+@law(inline="always")
+def actuate(a, u_d, v_out, u_out, th_out):
+    """Steps 4–5 for every agent: the inverse (:func:`invert`), then the plant-side Bouc–Wen element
+    (:func:`hysteresis`).  Returns :func:`invert`'s code."""
+    code = invert(a, u_d, v_out)
+    hysteresis(a, v_out, u_out, th_out)
     return code
 
 

@@ -261,6 +261,32 @@ class Packing:
         arrays[self.int_array] = np.concatenate([head, tables, ints]).astype(np.int64)
         return Packed(self, dims, arrays)
 
+    def agent(self, packed: Packed, i: int) -> Packed:
+        """The arrays of agent ``i`` alone, as a packing built for one agent (dims ``N = 1``).
+
+        A field whose shape begins with the dim ``N`` is per agent: its row ``i`` is kept; every
+        other field (gains, tables, scratch) is copied whole.  This is what a controller running
+        in a process of its own holds (:mod:`arms.deploy`): its laws, compiled for the agent axis,
+        run on an axis of length one, with the same values and the same arithmetic.
+        """
+        if "N" not in self.dims:
+            raise LayoutError(f"{self.name}: no agent dim N to slice")
+        N = packed.dims["N"]
+        if not 0 <= i < N:
+            raise LayoutError(f"{self.name}: agent {i} is not in 0..{N - 1}")
+        ints = packed.arrays[self.int_array]
+        header = {f.name: int(ints[k]) for k, f in enumerate(self.header, start=len(self.dims))}
+        values: dict[str, dict] = {}
+        for key, lay in self.layouts.items():
+            if not lay.allocate:
+                continue
+            views = self.views(key, packed.arrays[key], ints)  # the int layout's offsets are absolute
+            values[key] = {
+                f.name: (views[f.name][i : i + 1] if f.shape[:1] == ("N",) else views[f.name]).copy()
+                for f in lay.fields
+            }
+        return self.build({**packed.dims, "N": 1}, header=header, **values)
+
     def _fill(self, key, lay: Layout, dims, offs, dtype, vals: dict, source) -> np.ndarray:
         out = np.zeros(int(offs[-1]), dtype)
         for f, a, b in zip(lay.fields, offs[:-1], offs[1:], strict=True):
