@@ -34,6 +34,7 @@ from .processes import ViewerError, install_signal_handlers, scope, stop_all
 from .simulate import RunInterrupted
 
 EXIT_OK, EXIT_FAILED, EXIT_USAGE, EXIT_DIVERGED, EXIT_INTERRUPTED = 0, 1, 2, 3, 130
+EXIT_DEPLOY = 4  # a deployment that could not go on (arms.deploy.EXIT_DEPLOY)
 LOCALHOST = "127.0.0.1"
 DEFAULT_VIEWER = "rerun+http://127.0.0.1:9876/proxy"
 
@@ -141,6 +142,47 @@ def _check_engine(args) -> None:
         raise ScenarioError("--scheduler and --serial exclude each other")
 
 
+def _deploy_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("scenario", help="bundled name (example1, example2, NAME-vK) or path to a TOML file")
+    p.add_argument("--plant", default=None, help="plant kind: analytic or mujoco (default: the scenario's)")
+    p.add_argument("--mode", default="lockstep", choices=("lockstep", "realtime"), help="default lockstep")
+    p.add_argument("--rate", type=float, default=1.0, help="real time factor of --mode realtime (0.25: 4x slower)")
+    p.add_argument(
+        "--deadline", type=float, default=0.9, help="realtime: the plant applies what came by this fraction of a sample"
+    )
+    p.add_argument("--duration", type=float, default=None, help="simulated time [s]")
+    p.add_argument("--dt", type=float, default=None, help="control sample time [s]")
+    p.add_argument("--seed", type=int, default=None, help="seed of the initial conditions and every random draw")
+    _set_arg(p, "override a scenario key (repeatable)")
+    p.add_argument("--full-rate", action="store_true", help="store every sample in float64 in signals.npz")
+    p.add_argument(
+        "--zenoh-listen",
+        action="append",
+        default=None,
+        metavar="ENDPOINT",
+        help="the plant process's Zenoh listen endpoint (repeatable; default tcp/127.0.0.1:<free port>)",
+    )
+    p.add_argument(
+        "--zenoh-connect",
+        action="append",
+        default=[],
+        metavar="ENDPOINT",
+        help="a Zenoh endpoint to connect to as well (repeatable)",
+    )
+    p.add_argument("--deployment", default=None, help="the key namespace (default: a fresh one per deployment)")
+    p.add_argument(
+        "--agents",
+        default="local",
+        choices=("local", "external"),
+        help="local: start the agent processes here; external: wait for agents started elsewhere",
+    )
+    p.add_argument("--connect-timeout", type=float, default=120.0, help="seconds for every agent to come up")
+    p.add_argument("--no-replay", action="store_true", help="realtime: do not replay trace.csv in arms run")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.add_argument("--no-rrd", action="store_true", help="do not write a Rerun recording file")
+    p.add_argument("--out", type=Path, default=None, help="output folder (default runs/NAME-deploy-TIME)")  # fmt: skip
+
+
 def build_parser() -> argparse.ArgumentParser:
     ap = _Parser(prog="arms", description="Distributed adaptive NN consensus tracking testbed")
     ap.add_argument("--version", action="version", version=f"arms {__version__}")
@@ -148,6 +190,8 @@ def build_parser() -> argparse.ArgumentParser:
     r = sub.add_parser("run", help="run a scenario and write metrics, signals and figures")
     _scenario_args(r)
     r.add_argument("--out", type=Path, default=None, help="output folder (default runs/NAME-PLANT-TIME)")
+    d = sub.add_parser("deploy", help="one process per arm over Zenoh: lockstep or real time (docs/deploy.md)")
+    _deploy_args(d)
     c = sub.add_parser("compare", help="run both plants with the same seed and compare")
     _scenario_args(c, plant=False)
     c.add_argument("--out", type=Path, default=None, help="output folder (default runs/NAME-compare-TIME)")
@@ -327,6 +371,45 @@ def _status(*results) -> int:
                 print(f"arms: {res.metrics['settle_note']}", file=sys.stderr)
             return EXIT_DIVERGED
     return EXIT_OK
+
+
+def cmd_deploy(args) -> int:
+    from .deploy import DeployError, DeploySettings, deploy, replay_report
+
+    scn = _load(args)
+    kind = scn.check_plant(args.plant)
+    out = _check_out(args.out or _default_out(scn, "deploy"))
+    settings = DeploySettings(
+        mode=args.mode,
+        rate=args.rate,
+        deadline=args.deadline,
+        agent_deadline=min(0.5, args.deadline / 2),
+        listen=tuple(args.zenoh_listen or ("tcp/127.0.0.1:0",)),
+        connect=tuple(args.zenoh_connect),
+        deployment=args.deployment,
+        agents=args.agents,
+        connect_timeout=args.connect_timeout,
+    )
+    try:
+        res = deploy(scn, kind, settings, out=out, record=not args.no_rrd, progress=not args.no_progress,
+                     announce=lambda line: print(line, flush=True))  # fmt: skip
+    except DeployError as exc:
+        print(f"arms: deployment failed: {exc}; the run up to then is written to {out}", file=sys.stderr)
+        return EXIT_DEPLOY
+    print(_summary(res))
+    d = res.metrics["deployment"]
+    print(f"deployed ({d['mode']}): {d['processes']} processes, {d['samples_per_s']:.0f} samples/s, "
+          f"deadline misses {100 * d['deadline_miss_fraction']:.2f} %, "
+          f"latency p50 {1e3 * d['latency_s'].get('p50', float('nan')):.3f} ms, "
+          f"p99 {1e3 * d['latency_s'].get('p99', float('nan')):.3f} ms")  # fmt: skip
+    for dead in d["dead_agents"]:
+        print(f"agent {dead['agent']} died at t = {dead['time']:.4f} s (exit status {dead['status']}): "
+              "its neighbours held its last message, its arm's torque was held at zero")  # fmt: skip
+    if args.mode == "realtime" and not args.no_replay:
+        rep = replay_report(res, out, progress=not args.no_progress)
+        print(f"replayed in arms run (network.trace = {out / 'trace.csv'}): {rep['summary']}")
+    print(f"outputs written to {out}")
+    return _status(res)
 
 
 def cmd_compare(args) -> int:
@@ -540,6 +623,7 @@ def cmd_screenshot(args) -> int:
 COMMANDS = {
     "run": cmd_run,
     "compare": cmd_compare,
+    "deploy": cmd_deploy,
     "validate": cmd_validate,
     "figures": cmd_figures,
     "sweep": cmd_sweep,

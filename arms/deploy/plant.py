@@ -1,0 +1,480 @@
+"""The plant process of a deployment: the plant, the plant-side Bouc–Wen element, the leader's clock,
+and the run's outputs (:mod:`arms.deploy`)."""
+
+from __future__ import annotations
+
+import json
+import os
+import time
+from contextlib import nullcontext
+from pathlib import Path
+
+import numpy as np
+
+from ..core.abi import LEAD, decode_failure
+from ..loop import BOUNDS, CTRL0, LOOP_SIGNALS
+from ..metrics import LoopEnvelopes, MetricsAccumulator, compute_metrics
+from ..progress import progress_bar
+from ..simulate import Chunks, Failure, Interruption, RunResult, _cause, _compiled_for, _warning_failure, prepare
+from ..storage import DiskStore, MemoryStore
+from .laws import plant_measure, plant_step
+from .transport import CTL, KIND, Bus
+
+__all__ = ["PlantProcess"]
+
+_NONE = np.zeros(0)
+ACT_HEAD = 5  # an act message: u_d, v, controller code, inverse code, in-neighbours heard; then rec
+
+
+class PlantProcess:
+    """The plant's side of a deployment, in the calling process."""
+
+    def __init__(self, scn, kind, settings, spec, listen, *, out=None, record=False, progress=False):
+        self.scn, self.kind, self.settings, self.spec = scn, kind, settings, spec
+        self.prep = prepare(scn, kind)
+        self.n_agents = self.prep.n_agents
+        self.out, self.progress = out, progress
+        self.record = record
+        self.error: str | None = None
+        self.dead: dict[int, float] = {}  # agent -> the time its death was seen [s]
+        self.misses = np.zeros(self.n_agents, np.int64)  # realtime: samples applied without the agent's control
+        self.late_nbrs = np.zeros(self.n_agents, np.int64)  # samples an agent stepped without every neighbour
+        self.act_log: list[tuple] = []  # (k, agent, t_send, t_recv)
+        self.bus = Bus(spec["deployment"], int(spec["token"]), listen, list(settings.connect), settings.zenoh)
+        self.bus.subscribe("act", "*")
+        self.bus.subscribe("ready", "*")
+        self.pub_meas = [self.bus.publisher("meas", i) for i in range(self.n_agents)]
+        self.pub_ctl = self.bus.publisher("ctl")
+        self.latency: dict = {}
+        self.trace_rows: list = []
+        self.samples_per_s = float("nan")
+
+    # -- the run ---------------------------------------------------------------------------------
+    def _connect(self, agents) -> float:
+        """Probe until every agent has heard each of its in-neighbours and the plant has heard it."""
+        t0 = time.monotonic()
+        ready: dict[int, tuple[int, int]] = {}
+        next_probe = 0.0
+        while True:
+            now = time.monotonic()
+            if len(ready) == self.n_agents and all(h >= n for h, n in ready.values()):
+                return now - t0
+            dead = agents.dead()
+            if dead:
+                raise _Abort(f"{agents.describe(dead[0])} exited before the run started")
+            if now - t0 > self.settings.connect_timeout:
+                missing = [i + 1 for i in range(self.n_agents) if i not in ready or ready[i][0] < ready[i][1]]
+                raise _Abort(
+                    f"agents {missing} did not connect within {self.settings.connect_timeout:g} s "
+                    f"(endpoint {self.spec['connect'][0]})"
+                )
+            if now >= next_probe:
+                self.bus.send(self.pub_ctl, "ctl", CTL["probe"], -1, _NONE)
+                next_probe = now + 0.1
+            m = self.bus.get(0.05)
+            if m is not None and m.kind == KIND["ready"]:
+                ready[m.sender] = (int(m.values[0]), int(m.values[1]))
+
+    def run(self, agents) -> RunResult:
+        p, scn = self.prep, self.scn
+        N, n, K, dt = self.n_agents, scn.order, p.n_samples, scn.simulation.dt
+        lockstep = self.settings.mode == "lockstep"
+        period = dt / self.settings.rate
+        chunks = Chunks(p)
+        ch, C = chunks.ch, p.chunk_rows
+        acc = MetricsAccumulator(scn.settle_window, N, estimate=p.built.kind.estimate, n_samples=K)
+        sim = scn.simulation
+        store = (
+            DiskStore(Path(self.out), sim.stride, sim.store_dtype)
+            if self.out is not None
+            else MemoryStore(sim.stride, sim.store_dtype)
+        )
+        Path(self.out).mkdir(parents=True, exist_ok=True) if self.out is not None else None
+        env = LoopEnvelopes(K, dt, p.built.kind.estimate, n)
+        shapes = chunks.view(0)
+        recorder = None
+        if self.record and self.out is not None:
+            from ..api import _recorder
+
+            recorder = _recorder(scn, Path(self.out) / "run.rrd", [""])
+            recorder.begin_run("", scn, scn.graph(), self.kind, network=p.network.info)
+        pinned = (p.work.b > 0).astype(float)  # the leader's message goes to the pinned arms only
+        bounds = p.work.bounds
+        bmax_x, bmax_u = bounds[BOUNDS.max_abs_state], bounds[BOUNDS.max_abs_control]
+        cplant, act = p.plant.compiled(), p.act
+        n_in = np.asarray(p.network.nbr_count, float)
+        alive = np.ones(N)
+        meas_msg = np.zeros((N, n + 2))
+        held = np.zeros((N, ACT_HEAD + max(p.built.width, 1)))  # each agent's newest control
+        held_k = np.full(N, -1, np.int64)
+        R = ch.rec.shape[2]
+        failure: Failure | None = None
+        interruption: Interruption | None = None
+        interrupted: BaseException | None = None
+        k = 0
+        k0 = 0
+        rows = 0
+        bar = None
+        calls = _Calls()
+        t_start = time.perf_counter()
+        hold = getattr(p.plant, "hold", None)
+        try:
+            # the compiled laws typed and loaded before the run, so that its first sample does not pay for it
+            calls.prepare(plant_measure, cplant, 0.0, ch.x[0])
+            calls.prepare(plant_step, cplant, act, ch.v[0], ch.u[0], ch.theta[0], alive, ch.applied[0], 0.0, dt)
+            connect_s = self._connect(agents)
+            if self.out is not None:  # who is running, for the user (and the tests) while the run goes on
+                started = {
+                    "deployment": self.spec["deployment"],
+                    "endpoints": self.spec["connect"],
+                    "plant_pid": os.getpid(),
+                    "agent_pids": [c.pid if c is not None else None for c in agents.children],
+                    "connect_s": connect_s,
+                }
+                (Path(self.out) / "deployment.json").write_text(json.dumps(started, indent=1) + "\n")
+            bar = progress_bar(K, f"{scn.name} deployed ({self.settings.mode}) on {self.kind}", enabled=self.progress)
+            wall0 = time.monotonic() + (0.05 if not lockstep else 0.0)
+            t_start = time.perf_counter()
+            noise = np.zeros((1, N))
+            with hold() if hold is not None else nullcontext():
+                for k in range(K):
+                    j = k - k0
+                    if (
+                        j == 0
+                    ):  # a new chunk: the leader's signal and the sensor noise of its rows, as the loop draws them
+                        rows = min(C, K - k)
+                        ch.y0[:rows], ch.y0dot[:rows] = scn.leader_signal((k + np.arange(rows)) * dt)
+                        if p.noise_std > 0:
+                            noise = p.noise_rng.normal(0.0, p.noise_std, (rows, N))
+                    t = k * dt
+                    ch.time[j] = t
+                    x = ch.x[j]
+                    calls(plant_measure, cplant, t, x)
+                    ch.y[j] = x[:, 0]
+                    meas_msg[:, :n] = x
+                    if p.noise_std > 0:
+                        meas_msg[:, 0] += noise[j]
+                    meas_msg[:, n + LEAD.y0] = pinned * ch.y0[j]
+                    meas_msg[:, n + LEAD.y0dot] = pinned * ch.y0dot[j]
+                    if not lockstep:
+                        _sleep_until(wall0 + k * period)
+                        self._check_dead(agents, t, alive)
+                    for i in range(N):
+                        if alive[i]:
+                            self.bus.send(self.pub_meas[i], "meas", k, -1, meas_msg[i])
+                    self._collect(
+                        k, held, held_k, alive, agents, lockstep, wall0 + (k + self.settings.deadline) * period
+                    )
+                    on_time = held_k == k
+                    self.misses += (alive > 0) & ~on_time
+                    self.late_nbrs += (alive > 0) & on_time & (held[:, 4] < n_in)
+                    ch.u_d[j] = held[:, 0]
+                    ch.v[j] = held[:, 1]
+                    ch.rec[j] = held[:, ACT_HEAD : ACT_HEAD + R]
+                    ok = (
+                        np.all(np.abs(ch.u_d[j]) <= bmax_u)
+                        and np.all(np.abs(ch.v[j]) <= bmax_u)
+                        and not held[:, 2:4].any()
+                        and np.all(np.abs(x) <= bmax_x)
+                    )
+                    warn = 0
+                    if ok:
+                        warn = calls(
+                            plant_step, cplant, act, ch.v[j], ch.u[j], ch.theta[j], alive, ch.applied[j], t, dt
+                        )
+                        ok = np.all(np.abs(ch.u[j]) <= bmax_u)
+                    if not ok:
+                        failure = self._first_failure(ch, j, held, bounds, t)
+                    elif warn:
+                        failure = _warning_failure(p, warn, t + dt)
+                    else:
+                        p.plant.t = t + dt  # the plant's Python clock follows the compiled steps
+                        bar.update(k + 1)
+                    if failure is not None or k == K - 1 or j == rows - 1:
+                        self._take(k0, j + 1, chunks, acc, store, env, recorder)
+                        k0 = k + 1
+                    if failure is not None:
+                        k += 1
+                        break
+                else:
+                    k = K
+            self.samples_per_s = k / max(time.perf_counter() - t_start, 1e-9)
+            self.connect_s = connect_s
+        except _Abort as exc:
+            self.error = str(exc)
+            interruption = Interruption(k0 * dt, K * dt, "DeployError")
+            k = k0
+        except KeyboardInterrupt as exc:
+            interrupted = exc
+            interruption = Interruption(k0 * dt, K * dt, _cause(exc))
+            k = k0
+        except Exception as exc:  # the plant failed: the run so far is kept
+            self.error = f"the plant process failed at t = {k * dt:.4f} s: {type(exc).__name__}: {exc}"
+            interruption = Interruption(k0 * dt, K * dt, type(exc).__name__)
+            k = k0
+        finally:
+            for _ in range(3):
+                self.bus.send(self.pub_ctl, "ctl", CTL["stop"], -1, _NONE)
+            if bar is not None:
+                bar.close()
+            if recorder is not None:
+                recorder.flush("")
+            elapsed = time.perf_counter() - t_start
+            store.close(shapes)
+        metrics = compute_metrics(scn, p, acc, k, elapsed, failure, interruption, None)
+        metrics["backend"] = "deployed"
+        metrics["loop_elapsed_s"] = elapsed
+        metrics["deployment"] = self._summary(agents, k)
+        res = RunResult(
+            scn, self.kind, store.signals(shapes), metrics, failure, envelopes=env, interruption=interruption
+        )
+        if isinstance(store, DiskStore):
+            res.paths["signals"] = store.path
+        if recorder is not None:
+            recorder.end_run("", metrics)
+            recorder.close()
+            res.paths["recording"] = recorder.path
+        if interrupted is not None:
+            from ..simulate import RunInterrupted
+
+            self._pending_interrupt = RunInterrupted(res)
+        return res
+
+    def _collect(self, k, held, held_k, alive, agents, lockstep, deadline) -> None:
+        """The agents' controls of sample k: all of them (lockstep), or what has come by the deadline."""
+        stall = self.settings.stall_timeout
+        waiting = {i for i in range(self.n_agents) if alive[i] and held_k[i] < k}
+        last_progress = time.monotonic()
+        while waiting:
+            now = time.monotonic()
+            if lockstep:
+                timeout = stall
+            else:
+                timeout = deadline - now
+                if timeout <= 0:
+                    return
+            m = self.bus.get(timeout)
+            if m is None:
+                if lockstep and time.monotonic() - last_progress >= stall:
+                    dead = agents.dead()
+                    if dead:
+                        raise _Abort(
+                            f"{agents.describe(dead[0])} died at t ≈ {k * self.scn.simulation.dt:.4f} s: "
+                            "a lockstep deployment cannot go on without it"
+                        )
+                    last_progress = time.monotonic()
+                continue
+            if m.kind != KIND["act"] or not 0 <= m.sender < self.n_agents:
+                continue
+            self.act_log.append((m.k, m.sender, m.t_send, m.t_recv))
+            if m.k > held_k[m.sender]:
+                held[m.sender, : m.values.size] = m.values
+                held_k[m.sender] = m.k
+            if m.k == k:
+                waiting.discard(m.sender)
+                last_progress = time.monotonic()
+
+    def _check_dead(self, agents, t: float, alive) -> None:
+        for i in agents.dead():
+            if i not in self.dead:
+                self.dead[i] = t
+                alive[i] = 0.0
+
+    def _first_failure(self, ch, j, held, bounds, t) -> Failure | None:
+        """The first agent with a value beyond its bound, in the loop's order (arms.loop.sample)."""
+        bmax_x, bmax_u = bounds[BOUNDS.max_abs_state], bounds[BOUNDS.max_abs_control]
+        for i in range(self.n_agents):
+            for name, val in (("u_d", ch.u_d[j, i]), ("v", ch.v[j, i]), ("u", ch.u[j, i])):
+                if not abs(val) <= bmax_u:
+                    reason = "non-finite" if not np.isfinite(val) else f"|value| > bound {bmax_u:g}"
+                    return Failure(t, name, i + 1, float(val), reason)
+            code_c, code_i = int(held[i, 2]), int(held[i, 3])
+            if code_i:
+                return Failure(
+                    t, "v", i + 1, float(ch.v[j, i]), "the Bouc–Wen inverse's Newton iteration did not converge"
+                )
+            if code_c:
+                sig = decode_failure(code_c)[1]
+                name = self.prep.built.kind.state_signals[sig] if sig < 64 - CTRL0 else str(sig)
+                return Failure(t, name, i + 1, float("nan"), "beyond its bound (reported by the agent's process)")
+            x = ch.x[j, i]
+            if not np.all(np.abs(x) <= bmax_x):
+                val = float(x[np.argmax(~(np.abs(x) <= bmax_x))])
+                reason = "non-finite" if not np.isfinite(val) else f"|value| > bound {bmax_x:g}"
+                return Failure(t, LOOP_SIGNALS[3], i + 1, val, reason)
+        return None
+
+    def _take(self, k0, rows, chunks, acc, store, env, recorder) -> None:
+        view = chunks.view(rows)
+        acc.update(view)
+        store.update(k0, view)
+        env.update(k0, view)
+        if recorder is not None:
+            recorder.log_chunk("", view)
+
+    def _summary(self, agents, k) -> dict:
+        dt = self.scn.simulation.dt
+        return {
+            "mode": self.settings.mode,
+            "rate": self.settings.rate if self.settings.mode == "realtime" else None,
+            "deadline": self.settings.deadline,
+            "agent_deadline": self.settings.agent_deadline,
+            "deployment": self.spec["deployment"],
+            "agents": self.settings.agents,
+            "processes": 1 + sum(c is not None for c in agents.children),
+            "agent_pids": [c.pid if c is not None else None for c in agents.children],
+            "samples": int(k),
+            "samples_per_s": self.samples_per_s,
+            "connect_s": getattr(self, "connect_s", None),
+            "deadline_misses": self.misses.tolist(),
+            "deadline_miss_fraction": float(self.misses.sum() / max(k * self.n_agents, 1)),
+            "stepped_without_every_neighbour": self.late_nbrs.tolist(),
+            "dead_agents": [
+                {
+                    "agent": i + 1,
+                    "time": t,
+                    "status": agents.children[i].proc.returncode if agents.children[i] else None,
+                }
+                for i, t in sorted(self.dead.items())
+            ],
+            "error": self.error,
+            "foreign_messages_plant": self.bus.foreign,
+            "dt": dt,
+        }
+
+    # -- after the run ---------------------------------------------------------------------------
+    def collect(self, folder: Path, res: RunResult) -> int:
+        """Read the agents' logs: the latency of every message and the trace of agent-to-agent links."""
+        dt = self.scn.simulation.dt
+        hops: dict[str, list] = {}
+        foreign = 0
+        cpu = []
+        files = sorted(Path(folder).glob("agent-*.npz"))
+        for f in files:
+            to = int(f.stem.split("-")[1])
+            with np.load(f) as z:
+                log = z["log"]
+                foreign += int(z["foreign"])
+                cpu.append(float(z["cpu_serving_s"]))
+            for kind, k, sender, ts, tr, used in log:
+                lat = (tr - ts) * 1e-9
+                if kind == KIND["meas"]:
+                    hops.setdefault(f"plant->{to}", []).append(lat)
+                else:
+                    hops.setdefault(f"{sender + 1}->{to}", []).append(lat)
+                    self.trace_rows.append((k * dt, sender + 1, to, max(int(used) - int(k), 0) * dt))
+        for _k, i, ts, tr in self.act_log:
+            hops.setdefault(f"{i + 1}->plant", []).append((tr - ts) * 1e-9)
+        self.trace_rows.sort()
+        self.latency = _latency_summary(hops, res.metrics["deployment"])
+        self.latency["foreign_messages"] = {"plant": self.bus.foreign, "agents": foreign}
+        res.metrics["deployment"]["foreign_messages"] = self.bus.foreign + foreign
+        res.metrics["deployment"]["latency_s"] = self.latency["overall"]
+        t = os.times()
+        res.metrics["deployment"]["cpu_s"] = {"plant": t.user + t.system, "agents": cpu}
+        return len(files)
+
+    def write_network_files(self, out: Path, res: RunResult) -> None:
+        from . import write_trace
+
+        out = Path(out)
+        (out / "latency.json").write_text(json.dumps(self.latency, indent=2) + "\n")
+        write_trace(out / "trace.csv", self.trace_rows)
+        res.paths["latency"] = out / "latency.json"
+        res.paths["trace"] = out / "trace.csv"
+        try:
+            res.paths["latency_figure"] = _latency_figure(self.latency, out / "latency.png")
+        except Exception as exc:  # noqa: BLE001 - a figure is not worth the run
+            res.metrics["deployment"]["figure_error"] = str(exc)
+
+    def close(self) -> None:
+        self.bus.close()
+
+
+class _Calls:
+    """Compiled laws called from Python: the first call of each through numba's dispatcher, which
+    types its arguments, the next ones straight into the compiled function (``_compiled_for``)."""
+
+    def __init__(self):
+        self._entry: dict = {}
+
+    def prepare(self, fn, *args) -> None:
+        """Compile (or load from the cache) ``fn`` for these arguments' types, without calling it."""
+        sig = tuple(fn.typeof_pyval(a) for a in args)
+        fn.compile(sig)
+        self._entry[fn] = _compiled_for(fn, args)
+
+    def __call__(self, fn, *args):
+        entry = self._entry.get(fn)
+        if entry is None:
+            out = fn(*args)
+            self._entry[fn] = _compiled_for(fn, args)
+            return out
+        return entry(*args)
+
+
+class _Abort(Exception):
+    """The deployment cannot go on (a DeployError once the outputs are written)."""
+
+
+def _sleep_until(when: float) -> None:
+    while True:
+        left = when - time.monotonic()
+        if left <= 0:
+            return
+        time.sleep(left if left > 2e-3 else 0)
+
+
+def _latency_summary(hops: dict[str, list], dep: dict) -> dict:
+    def stats(a) -> dict:
+        a = np.asarray(a, float)
+        if a.size == 0:
+            return {"n": 0}
+        return {
+            "n": int(a.size),
+            "p50": float(np.percentile(a, 50)),
+            "p99": float(np.percentile(a, 99)),
+            "max": float(a.max()),
+        }
+
+    all_ = [x for v in hops.values() for x in v]
+    groups = {
+        "plant_to_agent": [x for h, v in hops.items() if h.startswith("plant->") for x in v],
+        "agent_to_agent": [x for h, v in hops.items() if "plant" not in h for x in v],
+        "agent_to_plant": [x for h, v in hops.items() if h.endswith("->plant") for x in v],
+    }
+    return {
+        "unit": "s (wall clock, send to receive callback)",
+        "mode": dep["mode"],
+        "rate": dep["rate"],
+        "overall": stats(all_),
+        "by_hop": {g: stats(v) for g, v in groups.items()},
+        "per_link": {h: stats(v) for h, v in sorted(hops.items())},
+        "deadline_misses_per_agent": dep["deadline_misses"],
+        "deadline_miss_fraction": dep["deadline_miss_fraction"],
+        "stepped_without_every_neighbour": dep["stepped_without_every_neighbour"],
+        "dead_agents": dep["dead_agents"],
+    }
+
+
+def _latency_figure(lat: dict, path: Path) -> Path:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(7, 3.2))
+    names = list(lat["by_hop"])
+    for x, g in enumerate(names):
+        s = lat["by_hop"][g]
+        if s.get("n"):
+            ax.bar([x - 0.25, x, x + 0.25], [s["p50"] * 1e3, s["p99"] * 1e3, s["max"] * 1e3], width=0.25,
+                   color=["C0", "C1", "C3"])  # fmt: skip
+    ax.set_xticks(range(len(names)), [g.replace("_", " ") for g in names])
+    ax.set_ylabel("latency [ms]")
+    ax.set_yscale("log")
+    ax.set_title(f"deployment ({lat['mode']}): p50 (blue), p99 (orange), max (red)")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path

@@ -1,0 +1,145 @@
+"""The deployment's messages over Zenoh: sessions, keys, and one binary message format.
+
+Every process of a deployment opens one Zenoh session in peer mode (no router), with multicast
+scouting off, so it finds only the endpoints it is given: the plant process listens (by default
+on ``tcp/127.0.0.1:PORT``) and every agent connects to it; the peers then learn each other's
+endpoints from it (Zenoh's gossip) and talk directly.  Keys live under the deployment's own
+namespace ``arms/deploy/<deployment>/``, so two deployments on one machine never hear each other:
+
+- ``meas/<i>``, plant → agent i: its measured state x_i (n values; y_i = x_{i,1}, sensor noise
+  included), then the leader's (y0, ẏ0) (zeros to an arm that is not pinned);
+- ``msg/<j>``, agent j → its out-neighbours: its broadcast message (``m`` values);
+- ``act/<i>``, agent i → plant: u_d, v = H^I(u_d), the controller's and the inverse's failure
+  codes, how many in-neighbours' messages of the sample it had, its recorded signals;
+- ``ctl``, plant → every agent: probe, stop (in the sample field, :data:`CTL`);
+- ``ready/<i>``, agent i → plant: how many of its in-neighbours' probes it has heard.
+
+A message is a fixed header (:data:`HEADER`: the deployment's token, the sample k, the sender,
+the kind, the send time in ns of the wall clock) and float64 values.  The token is a hash of the
+deployment's name and of its resolved scenario: a message on the namespace with another token (a
+stale process of an earlier deployment of that name, or of another scenario) is dropped and
+counted (:attr:`Bus.foreign`).  Every subscription feeds one inbox (a queue), which the process
+reads with a timeout; each message carries the time its callback ran (its receive time).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import queue
+import struct
+import time
+from typing import NamedTuple
+
+import numpy as np
+
+__all__ = ["Bus", "Message", "HEADER", "KIND", "token_of", "zenoh_config", "DEFAULT_LISTEN"]
+
+HEADER = struct.Struct("<QqiiQ")  # token, sample k, sender (agent 0-based; -1 the plant), kind, t_send [ns]
+KIND = {"meas": 1, "msg": 2, "act": 3, "ctl": 4, "ready": 5}
+CTL = {"probe": -1, "start": -2, "stop": -3}  # the sample field of a ctl message
+DEFAULT_LISTEN = "tcp/127.0.0.1:0"  # 0: a free port, chosen when the deployment starts
+
+
+def token_of(deployment: str, scenario_toml: str) -> int:
+    """The 64-bit token of a deployment: a hash of its name and its resolved scenario."""
+    h = hashlib.blake2b(f"{deployment}\n{scenario_toml}".encode(), digest_size=8).digest()
+    return int.from_bytes(h, "little")
+
+
+def zenoh_config(listen: list[str], connect: list[str], extra: dict | None = None):
+    """A peer-mode Zenoh configuration: these endpoints, multicast scouting off.
+
+    ``extra`` maps Zenoh configuration paths to JSON values (TLS, access control; docs/deploy.md).
+    """
+    import zenoh
+
+    c = zenoh.Config()
+    c.insert_json5("mode", '"peer"')
+    c.insert_json5("scouting/multicast/enabled", "false")
+    c.insert_json5("listen/endpoints", json.dumps(list(listen)))
+    if connect:
+        c.insert_json5("connect/endpoints", json.dumps(list(connect)))
+    for path, value in (extra or {}).items():
+        c.insert_json5(path, json.dumps(value))
+    return c
+
+
+class Message(NamedTuple):
+    """A received message: its key's kind, sample ``k``, ``sender``, send and receive times [ns], values."""
+
+    kind: int
+    k: int
+    sender: int
+    t_send: int
+    t_recv: int
+    values: np.ndarray
+
+
+class Bus:
+    """One process's Zenoh session: publishers by key, and every subscription into one inbox."""
+
+    def __init__(self, deployment: str, token: int, listen: list[str], connect: list[str], extra: dict | None = None):
+        import zenoh
+
+        self._zenoh = zenoh
+        self.prefix = f"arms/deploy/{deployment}"
+        self.token = token
+        self.inbox: queue.SimpleQueue = queue.SimpleQueue()
+        self.foreign = 0  # messages on the namespace from outside the deployment (another token), dropped
+        self.malformed = 0
+        self.session = zenoh.open(zenoh_config(listen, connect, extra))
+        self._pubs: dict[str, object] = {}
+        self._subs: list = []
+
+    def key(self, *parts) -> str:
+        return "/".join((self.prefix, *(str(p) for p in parts)))
+
+    def publisher(self, *parts, express: bool = True):
+        """A publisher on ``prefix/parts...`` (reliable, blocking under congestion; ``express``: sent at
+        once, not batched with the next messages)."""
+        z = self._zenoh
+        key = self.key(*parts)
+        pub = self.session.declare_publisher(
+            key, congestion_control=z.CongestionControl.BLOCK, express=express, reliability=z.Reliability.RELIABLE
+        )
+        self._pubs[key] = pub
+        return pub
+
+    def send(self, pub, kind: str, k: int, sender: int, values: np.ndarray) -> int:
+        """Put one message; returns its send time [ns]."""
+        t = time.time_ns()
+        head = HEADER.pack(self.token, k, sender, KIND[kind], t)
+        pub.put(head + values.tobytes())  # values: a contiguous float64 array
+        return t
+
+    def subscribe(self, *parts) -> None:
+        """Messages on ``prefix/parts...`` go to the inbox."""
+        inbox, token, size = self.inbox, self.token, HEADER.size
+
+        def on_sample(sample) -> None:
+            t_recv = time.time_ns()
+            raw = sample.payload.to_bytes()
+            if len(raw) < size or (len(raw) - size) % 8:
+                self.malformed += 1
+                return
+            tok, k, sender, kind, t_send = HEADER.unpack_from(raw)
+            if tok != token:
+                self.foreign += 1
+                return
+            inbox.put(Message(kind, k, sender, t_send, t_recv, np.frombuffer(raw, np.float64, offset=size)))
+
+        self._subs.append(self.session.declare_subscriber(self.key(*parts), on_sample))
+
+    def get(self, timeout: float) -> Message | None:
+        """The next message, or None after ``timeout`` seconds."""
+        try:
+            return self.inbox.get(timeout=max(timeout, 0.0))
+        except queue.Empty:
+            return None
+
+    def close(self) -> None:
+        try:
+            self.session.close()
+        except Exception:  # noqa: BLE001 - closing at the end, whatever state the session is in
+            pass
