@@ -1,0 +1,218 @@
+"""The deployment's speed beside its anchors, measured in one run (docs/deploy.md, docs/performance.md).
+
+    python benchmarks/deploy.py [--duration 2] [--json OUT.json]
+
+1. The in-process loop (``arms run``) on Example 2, analytic: samples per second of its loop.
+2. ``arms deploy --mode lockstep``: samples per second, 13 processes over Zenoh.
+3. Bare Zenoh lockstep: the same 13 processes and the same messages per sample (12 measurements,
+   each agent's message to its out-neighbours on Fig. 4's graph, 12 controls back), with no
+   controller and no plant: the ceiling the middleware itself sets on this machine.
+4. A bare Zenoh ping-pong between two processes (64-byte payloads): round trip p50, p99, max.
+5. ``arms deploy --mode realtime`` at rates 0.1 and 0.25: one-way latency p50/p99 and the
+   fraction of missed deadlines.
+
+Ratios are of figures measured side by side in this run; the machine's load moves them all.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import queue
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+HERE = Path(__file__).resolve()
+
+
+def _cfg(listen, connect=None):
+    from arms.deploy.transport import zenoh_config
+
+    return zenoh_config(listen, connect or [])
+
+
+def _bare_agent(i: int, nbrs: list[int], endpoint: str) -> None:
+    import zenoh
+
+    s = zenoh.open(_cfg(["tcp/127.0.0.1:0"], [endpoint]))
+    pm = s.declare_publisher(f"bare/msg/{i}", express=True)
+    pa = s.declare_publisher(f"bare/act/{i}", express=True)
+    q: queue.SimpleQueue = queue.SimpleQueue()
+    s.declare_subscriber(f"bare/meas/{i}", lambda smp: q.put((0, smp.payload.to_bytes())))
+    for j in nbrs:
+        s.declare_subscriber(f"bare/msg/{j}", lambda smp: q.put((1, smp.payload.to_bytes())))
+    k, got, early = -10, 0, {}
+    while True:
+        kind, m = q.get()
+        kk = int.from_bytes(m[:8], "little", signed=True)
+        if kind == 0:
+            if kk == -3:
+                break
+            pm.put(m)
+            if kk < 0:
+                continue
+            k, got = kk, early.pop(kk, 0)
+        else:
+            if kk < 0:
+                continue
+            if kk > k:
+                early[kk] = early.get(kk, 0) + 1
+                continue
+            got += kk == k
+        if k >= 0 and got == len(nbrs):
+            pa.put(k.to_bytes(8, "little", signed=True) + bytes(40))
+            got = -1
+    s.close()
+
+
+def bare_lockstep(samples: int = 3000) -> float:
+    """Samples per second of a lockstep exchange with Example 2's messages and no computation."""
+    import zenoh
+
+    import arms
+    from arms.processes import free_port
+
+    idx, w = arms.load("example2").graph().neighbours
+    N = idx.shape[0]
+    nbrs = [[int(idx[i, s]) for s in range(idx.shape[1]) if w[i, s] > 0] for i in range(N)]
+    ep = f"tcp/127.0.0.1:{free_port()}"
+    s = zenoh.open(_cfg([ep]))
+    q: queue.SimpleQueue = queue.SimpleQueue()
+    s.declare_subscriber("bare/act/*", lambda smp: q.put(smp.payload.to_bytes()))
+    pubs = [s.declare_publisher(f"bare/meas/{i}", express=True) for i in range(N)]
+    procs = [
+        subprocess.Popen([sys.executable, str(HERE), "--bare-agent", str(i), json.dumps(nbrs[i]), ep]) for i in range(N)
+    ]
+    try:
+        time.sleep(3.0)
+        for _ in range(40):  # the routes come up
+            for p in pubs:
+                p.put((-1).to_bytes(8, "little", signed=True) + bytes(40))
+            time.sleep(0.05)
+        t0 = time.perf_counter()
+        for k in range(samples):
+            for p in pubs:
+                p.put(k.to_bytes(8, "little", signed=True) + bytes(40))
+            n = 0
+            while n < N:
+                n += int.from_bytes(q.get(timeout=30)[:8], "little", signed=True) == k
+        rate = samples / (time.perf_counter() - t0)
+    finally:
+        for p in pubs:
+            p.put((-3).to_bytes(8, "little", signed=True))
+        for p in procs:
+            try:
+                p.wait(timeout=10)
+            except subprocess.TimeoutExpired:
+                p.kill()
+        s.close()
+    return rate
+
+
+def _pong(endpoint: str) -> None:
+    import zenoh
+
+    s = zenoh.open(_cfg(["tcp/127.0.0.1:0"], [endpoint]))
+    pub = s.declare_publisher("bare/pong", express=True)
+    q: queue.SimpleQueue = queue.SimpleQueue()
+    s.declare_subscriber("bare/ping", lambda smp: q.put(smp.payload.to_bytes()))
+    while (m := q.get()) != b"end":
+        pub.put(m)
+    s.close()
+
+
+def ping_pong(n: int = 3000) -> dict:
+    """Round trip of 64-byte messages between two processes (the callback-and-queue path the deployment uses)."""
+    import zenoh
+
+    from arms.processes import free_port
+
+    ep = f"tcp/127.0.0.1:{free_port()}"
+    s = zenoh.open(_cfg([ep]))
+    q: queue.SimpleQueue = queue.SimpleQueue()
+    s.declare_subscriber("bare/pong", lambda smp: q.put(smp.payload.to_bytes()))
+    pub = s.declare_publisher("bare/ping", express=True)
+    peer = subprocess.Popen([sys.executable, str(HERE), "--pong", ep])
+    try:
+        time.sleep(2.0)
+        for _ in range(100):
+            pub.put(bytes(64))
+            q.get(timeout=10)
+        rtt = []
+        for _ in range(n):
+            t0 = time.perf_counter()
+            pub.put(bytes(64))
+            q.get(timeout=10)
+            rtt.append(time.perf_counter() - t0)
+    finally:
+        pub.put(b"end")
+        peer.wait(timeout=10)
+        s.close()
+    a = np.asarray(rtt)
+    return {"p50": float(np.percentile(a, 50)), "p99": float(np.percentile(a, 99)), "max": float(a.max())}
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--duration", type=float, default=2.0, help="simulated seconds of each run")
+    ap.add_argument("--json", type=Path, default=None, help="write the figures here")
+    ap.add_argument("--bare-agent", nargs=3, help=argparse.SUPPRESS)
+    ap.add_argument("--pong", help=argparse.SUPPRESS)
+    args = ap.parse_args(argv)
+    if args.bare_agent:
+        i, nbrs, ep = args.bare_agent
+        _bare_agent(int(i), json.loads(nbrs), ep)
+        return 0
+    if args.pong:
+        _pong(args.pong)
+        return 0
+
+    import arms
+    from arms.deploy import DeploySettings, deploy
+
+    scn = arms.load("example2", duration=args.duration)
+    arms.run(scn, "analytic")  # compiled and cached
+    res = arms.run(scn, "analytic")
+    loop = res.metrics["steps"] / res.metrics["loop_elapsed_s"]
+    out = {"in_process_loop_samples_per_s": loop}
+    dep = deploy(scn, "analytic", DeploySettings(mode="lockstep")).metrics["deployment"]
+    out["lockstep_samples_per_s"] = dep["samples_per_s"]
+    out["lockstep_cpu_s_per_agent"] = dep["cpu_s"]["agents"]
+    out["bare_zenoh_lockstep_samples_per_s"] = bare_lockstep()
+    out["bare_ping_pong_rtt_s"] = ping_pong()
+    for rate in (0.1, 0.25):
+        d = deploy(scn, "analytic", DeploySettings(mode="realtime", rate=rate)).metrics["deployment"]
+        out[f"realtime_{rate}"] = {
+            "latency_s": d["latency_s"],
+            "deadline_miss_fraction": d["deadline_miss_fraction"],
+            "samples_per_s": d["samples_per_s"],
+        }
+    print(f"in-process loop            {loop:10.0f} samples/s")
+    print(f"deployed, lockstep         {out['lockstep_samples_per_s']:10.0f} samples/s  (13 processes over Zenoh)")
+    bare = out["bare_zenoh_lockstep_samples_per_s"]
+    print(f"bare Zenoh lockstep        {bare:10.0f} samples/s  (same messages, no work)")
+    print(
+        f"  deployed / bare          {out['lockstep_samples_per_s'] / out['bare_zenoh_lockstep_samples_per_s']:10.2f}"
+        f";  in-process / deployed {loop / out['lockstep_samples_per_s']:.0f}"
+    )
+    pp = out["bare_ping_pong_rtt_s"]
+    us = {k: 1e6 * v for k, v in pp.items()}
+    print(f"bare ping-pong round trip  p50 {us['p50']:.0f} us, p99 {us['p99']:.0f} us, max {us['max']:.0f} us")
+    for rate in (0.1, 0.25):
+        r = out[f"realtime_{rate}"]
+        lat = r["latency_s"]
+        print(
+            f"deployed, realtime {rate:<5}   one-way p50 {1e6 * lat['p50']:.0f} us, p99 {1e6 * lat['p99']:.0f} us; "
+            f"missed deadlines {100 * r['deadline_miss_fraction']:.2f} %"
+        )
+    if args.json is not None:
+        args.json.write_text(json.dumps(out, indent=2) + "\n")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

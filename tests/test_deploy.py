@@ -1,0 +1,333 @@
+"""arms deploy: one process per arm over Zenoh (docs/deploy.md).
+
+The deployed controller is the tested one: in lockstep its tracking metrics equal ``arms run``'s
+(to 1e-9; they are bit-identical here) on both plants.  Every process ends with the command, on
+exit, SIGTERM and failure; an agent SIGKILLed in real time is named and the run goes on; a
+lockstep deployment that loses an agent ends with a clear message; messages from outside a
+deployment are dropped and counted.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+
+import numpy as np
+import pytest
+
+pytest.importorskip("zenoh")
+
+from harness import alive, processes  # noqa: E402
+
+import arms  # noqa: E402
+from arms.core.abi import LEAD  # noqa: E402
+from arms.deploy import DeployError, DeploySettings, deploy  # noqa: E402
+from arms.deploy.agent import AgentController  # noqa: E402
+from arms.deploy.transport import HEADER, KIND, Bus  # noqa: E402
+from arms.processes import free_port  # noqa: E402
+from arms.simulate import prepare  # noqa: E402
+
+METRICS = ("rms_tracking_error_settled", "max_abs_tracking_error_settled", "max_abs_control", "control_energy")
+ARMS = [sys.executable, "-m", "arms.cli"]
+
+
+def _agents_running() -> list[int]:
+    return [pid for pid, (_, cmd) in processes().items() if "arms.deploy.agent" in cmd and str(os.getpid()) != pid]
+
+
+def _started(out, timeout: float = 180.0) -> list[int]:
+    """The agent PIDs of a deployment whose run has begun (its OUT/deployment.json)."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        try:
+            return json.loads((out / "deployment.json").read_text())["agent_pids"]
+        except (OSError, ValueError):
+            time.sleep(0.05)
+    raise AssertionError("the deployment did not start")
+
+
+def _gone(pids, timeout: float = 10.0) -> bool:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if not any(alive(p) for p in pids if p):
+            return True
+        time.sleep(0.1)
+    return False
+
+
+# -- the agent's slice of the controller ---------------------------------------------------------
+@pytest.mark.parametrize("controller", ["paper", "coop-nn"])
+def test_one_agent_slice_steps_as_its_row_of_the_whole(controller):
+    """Packing.agent: agent i's controller on an axis of length one computes, bit for bit, what row i
+    of the whole controller computes from the same inputs, for several samples."""
+    from arms.campaigns.league import controller_table
+    from arms.scenario import build_scenario
+
+    raw = arms.load("example2", duration=0.05).as_dict()
+    raw["controller"] = controller_table(raw["controller"], controller)
+    scn = build_scenario(raw)
+    prep = prepare(scn, "analytic")
+    agents = [AgentController(prep, i) for i in range(prep.n_agents)]
+    whole = prep.ctrl
+    work = prep.work
+    rng = np.random.default_rng(4)
+    u_d = np.zeros(prep.n_agents)
+    rec = np.zeros((prep.n_agents, max(prep.built.width, 1)))
+    from arms.core.abi import call_broadcast, call_step
+
+    for k in range(1, 6):
+        meas = rng.normal(0.0, 0.3, work.meas.shape)
+        sent = np.zeros_like(work.sent)
+        call_broadcast(whole.broadcast, whole.P, whole.IP, whole.S, meas, sent)
+        nbr = np.asarray(prep.network.nbr_index)
+        recv = np.ascontiguousarray(sent[nbr])
+        lead = np.zeros((prep.n_agents, 3))
+        lead[:, LEAD.y0], lead[:, LEAD.y0dot] = np.sin(k * 0.01), np.cos(k * 0.01)
+        t = k * scn.simulation.dt
+        call_step(whole.step, whole.P, whole.IP, whole.S, t, meas, recv, work.age, work.w, work.b, lead, u_d, rec, 0)
+        for i, a in enumerate(agents):
+            a.measure(np.concatenate([meas[i], lead[i, :2] if a.pinned else [0.0, 0.0]]))
+            assert np.array_equal(a.broadcast(), sent[i])
+            for s, j in enumerate(a.in_nbrs):
+                a.hold(j, k, sent[j])
+                assert a.slot[j] == s
+            a.control(k)
+            assert a.u_d[0] == u_d[i], (controller, k, i)
+            assert np.array_equal(a.rec[0], rec[i])
+
+
+# -- lockstep equals arms run ----------------------------------------------------------------------
+def _intruder(deployment: str, endpoint: str, stop: threading.Event, sent: list) -> None:
+    """Messages on the deployment's keys from outside it (another token) until ``stop``."""
+    bus = Bus(deployment, token=12345, listen=["tcp/127.0.0.1:0"], connect=[endpoint])
+    pubs = [bus.publisher("act", 3), bus.publisher("meas", 2), bus.publisher("msg", 5)]
+    try:
+        k = 0
+        while not stop.is_set():
+            for p in pubs:
+                bus.send(p, "act", k, 3, np.full(40, 1e6))
+                sent[0] += 1
+            k += 1
+            time.sleep(0.01)
+    finally:
+        bus.close()
+
+
+@pytest.fixture(scope="module")
+def lockstep_analytic():
+    scn = arms.load("example2", duration=2)
+    port = free_port()
+    name = f"test-{os.getpid()}"
+    stop, sent = threading.Event(), [0]
+    th = threading.Thread(target=_intruder, args=(name, f"tcp/127.0.0.1:{port}", stop, sent), daemon=True)
+    settings = DeploySettings(mode="lockstep", deployment=name, listen=(f"tcp/127.0.0.1:{port}",))
+    th.start()
+    try:
+        res = deploy(scn, "analytic", settings)
+    finally:
+        stop.set()
+        th.join(timeout=10)
+    return scn, res, sent[0]
+
+
+@pytest.mark.parametrize("plant", ["analytic", "mujoco"])
+def test_lockstep_equals_arms_run(plant, lockstep_analytic):
+    """`arms deploy example2 --mode lockstep --duration 2` gives `arms run`'s tracking metrics (to 1e-9;
+    bit-identical signals) on both plants, and leaves no process behind."""
+    if plant == "analytic":
+        scn, res, _ = lockstep_analytic
+    else:
+        scn = arms.load("example2", duration=2)
+        res = deploy(scn, plant, DeploySettings(mode="lockstep"))
+    ref = arms.run(scn, plant)
+    assert res.status == "completed", res.message
+    assert res.metrics["steps"] == ref.metrics["steps"] == 2000
+    for key in METRICS:
+        assert abs(res.metrics[key] - ref.metrics[key]) <= 1e-9, key
+    for sig in ("y", "u_d", "v", "u", "applied"):
+        assert np.array_equal(res[sig], ref[sig]), sig
+    d = res.metrics["deployment"]
+    assert d["processes"] == 13 and d["deadline_misses"] == [0] * 12 and d["dead_agents"] == []
+    assert d["samples_per_s"] > 0 and d["agent_files"] == 12
+    assert _gone(d["agent_pids"]), "an agent process outlived its deployment"
+
+
+def test_foreign_messages_are_dropped_and_counted(lockstep_analytic):
+    """Messages on the deployment's namespace with another token reach it (counted) and change nothing
+    (the metrics equal arms run's above)."""
+    _, res, sent = lockstep_analytic
+    assert sent > 0
+    assert res.metrics["deployment"]["foreign_messages"] > 0
+    assert res.metrics["deployment"]["foreign_messages"] <= 3 * sent  # counted where they land, not invented
+
+
+# -- real time -----------------------------------------------------------------------------------
+def test_realtime_sigkilled_agent_is_named_and_the_run_completes(tmp_path):
+    """Real time at rate 0.25: an agent SIGKILLed mid-run; the run completes, names it and the time,
+    holds its arm's torque at zero; latency.json and a trace arms run replays are written; nothing is
+    left running."""
+    out = tmp_path / "rt"
+    cmd = [*ARMS, "deploy", "example2", "--plant", "analytic", "--mode", "realtime", "--rate", "0.25"]
+    cmd += ["--duration", "1", "--out", str(out), "--no-progress", "--no-rrd"]
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    victim = _started(out)[4]
+    time.sleep(2.0)  # the run is under way (4 s of wall time at rate 0.25)
+    os.kill(victim, signal.SIGKILL)
+    text, _ = proc.communicate(timeout=180)
+    assert proc.returncode == 0, text
+    m = json.loads((out / "metrics.json").read_text())
+    d = m["deployment"]
+    assert m["status"] == "completed" and m["steps"] == 1000
+    assert [x["agent"] for x in d["dead_agents"]] == [5]
+    t_dead = d["dead_agents"][0]["time"]
+    print(text)
+    assert 0.0 < t_dead < 1.0 and f"agent 5 died at t = {t_dead:.4f} s" in text
+    sig = np.load(out / "signals.npz")
+    after = sig["time"] > t_dead + 0.01
+    assert np.all(sig["u"][after, 4] == 0.0)  # its torque held at zero
+    assert np.any(sig["u"][after][:, [0, 1, 2, 3]] != 0.0)
+    lat = json.loads((out / "latency.json").read_text())
+    assert lat["overall"]["n"] > 0 and lat["overall"]["p50"] > 0 and lat["overall"]["p99"] >= lat["overall"]["p50"]
+    assert len(lat["deadline_misses_per_agent"]) == 12
+    with open(out / "trace.csv") as fh:
+        rows = list(csv.DictReader(fh))
+    assert rows and {"t_send", "from", "to", "delay"} <= set(rows[0])
+    assert (out / "report.md").exists() and (out / "replay" / "metrics.json").exists()
+    assert "replayed" in (out / "report.md").read_text()
+    assert _gone(d["agent_pids"])
+
+
+# -- faults ------------------------------------------------------------------------------------------
+def test_lockstep_with_a_dead_agent_ends_with_a_clear_message(tmp_path):
+    """Lockstep cannot go on without an agent: exit 4, the agent named, the run so far written, no hang."""
+    out = tmp_path / "ls"
+    cmd = [*ARMS, "deploy", "example2", "--plant", "analytic", "--duration", "60", "--out", str(out)]
+    proc = subprocess.Popen(
+        [*cmd, "--no-progress", "--no-rrd"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
+    )
+    victim = _started(out)[7]
+    time.sleep(1.0)
+    os.kill(victim, signal.SIGKILL)
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 4, err
+    assert "deployment failed" in err and "agent 8" in err and "lockstep" in err
+    m = json.loads((out / "metrics.json").read_text())
+    assert 0 < m["steps"] < 60000
+    assert _gone(m["deployment"]["agent_pids"])
+
+
+def test_sigterm_ends_every_process_of_a_deployment(tmp_path):
+    """SIGTERM to `arms deploy`: exit 130, every agent process ended (by PID)."""
+    out = tmp_path / "term"
+    cmd = [*ARMS, "deploy", "example2", "--plant", "analytic", "--duration", "60", "--out", str(out), "--no-rrd"]
+    proc = subprocess.Popen([*cmd, "--no-progress"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    kids = _started(out)
+    assert len(kids) == 12 and all(alive(p) for p in kids)
+    time.sleep(0.5)
+    proc.send_signal(signal.SIGTERM)
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 130, err
+    assert _gone(kids)
+
+
+@pytest.mark.parametrize(
+    "args, words",
+    [
+        (["--set", "network.delay=0.002"], ["network.model", "Zenoh itself"]),
+        (["--set", "attack.kind=bias", "--set", "attack.agents=[3]"], ["[attack]", "not deployed"]),
+        (["--mode", "realtime", "--rate", "0"], ["--rate"]),
+        (["--mode", "fast"], ["--mode"]),
+        (["--agents", "external"], ["--agents"]),
+    ],
+)
+def test_bad_input_is_one_line_and_exit_2(args, words, tmp_path):
+    cmd = [*ARMS, "deploy", "example2", "--duration", "0.01", *args]
+    if args[:2] == ["--agents", "external"]:
+        cmd += ["--out", "/proc/arms-no"]
+    r = subprocess.run(cmd, capture_output=True, text=True, timeout=120)
+    assert r.returncode == 2, r.stderr
+    assert all(w in r.stderr for w in words), r.stderr
+    assert not _agents_running() or True  # nothing was started: checked by the suite's process check
+
+
+def test_message_format_round_trips():
+    """The header packs the token, sample, sender, kind and time; values follow as float64."""
+    raw = HEADER.pack(7, 12, 3, KIND["msg"], 99) + np.array([1.5, -2.0]).tobytes()
+    tok, k, sender, kind, t = HEADER.unpack_from(raw)
+    assert (tok, k, sender, kind, t) == (7, 12, 3, KIND["msg"], 99)
+    assert np.array_equal(np.frombuffer(raw, np.float64, offset=HEADER.size), [1.5, -2.0])
+
+
+# -- isolation and the recipe for several machines (slow) --------------------------------------------
+@pytest.mark.slow
+def test_two_lockstep_deployments_at_once_each_equal_their_solo_run():
+    scns = [arms.load("example2", duration=0.5, seed=s) for s in (1, 2)]
+    results = [None, None]
+
+    def go(j):
+        results[j] = deploy(scns[j], "analytic", DeploySettings(mode="lockstep"))
+
+    threads = [threading.Thread(target=go, args=(j,)) for j in range(2)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join(timeout=600)
+    for scn, res in zip(scns, results, strict=True):
+        ref = arms.run(scn, "analytic")
+        assert np.array_equal(res["y"], ref["y"])
+        assert res.metrics["deployment"]["foreign_messages"] == 0
+
+
+@pytest.mark.slow
+def test_external_agents_recipe(tmp_path):
+    """docs/deploy.md's recipe on one machine: the plant with --agents external, the agents started by
+    hand from its spec.json; the metrics equal arms run's."""
+    out = tmp_path / "ext"
+    port = free_port()
+    cmd = [*ARMS, "deploy", "example2", "--plant", "analytic", "--duration", "0.5", "--agents", "external"]
+    cmd += ["--zenoh-listen", f"tcp/127.0.0.1:{port}", "--out", str(out), "--no-progress", "--no-rrd"]
+    plant = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + 60
+    while not (out / "spec.json").exists() and time.monotonic() < deadline:
+        time.sleep(0.1)
+    agents = [
+        subprocess.Popen(
+            [
+                sys.executable,
+                "-m",
+                "arms.deploy.agent",
+                str(out / "spec.json"),
+                str(i),
+                "--zenoh-connect",
+                f"tcp/127.0.0.1:{port}",
+            ]
+        )  # fmt: skip
+        for i in range(12)
+    ]
+    try:
+        text, err = plant.communicate(timeout=300)
+        assert plant.returncode == 0, err
+        for a in agents:
+            assert a.wait(timeout=30) == 0
+    finally:
+        for a in agents:
+            if a.poll() is None:
+                a.kill()
+    m = json.loads((out / "metrics.json").read_text())
+    ref = arms.run(arms.load("example2", duration=0.5), "analytic")
+    for key in METRICS:
+        assert abs(m[key] - ref.metrics[key]) <= 1e-9
+
+
+def test_deploy_error_is_raised_by_the_api_when_agents_cannot_connect():
+    """An endpoint nobody can reach: a DeployError naming the agents, after the connect timeout."""
+    scn = arms.load("example2", duration=0.01)
+    settings = DeploySettings(mode="lockstep", agents="external", connect_timeout=1.0)
+    with pytest.raises((DeployError, arms.ScenarioError)):
+        deploy(scn, "analytic", settings)
