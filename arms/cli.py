@@ -27,6 +27,7 @@ from . import __version__
 from .api import compare, finish_command, load, run, validate, viewer_url
 from .campaigns import parse_grid, parse_seeds, parse_topology, sweep
 from .campaigns.league import league
+from .deploy import DeployError, DeploySettings, deploy, replay_report
 from .design.analyze import analyze, table
 from .design.tune import TuneSpec, parse_param, tune
 from .outputs import OutputError, OutputProcess
@@ -169,6 +170,8 @@ def _deploy_args(p: argparse.ArgumentParser) -> None:
         metavar="ENDPOINT",
         help="a Zenoh endpoint to connect to as well (repeatable)",
     )
+    p.add_argument("--zenoh-set", action="append", default=[], metavar="PATH=JSON",
+                   help="a Zenoh configuration entry for every process (repeatable; docs/deploy.md)")  # fmt: skip
     p.add_argument("--deployment", default=None, help="the key namespace (default: a fresh one per deployment)")
     p.add_argument(
         "--agents",
@@ -374,11 +377,18 @@ def _status(*results) -> int:
 
 
 def cmd_deploy(args) -> int:
-    from .deploy import DeployError, DeploySettings, deploy, replay_report
-
     scn = _load(args)
     kind = scn.check_plant(args.plant)
     out = _check_out(args.out or _default_out(scn, "deploy"))
+    zenoh = {}
+    for item in args.zenoh_set:
+        path, sep, value = item.partition("=")
+        try:
+            zenoh[path] = json.loads(value)
+        except ValueError:
+            sep = ""
+        if not sep or not path:
+            raise ScenarioError(f"--zenoh-set {item!r}: expected PATH=JSON, e.g. scouting/gossip/enabled=false")
     settings = DeploySettings(
         mode=args.mode,
         rate=args.rate,
@@ -389,6 +399,7 @@ def cmd_deploy(args) -> int:
         deployment=args.deployment,
         agents=args.agents,
         connect_timeout=args.connect_timeout,
+        zenoh=zenoh,
     )
     try:
         res = deploy(scn, kind, settings, out=out, record=not args.no_rrd, progress=not args.no_progress,
@@ -396,6 +407,9 @@ def cmd_deploy(args) -> int:
     except DeployError as exc:
         print(f"arms: deployment failed: {exc}; the run up to then is written to {out}", file=sys.stderr)
         return EXIT_DEPLOY
+    except RunInterrupted as exc:
+        print(f"arms: {exc.result.message}; the run up to then is written to {out}", file=sys.stderr)
+        raise
     print(_summary(res))
     d = res.metrics["deployment"]
     print(f"deployed ({d['mode']}): {d['processes']} processes, {d['samples_per_s']:.0f} samples/s, "

@@ -440,6 +440,16 @@ class RunRecorder:
                 self.rec.log(f"{root}graph", rr.GraphEdges(edges, graph_type="directed"))
         self.rec.reset_time()
 
+    def log_latency(self, root: str, series: dict) -> None:
+        """A deployment's measured latency [s] per link (``arms deploy``): ``series[link] = (t, latency)``,
+        each message at the simulated time of the sample it was sent for, under ``network/latency/``."""
+        for link, (t, lat) in series.items():
+            self.rec.send_columns(
+                f"{root}network/latency/{link.replace('->', '_to_')}",
+                indexes=[rr.TimeColumn(TIMELINE, duration=np.asarray(t, float))],
+                columns=rr.Scalars.columns(scalars=np.asarray(lat, float)),
+            )
+
     def end_run(self, root: str, metrics: dict) -> None:
         self._send(root)
         text = "```json\n" + json.dumps(metrics, indent=2, default=str) + "\n```"

@@ -31,6 +31,7 @@ from arms.deploy import DeployError, DeploySettings, deploy  # noqa: E402
 from arms.deploy.agent import AgentController  # noqa: E402
 from arms.deploy.transport import HEADER, KIND, Bus  # noqa: E402
 from arms.processes import free_port  # noqa: E402
+from arms.recording import read_recording  # noqa: E402
 from arms.simulate import prepare  # noqa: E402
 
 METRICS = ("rms_tracking_error_settled", "max_abs_tracking_error_settled", "max_abs_control", "control_energy")
@@ -136,7 +137,7 @@ def lockstep_analytic():
     return scn, res, sent[0]
 
 
-@pytest.mark.parametrize("plant", ["analytic", "mujoco"])
+@pytest.mark.parametrize("plant", ["analytic", pytest.param("mujoco", marks=pytest.mark.slow)])
 def test_lockstep_equals_arms_run(plant, lockstep_analytic):
     """`arms deploy example2 --mode lockstep --duration 2` gives `arms run`'s tracking metrics (to 1e-9;
     bit-identical signals) on both plants, and leaves no process behind."""
@@ -169,25 +170,24 @@ def test_foreign_messages_are_dropped_and_counted(lockstep_analytic):
 
 # -- real time -----------------------------------------------------------------------------------
 def test_realtime_sigkilled_agent_is_named_and_the_run_completes(tmp_path):
-    """Real time at rate 0.25: an agent SIGKILLed mid-run; the run completes, names it and the time,
+    """Real time at rate 0.1: an agent SIGKILLed mid-run; the run completes, names it and the time,
     holds its arm's torque at zero; latency.json and a trace arms run replays are written; nothing is
     left running."""
     out = tmp_path / "rt"
-    cmd = [*ARMS, "deploy", "example2", "--plant", "analytic", "--mode", "realtime", "--rate", "0.25"]
-    cmd += ["--duration", "1", "--out", str(out), "--no-progress", "--no-rrd"]
+    cmd = [*ARMS, "deploy", "example2", "--plant", "analytic", "--mode", "realtime", "--rate", "0.1"]
+    cmd += ["--duration", "0.5", "--out", str(out), "--no-progress"]
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     victim = _started(out)[4]
-    time.sleep(2.0)  # the run is under way (4 s of wall time at rate 0.25)
+    time.sleep(2.5)  # the run is under way (5 s of wall time at rate 0.1)
     os.kill(victim, signal.SIGKILL)
     text, _ = proc.communicate(timeout=180)
     assert proc.returncode == 0, text
     m = json.loads((out / "metrics.json").read_text())
     d = m["deployment"]
-    assert m["status"] == "completed" and m["steps"] == 1000
+    assert m["status"] == "completed" and m["steps"] == 500
     assert [x["agent"] for x in d["dead_agents"]] == [5]
     t_dead = d["dead_agents"][0]["time"]
-    print(text)
-    assert 0.0 < t_dead < 1.0 and f"agent 5 died at t = {t_dead:.4f} s" in text
+    assert 0.0 < t_dead < 0.5 and f"agent 5 died at t = {t_dead:.4f} s" in text
     sig = np.load(out / "signals.npz")
     after = sig["time"] > t_dead + 0.01
     assert np.all(sig["u"][after, 4] == 0.0)  # its torque held at zero
@@ -200,10 +200,14 @@ def test_realtime_sigkilled_agent_is_named_and_the_run_completes(tmp_path):
     assert rows and {"t_send", "from", "to", "delay"} <= set(rows[0])
     assert (out / "report.md").exists() and (out / "replay" / "metrics.json").exists()
     assert "replayed" in (out / "report.md").read_text()
+    ents = read_recording(out / "run.rrd")  # the per-link latency is in the recording too
+    links = [e for e in ents if "network/latency/" in e]
+    assert any(e.endswith("/plant_to_1") for e in links) and any(e.endswith("_to_plant") for e in links)
     assert _gone(d["agent_pids"])
 
 
 # -- faults ------------------------------------------------------------------------------------------
+@pytest.mark.slow
 def test_lockstep_with_a_dead_agent_ends_with_a_clear_message(tmp_path):
     """Lockstep cannot go on without an agent: exit 4, the agent named, the run so far written, no hang."""
     out = tmp_path / "ls"
@@ -240,16 +244,14 @@ def test_sigterm_ends_every_process_of_a_deployment(tmp_path):
     "args, words",
     [
         (["--set", "network.delay=0.002"], ["network.model", "Zenoh itself"]),
-        (["--set", "attack.kind=bias", "--set", "attack.agents=[3]"], ["[attack]", "not deployed"]),
+        (["--set", "attack.kind=bias", "--set", "attack.agents=[3]", "--set", "attack.magnitude=0.5"], ["[attack]"]),
         (["--mode", "realtime", "--rate", "0"], ["--rate"]),
         (["--mode", "fast"], ["--mode"]),
-        (["--agents", "external"], ["--agents"]),
+        (["--mode", "realtime", "--deadline", "1.5"], ["--deadline"]),
     ],
 )
 def test_bad_input_is_one_line_and_exit_2(args, words, tmp_path):
     cmd = [*ARMS, "deploy", "example2", "--duration", "0.01", *args]
-    if args[:2] == ["--agents", "external"]:
-        cmd += ["--out", "/proc/arms-no"]
     r = subprocess.run(cmd, capture_output=True, text=True, timeout=120)
     assert r.returncode == 2, r.stderr
     assert all(w in r.stderr for w in words), r.stderr

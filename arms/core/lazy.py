@@ -28,6 +28,7 @@ THIRD_PARTY: dict[str, str] = {
     "scipy.sparse.csgraph": "a recording's graph layout, made in the command: the output process never imports it",
     "scipy.integrate": "solve_ivp: the Bouc–Wen flow for exponents without a closed form, the benchmark's ODE",
     "playwright": "the web viewer's browser test",
+    "zenoh": "arms deploy: the middleware between the plant process and the agent processes",
 }
 
 PROJECT: dict[str, str] = {

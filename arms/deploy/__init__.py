@@ -31,7 +31,6 @@ samples of dt, at which its receiver first used it), beside ``arms run``'s outpu
 
 from __future__ import annotations
 
-import csv
 import json
 import os
 import sys
@@ -42,8 +41,11 @@ from pathlib import Path
 
 import numpy as np
 
+from ..api import load, run, write_json, write_run
 from ..processes import LOCALHOST, Child, free_port
 from ..scenario import Scenario, ScenarioError
+from .agent import AgentController
+from .plant import PlantProcess
 from .transport import DEFAULT_LISTEN, token_of
 
 __all__ = ["deploy", "replay_report", "DeploySettings", "DeployError", "MODES", "EXIT_DEPLOY"]
@@ -173,9 +175,6 @@ def deploy(
 
     Raises :class:`DeployError` when it cannot go on (the outputs up to then are written first).
     """
-    from ..api import load, write_run
-    from .plant import PlantProcess
-
     settings = settings or DeploySettings()
     settings.check()
     scn = load(scenario, **overrides) if overrides or not isinstance(scenario, Scenario) else scenario
@@ -219,13 +218,20 @@ def deploy(
                     f"(I = 0..{scn.graph().n_agents - 1})",
                 )
         plant_proc = PlantProcess(scn, kind, settings, spec, listen, out=out, record=record, progress=progress)
-        agents = _Agents(spec_path, plant_proc.n_agents, settings.agents == "local")
-        try:
+        # the agents' compiled laws into numba's cache, once, here: twelve agents would otherwise each compile
+        # them at the same time on a fresh machine (minutes on two cores), and then they only load them
+        agents = None
+        try:  # whatever happens, every agent ends and the plant's session closes (its threads would hold the exit)
+            AgentController(plant_proc.prep, 0).warm()
+            agents = _Agents(spec_path, plant_proc.n_agents, settings.agents == "local")
             res = plant_proc.run(agents)
+            agents.stop()  # they have been told to stop: their logs are written as they exit
+            res.metrics["deployment"]["agent_files"] = plant_proc.collect(work / "agents", res)
+            plant_proc.finish_recording(res)
         finally:
-            agents.stop()
+            if agents is not None:
+                agents.stop()
             plant_proc.close()
-        res.metrics["deployment"]["agent_files"] = plant_proc.collect(work / "agents", res)
         if out is not None:
             out = Path(out)
             write_run(res, out, figures=figures)
@@ -249,8 +255,6 @@ def replay_report(res, out: str | Path, *, progress: bool = False) -> dict:
     measurement and control hops inside each arm, and the plant's held controls after a missed
     deadline, are not in the network model: the difference between the two rows is theirs.
     """
-    from ..api import run, write_json
-
     out = Path(out)
     scn = res.scenario
     replay = run(
@@ -300,12 +304,3 @@ def replay_report(res, out: str | Path, *, progress: bool = False) -> dict:
         f"replayed {replay.metrics['rms_tracking_error_settled']:.5g}, "
         f"ideal {ideal.metrics['rms_tracking_error_settled']:.5g} {unit} (report.md)",
     }
-
-
-def write_trace(path: Path, rows) -> None:
-    """``trace.csv`` in the ``network.trace`` format: t_send, from, to (1-based agents), delay [s]."""
-    with open(path, "w", newline="") as fh:
-        w = csv.writer(fh)
-        w.writerow(["t_send", "from", "to", "delay"])
-        for t, a, b, d in rows:
-            w.writerow([repr(float(t)), int(a), int(b), "lost" if d is None else repr(float(d))])

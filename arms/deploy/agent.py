@@ -11,24 +11,33 @@ clock); it publishes its message and its control.  See :mod:`arms.deploy` for th
 
 from __future__ import annotations
 
+import argparse
 import ctypes
 import json
 import os
 import signal
 import sys
+import tempfile
 import time
 from pathlib import Path
 
 import numpy as np
 
+from arms.api import load
 from arms.core.abi import LEAD, decode_failure
+from arms.core.layout import columns
 from arms.loop import Actuator, Controller
-from arms.simulate import _compiled_for
+from arms.processes import Interrupted, install_signal_handlers
+from arms.simulate import _compiled_for, prepare
 
 from .laws import agent_broadcast, agent_control
 from .transport import CTL, KIND, Bus
 
-__all__ = ["AgentController", "main"]
+__all__ = ["AgentController", "main", "ME", "ACT"]
+
+ME = columns("AgentRow", "row")  # the agent's one row of its arrays (an agent axis of length one)
+# an act message's head (then the controller's recorded signals):
+ACT = columns("ActMessage", "u_d", "v", "code_controller", "code_inverse", "heard")
 
 
 class AgentController:
@@ -83,10 +92,10 @@ class AgentController:
 
     def measure(self, values: np.ndarray) -> None:
         """The measurement message: x_i (n values), then the leader's (y0, ẏ0) for a pinned agent."""
-        self.meas[0, :] = values[: self.n]
+        self.meas[ME.row, :] = values[: self.n]
         if self.pinned:
-            self.lead[0, LEAD.y0] = values[self.n]
-            self.lead[0, LEAD.y0dot] = values[self.n + 1]
+            self.lead[ME.row, LEAD.y0] = values[self.n]
+            self.lead[ME.row, LEAD.y0dot] = values[self.n + 1]
 
     def broadcast(self) -> np.ndarray:
         args = (self.ctrl, self.meas, self.sent)
@@ -95,21 +104,21 @@ class AgentController:
             self._bcast = _compiled_for(agent_broadcast, args)
         else:
             self._bcast(*args)
-        return self.sent[0]
+        return self.sent[ME.row]
 
     def hold(self, j: int, k: int, values: np.ndarray) -> bool:
         """A message of in-neighbour j sent at sample k: held if newer than the one held (a zero-order hold)."""
         s = self.slot[j]
         if k < self.held_k[s]:
             return False
-        self.recv[0, s, :] = values
+        self.recv[ME.row, s, :] = values
         self.held_k[s] = k
         return True
 
     def control(self, k: int) -> tuple[int, int]:
         """The controller's step at sample k on what is held, then the inverse; their failure codes."""
         cnt = len(self.in_nbrs)
-        self.age[0, :cnt] = (k - self.held_k[:cnt]) * self.dt
+        self.age[ME.row, :cnt] = (k - self.held_k[:cnt]) * self.dt
         args = (
             self.ctrl, self.act, k * self.dt, self.meas, self.recv, self.age, self.w, self.b, self.lead,
             self.u_d, self.v, self.rec,
@@ -136,8 +145,6 @@ def _die_with_parent() -> None:
 
 
 def _args(argv: list[str]):
-    import argparse
-
     ap = argparse.ArgumentParser(prog="python -m arms.deploy.agent", description="one arm's controller of a deployment")
     ap.add_argument("spec", type=Path, help="the deployment's spec.json (written by arms deploy into its --out)")
     ap.add_argument("agent", type=int, help="the agent, 0-based")
@@ -150,8 +157,6 @@ def _args(argv: list[str]):
 
 
 def main(argv: list[str] | None = None) -> int:
-    import tempfile
-
     args = _args(sys.argv[1:] if argv is None else argv)
     spec = json.loads(args.spec.read_text())
     i = args.agent
@@ -159,12 +164,7 @@ def main(argv: list[str] | None = None) -> int:
     parent = None if external else os.getppid()
     if not external:
         _die_with_parent()
-    from arms.processes import Interrupted, install_signal_handlers
-
     install_signal_handlers()
-    from arms.api import load
-    from arms.simulate import prepare
-
     tmp = tempfile.TemporaryDirectory(prefix="arms-agent-")
     if spec["scenario"] is None:  # an agent started by the user from the spec alone
         path = Path(tmp.name) / "scenario.toml"
@@ -236,7 +236,7 @@ def _serve(spec, me: AgentController, bus: Bus, pub_msg, pub_act, pub_ready, log
     early: dict[int, dict[int, np.ndarray]] = {}  # lockstep: messages of samples not yet measured
     got: set[int] = set()  # in-neighbours whose message of sample k_meas is held
     n_in = len(me.in_nbrs)
-    out = np.zeros(5 + me.rec.shape[1])  # the act message: u_d, v, the two failure codes, neighbours heard, rec
+    out = np.zeros(len(ACT) + me.rec.shape[1])  # the act message: u_d, v, the two failure codes, neighbours heard, rec
     K_CTL, K_MSG, K_MEAS = KIND["ctl"], KIND["msg"], KIND["meas"]
     while True:
         pending = k_meas > stepped
@@ -287,8 +287,8 @@ def _serve(spec, me: AgentController, bus: Bus, pub_msg, pub_act, pub_ready, log
             continue
         code_c, code_i = me.control(k_meas)
         stepped = k_meas
-        out[:5] = me.u_d[0], me.v[0], code_c, code_i, len(got)
-        out[5:] = me.rec[0]
+        out[: len(ACT)] = me.u_d[ME.row], me.v[ME.row], code_c, code_i, len(got)
+        out[len(ACT) :] = me.rec[ME.row]
         bus.send(pub_act, "act", k_meas, me.i, out)
 
 

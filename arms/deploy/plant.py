@@ -3,6 +3,7 @@ and the run's outputs (:mod:`arms.deploy`)."""
 
 from __future__ import annotations
 
+import csv
 import json
 import os
 import time
@@ -11,19 +12,31 @@ from pathlib import Path
 
 import numpy as np
 
+from ..api import _recorder
 from ..core.abi import LEAD, decode_failure
 from ..loop import BOUNDS, CTRL0, LOOP_SIGNALS
 from ..metrics import LoopEnvelopes, MetricsAccumulator, compute_metrics
 from ..progress import progress_bar
-from ..simulate import Chunks, Failure, Interruption, RunResult, _cause, _compiled_for, _warning_failure, prepare
+from ..simulate import (
+    Chunks,
+    Failure,
+    Interruption,
+    RunInterrupted,
+    RunResult,
+    _cause,
+    _compiled_for,
+    _warning_failure,
+    prepare,
+)
 from ..storage import DiskStore, MemoryStore
+from .agent import ACT
 from .laws import plant_measure, plant_step
 from .transport import CTL, KIND, Bus
 
-__all__ = ["PlantProcess"]
+__all__ = ["PlantProcess", "write_trace"]
 
 _NONE = np.zeros(0)
-ACT_HEAD = 5  # an act message: u_d, v, controller code, inverse code, in-neighbours heard; then rec
+ACT_HEAD = len(ACT)  # an act message's head (arms.deploy.agent.ACT), then the recorded signals
 
 
 class PlantProcess:
@@ -41,11 +54,17 @@ class PlantProcess:
         self.late_nbrs = np.zeros(self.n_agents, np.int64)  # samples an agent stepped without every neighbour
         self.act_log: list[tuple] = []  # (k, agent, t_send, t_recv)
         self.bus = Bus(spec["deployment"], int(spec["token"]), listen, list(settings.connect), settings.zenoh)
-        self.bus.subscribe("act", "*")
-        self.bus.subscribe("ready", "*")
-        self.pub_meas = [self.bus.publisher("meas", i) for i in range(self.n_agents)]
-        self.pub_ctl = self.bus.publisher("ctl")
+        try:
+            self.bus.subscribe("act", "*")
+            self.bus.subscribe("ready", "*")
+            self.pub_meas = [self.bus.publisher("meas", i) for i in range(self.n_agents)]
+            self.pub_ctl = self.bus.publisher("ctl")
+        except BaseException:
+            self.bus.close()
+            raise
         self.latency: dict = {}
+        self.recorder = None
+        self._series: dict = {}
         self.trace_rows: list = []
         self.samples_per_s = float("nan")
 
@@ -94,8 +113,6 @@ class PlantProcess:
         shapes = chunks.view(0)
         recorder = None
         if self.record and self.out is not None:
-            from ..api import _recorder
-
             recorder = _recorder(scn, Path(self.out) / "run.rrd", [""])
             recorder.begin_run("", scn, scn.graph(), self.kind, network=p.network.info)
         pinned = (p.work.b > 0).astype(float)  # the leader's message goes to the pinned arms only
@@ -113,6 +130,7 @@ class PlantProcess:
         interrupted: BaseException | None = None
         k = 0
         k0 = 0
+        done = 0  # samples complete (their row written, the plant stepped)
         rows = 0
         bar = None
         calls = _Calls()
@@ -167,14 +185,14 @@ class PlantProcess:
                     )
                     on_time = held_k == k
                     self.misses += (alive > 0) & ~on_time
-                    self.late_nbrs += (alive > 0) & on_time & (held[:, 4] < n_in)
-                    ch.u_d[j] = held[:, 0]
-                    ch.v[j] = held[:, 1]
+                    self.late_nbrs += (alive > 0) & on_time & (held[:, ACT.heard] < n_in)
+                    ch.u_d[j] = held[:, ACT.u_d]
+                    ch.v[j] = held[:, ACT.v]
                     ch.rec[j] = held[:, ACT_HEAD : ACT_HEAD + R]
                     ok = (
                         np.all(np.abs(ch.u_d[j]) <= bmax_u)
                         and np.all(np.abs(ch.v[j]) <= bmax_u)
-                        and not held[:, 2:4].any()
+                        and not held[:, [ACT.code_controller, ACT.code_inverse]].any()
                         and np.all(np.abs(x) <= bmax_x)
                     )
                     warn = 0
@@ -190,6 +208,7 @@ class PlantProcess:
                     else:
                         p.plant.t = t + dt  # the plant's Python clock follows the compiled steps
                         bar.update(k + 1)
+                    done = k + 1  # samples complete
                     if failure is not None or k == K - 1 or j == rows - 1:
                         self._take(k0, j + 1, chunks, acc, store, env, recorder)
                         k0 = k + 1
@@ -202,17 +221,18 @@ class PlantProcess:
             self.connect_s = connect_s
         except _Abort as exc:
             self.error = str(exc)
-            interruption = Interruption(k0 * dt, K * dt, "DeployError")
-            k = k0
+            interruption = Interruption(done * dt, K * dt, "DeployError")
         except KeyboardInterrupt as exc:
             interrupted = exc
-            interruption = Interruption(k0 * dt, K * dt, _cause(exc))
-            k = k0
+            interruption = Interruption(done * dt, K * dt, _cause(exc))
         except Exception as exc:  # the plant failed: the run so far is kept
             self.error = f"the plant process failed at t = {k * dt:.4f} s: {type(exc).__name__}: {exc}"
-            interruption = Interruption(k0 * dt, K * dt, type(exc).__name__)
-            k = k0
+            interruption = Interruption(done * dt, K * dt, type(exc).__name__)
         finally:
+            if interruption is not None:  # the samples completed since the last whole chunk are kept too
+                k = done
+                if done > k0:
+                    self._take(k0, done - k0, chunks, acc, store, env, recorder)
             for _ in range(3):
                 self.bus.send(self.pub_ctl, "ctl", CTL["stop"], -1, _NONE)
             if bar is not None:
@@ -230,13 +250,8 @@ class PlantProcess:
         )
         if isinstance(store, DiskStore):
             res.paths["signals"] = store.path
-        if recorder is not None:
-            recorder.end_run("", metrics)
-            recorder.close()
-            res.paths["recording"] = recorder.path
+        self.recorder = recorder  # ended by finish_recording, once the agents' logs are read
         if interrupted is not None:
-            from ..simulate import RunInterrupted
-
             self._pending_interrupt = RunInterrupted(res)
         return res
 
@@ -288,7 +303,7 @@ class PlantProcess:
                 if not abs(val) <= bmax_u:
                     reason = "non-finite" if not np.isfinite(val) else f"|value| > bound {bmax_u:g}"
                     return Failure(t, name, i + 1, float(val), reason)
-            code_c, code_i = int(held[i, 2]), int(held[i, 3])
+            code_c, code_i = int(held[i, ACT.code_controller]), int(held[i, ACT.code_inverse])
             if code_i:
                 return Failure(
                     t, "v", i + 1, float(ch.v[j, i]), "the Bouc–Wen inverse's Newton iteration did not converge"
@@ -358,14 +373,22 @@ class PlantProcess:
                 cpu.append(float(z["cpu_serving_s"]))
             for kind, k, sender, ts, tr, used in log:
                 lat = (tr - ts) * 1e-9
-                if kind == KIND["meas"]:
-                    hops.setdefault(f"plant->{to}", []).append(lat)
-                else:
-                    hops.setdefault(f"{sender + 1}->{to}", []).append(lat)
+                link = f"plant->{to}" if kind == KIND["meas"] else f"{sender + 1}->{to}"
+                hops.setdefault(link, []).append(lat)
+                self._series.setdefault(link, []).append(k * dt)
+                if kind != KIND["meas"]:
                     self.trace_rows.append((k * dt, sender + 1, to, max(int(used) - int(k), 0) * dt))
-        for _k, i, ts, tr in self.act_log:
+        for k, i, ts, tr in self.act_log:
             hops.setdefault(f"{i + 1}->plant", []).append((tr - ts) * 1e-9)
-        self.trace_rows.sort()
+            self._series.setdefault(f"{i + 1}->plant", []).append(k * dt)
+        self._series = {link: (t, hops[link]) for link, t in self._series.items()}
+        # a dead agent's links carry nothing from its death on: the replay then holds its last message too
+        nbr, cnt = np.asarray(self.prep.network.nbr_index), np.asarray(self.prep.network.nbr_count)
+        for j, t_dead in self.dead.items():
+            for i in range(self.n_agents):
+                if j in nbr[i, : int(cnt[i])]:
+                    self.trace_rows.append((t_dead, j + 1, i + 1, None))
+        self.trace_rows.sort(key=lambda r: (r[0], r[1], r[2]))
         self.latency = _latency_summary(hops, res.metrics["deployment"])
         self.latency["foreign_messages"] = {"plant": self.bus.foreign, "agents": foreign}
         res.metrics["deployment"]["foreign_messages"] = self.bus.foreign + foreign
@@ -374,9 +397,19 @@ class PlantProcess:
         res.metrics["deployment"]["cpu_s"] = {"plant": t.user + t.system, "agents": cpu}
         return len(files)
 
-    def write_network_files(self, out: Path, res: RunResult) -> None:
-        from . import write_trace
+    def finish_recording(self, res: RunResult) -> None:
+        """The recording's per-link latency and metrics, then its footer (the file is complete after this)."""
+        if self.recorder is None:
+            return
+        try:
+            self.recorder.log_latency("", self._series)
+            self.recorder.end_run("", res.metrics)
+        finally:
+            self.recorder.close()
+            res.paths["recording"] = self.recorder.path
+            self.recorder = None
 
+    def write_network_files(self, out: Path, res: RunResult) -> None:
         out = Path(out)
         (out / "latency.json").write_text(json.dumps(self.latency, indent=2) + "\n")
         write_trace(out / "trace.csv", self.trace_rows)
@@ -388,6 +421,8 @@ class PlantProcess:
             res.metrics["deployment"]["figure_error"] = str(exc)
 
     def close(self) -> None:
+        if self.recorder is not None:
+            self.recorder.close()
         self.bus.close()
 
 
@@ -478,3 +513,12 @@ def _latency_figure(lat: dict, path: Path) -> Path:
     fig.savefig(path, dpi=110)
     plt.close(fig)
     return path
+
+
+def write_trace(path: Path, rows) -> None:
+    """``trace.csv`` in the ``network.trace`` format: t_send, from, to (1-based agents), delay [s]."""
+    with open(path, "w", newline="") as fh:
+        w = csv.writer(fh)
+        w.writerow(["t_send", "from", "to", "delay"])
+        for t, a, b, d in rows:
+            w.writerow([repr(float(t)), int(a), int(b), "lost" if d is None else repr(float(d))])

@@ -139,7 +139,11 @@ class Bus:
             return None
 
     def close(self) -> None:
+        """Close the session (idempotent): its callback threads end, and the process can exit."""
+        if self.session is None:
+            return
+        session, self.session = self.session, None
         try:
-            self.session.close()
+            session.close()
         except Exception:  # noqa: BLE001 - closing at the end, whatever state the session is in
             pass
