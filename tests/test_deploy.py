@@ -199,7 +199,8 @@ def test_realtime_sigkilled_agent_is_named_and_the_run_completes(tmp_path):
         rows = list(csv.DictReader(fh))
     assert rows and {"t_send", "from", "to", "delay"} <= set(rows[0])
     assert (out / "report.md").exists() and (out / "replay" / "metrics.json").exists()
-    assert "replayed" in (out / "report.md").read_text()
+    report = (out / "report.md").read_text()
+    assert "replayed" in report and "Over the 11 arms whose controller lived to the end" in report
     ents = read_recording(out / "run.rrd")  # the per-link latency is in the recording too
     links = [e for e in ents if "network/latency/" in e]
     assert any(e.endswith("/plant_to_1") for e in links) and any(e.endswith("_to_plant") for e in links)

@@ -246,6 +246,23 @@ def deploy(
         tmp.cleanup()
 
 
+def _live_rows(res, replay, unit: str) -> list[str]:
+    """With dead agents: the worst settled RMS over the arms whose controller lived to the end."""
+    dead = [x["agent"] - 1 for x in res.metrics["deployment"]["dead_agents"]]
+    if not dead:
+        return []
+    live = [i for i in range(res.metrics["n_agents"]) if i not in dead]
+
+    def worst(m) -> float:
+        return float(np.nanmax(np.asarray(m["metrics_per_agent"]["rms_tracking_error_settled"])[live]))
+
+    return [
+        f"Over the {len(live)} arms whose controller lived to the end: settled RMS deployed "
+        f"{worst(res.metrics):.5g} {unit}, replayed {worst(replay.metrics):.5g} {unit}.",
+        "",
+    ]
+
+
 def replay_report(res, out: str | Path, *, progress: bool = False) -> dict:
     """The deployed run beside ``arms run`` replaying its measured network (``network.trace`` =
     ``OUT/trace.csv``) and beside the ideal network: ``OUT/replay/`` and ``OUT/report.md``.
@@ -286,6 +303,7 @@ def replay_report(res, out: str | Path, *, progress: bool = False) -> dict:
             for name, v in table.items()
         ),
         "",
+        *_live_rows(res, replay, unit),
         "replayed: `arms run` with `network.trace` = trace.csv (the agent-to-agent delays as measured, in whole "
         "samples); it does not model the measurement and control hops inside each arm nor the plant's held "
         "controls after a missed deadline.",
