@@ -24,6 +24,7 @@ from scipy.sparse import csr_matrix
 from scipy.sparse.csgraph import connected_components
 
 from arms.core import lazy
+from arms.core.jit import hashed_sources
 from arms.core.layout import PACKINGS, Field, Layout, LayoutError, Packing, declared_positions, layouts_markdown
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -282,3 +283,15 @@ def test_the_layouts_doc_is_generated_from_the_declarations():
     assert text == layouts_markdown(), "docs/layouts.md is stale: python scripts/schema_docs.py"
     for pack in PACKINGS:
         assert f"### `{pack.name}`" in text
+
+
+def test_the_compiled_cache_is_keyed_by_the_files_with_compiled_code_or_layouts():
+    """numba's cache folder is named by a hash of the files whose text the compiled code depends on:
+    every file with a law, an entry point or a layout is in it; the recording (Rerun's
+    ``rr.Scalars.columns(...)``, no layout) and the command line are not, so editing them keeps the cache."""
+    names = {str(p.relative_to(ROOT)) for p in hashed_sources()}
+    for must in ("arms/loop.py", "arms/core/abi.py", "controllers/paper.py", "controllers/hysteresis.py",
+                 "arms/deploy/laws.py", "arms/deploy/agent.py", "arms/core/layout.py"):  # fmt: skip
+        assert must in names, must
+    for never in ("arms/recording.py", "arms/cli.py", "arms/api.py", "arms/deploy/transport.py"):
+        assert never not in names, never

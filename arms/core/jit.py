@@ -27,18 +27,28 @@ import numpy as np
 
 _ROOT = Path(__file__).resolve().parents[2]
 _SOURCES = (_ROOT / "arms", _ROOT / "controllers")
-_MARKERS = (b"@law", b"@entry", b"Layout(", b"columns(")  # compiled code, or a layout compiled code reads
+# compiled code, or a layout compiled code reads (a declaration names its columns: ``columns("Lead", ...)``;
+# Rerun's ``rr.Scalars.columns(...)`` in the recording is not one)
+_MARKERS = (b"@law", b"@entry", b"Layout(", b'columns("')
+
+
+def hashed_sources() -> list[Path]:
+    """The project source files whose text keys numba's cache: those with compiled code or a layout."""
+    out = []
+    for folder in _SOURCES:
+        for path in sorted(folder.rglob("*.py")):
+            text = path.read_bytes()
+            if any(m in text for m in _MARKERS) or path.name in ("jit.py", "layout.py"):
+                out.append(path)
+    return out
 
 
 def _source_hash() -> str:
     """Hash of every project source file with compiled code or a layout of its arrays."""
     h = hashlib.sha1()
-    for folder in _SOURCES:
-        for path in sorted(folder.rglob("*.py")):
-            text = path.read_bytes()
-            if any(m in text for m in _MARKERS) or path.name in ("jit.py", "layout.py"):
-                h.update(path.name.encode())
-                h.update(text)
+    for path in hashed_sources():
+        h.update(path.name.encode())
+        h.update(path.read_bytes())
     return h.hexdigest()[:16]
 
 
