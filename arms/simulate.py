@@ -405,6 +405,28 @@ def _compiled_for(dispatcher, args):
     return dispatcher if cres is None else cres.entry_point
 
 
+class CompiledCalls:
+    """Compiled laws called from Python one sample at a time (a deployment's processes): each law's
+    first call, or :meth:`prepare`, goes through numba's dispatcher, which types its arguments; the
+    next ones go straight into the compiled function those types chose (:func:`_compiled_for`)."""
+
+    def __init__(self):
+        self._entry: dict = {}
+
+    def prepare(self, fn, *args) -> None:
+        """Compile (or load from the cache) ``fn`` for these arguments' types, without calling it."""
+        fn.compile(tuple(fn.typeof_pyval(a) for a in args))
+        self._entry[fn] = _compiled_for(fn, args)
+
+    def __call__(self, fn, *args):
+        entry = self._entry.get(fn)
+        if entry is None:
+            out = fn(*args)
+            self._entry[fn] = _compiled_for(fn, args)
+            return out
+        return entry(*args)
+
+
 class StepwiseBackend:
     """Compiled samples with the plant's Python ``step`` between them."""
 

@@ -23,7 +23,7 @@ import pytest
 
 pytest.importorskip("zenoh")
 
-from harness import alive, processes  # noqa: E402
+from harness import alive  # noqa: E402
 
 import arms  # noqa: E402
 from arms.core.abi import LEAD  # noqa: E402
@@ -36,10 +36,6 @@ from arms.simulate import prepare  # noqa: E402
 
 METRICS = ("rms_tracking_error_settled", "max_abs_tracking_error_settled", "max_abs_control", "control_energy")
 ARMS = [sys.executable, "-m", "arms.cli"]
-
-
-def _agents_running() -> list[int]:
-    return [pid for pid, (_, cmd) in processes().items() if "arms.deploy.agent" in cmd and str(os.getpid()) != pid]
 
 
 def _started(out, timeout: float = 180.0) -> list[int]:
@@ -159,6 +155,21 @@ def test_lockstep_equals_arms_run(plant, lockstep_analytic):
     assert _gone(d["agent_pids"]), "an agent process outlived its deployment"
 
 
+@pytest.mark.parametrize(
+    "bound", ["bounds.max_abs_state=0.6", pytest.param("bounds.max_abs_control=300", marks=pytest.mark.slow)]
+)
+def test_a_deployment_diverges_where_arms_run_does(bound):
+    """A value beyond its bound stops the deployment at the sample, agent and signal where it stops
+    `arms run`, with the same value and reason (the loop's order of checks, arms run's description)."""
+    scn = arms.load("example2", bound, duration=0.05)
+    ref = arms.run(scn, "analytic")
+    res = deploy(scn, "analytic", DeploySettings(mode="lockstep"))
+    assert ref.status == res.status == "diverged"
+    assert res.failure == ref.failure
+    assert res.metrics["steps"] == ref.metrics["steps"]
+    assert _gone(res.metrics["deployment"]["agent_pids"])
+
+
 def test_foreign_messages_are_dropped_and_counted(lockstep_analytic):
     """Messages on the deployment's namespace with another token reach it (counted) and change nothing
     (the metrics equal arms run's above)."""
@@ -256,7 +267,6 @@ def test_bad_input_is_one_line_and_exit_2(args, words, tmp_path):
     r = subprocess.run(cmd, capture_output=True, text=True, timeout=120)
     assert r.returncode == 2, r.stderr
     assert all(w in r.stderr for w in words), r.stderr
-    assert not _agents_running() or True  # nothing was started: checked by the suite's process check
 
 
 def test_message_format_round_trips():
@@ -328,9 +338,17 @@ def test_external_agents_recipe(tmp_path):
         assert abs(m[key] - ref.metrics[key]) <= 1e-9
 
 
-def test_deploy_error_is_raised_by_the_api_when_agents_cannot_connect():
-    """An endpoint nobody can reach: a DeployError naming the agents, after the connect timeout."""
+def test_deploy_error_is_raised_by_the_api_when_agents_cannot_connect(tmp_path):
+    """Agents that never come (external, none started): after the connect timeout, a DeployError naming
+    them all, the spec the agents would need and the (empty) run written; without --out, the external
+    agents' spec has nowhere to go: a ScenarioError before anything starts."""
     scn = arms.load("example2", duration=0.01)
     settings = DeploySettings(mode="lockstep", agents="external", connect_timeout=1.0)
-    with pytest.raises((DeployError, arms.ScenarioError)):
+    with pytest.raises(arms.ScenarioError, match="needs --out"):
         deploy(scn, "analytic", settings)
+    with pytest.raises(
+        DeployError, match=r"agents \[1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12\] did not connect within 1 s"
+    ):
+        deploy(scn, "analytic", settings, out=tmp_path / "ext")
+    assert (tmp_path / "ext" / "spec.json").exists()
+    assert json.loads((tmp_path / "ext" / "metrics.json").read_text())["steps"] == 0

@@ -137,6 +137,10 @@ class _Agents:
                 cmd = [sys.executable, "-m", "arms.deploy.agent", str(spec_path), str(i)]
                 self.children[i] = Child(cmd, env=env)
 
+    def pids(self) -> list[int | None]:
+        """Each agent's PID (None for an agent started elsewhere)."""
+        return [c.pid if c is not None else None for c in self.children]
+
     def dead(self) -> list[int]:
         return [i for i, c in enumerate(self.children) if c is not None and not c.alive()]
 

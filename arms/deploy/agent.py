@@ -24,11 +24,11 @@ from pathlib import Path
 import numpy as np
 
 from arms.api import load
-from arms.core.abi import LEAD, decode_failure
+from arms.core.abi import LEAD
 from arms.core.layout import columns
 from arms.loop import Actuator, Controller
 from arms.processes import Interrupted, install_signal_handlers
-from arms.simulate import _compiled_for, prepare
+from arms.simulate import CompiledCalls, prepare
 
 from .laws import agent_broadcast, agent_control
 from .transport import CTL, KIND, Bus
@@ -52,7 +52,7 @@ class AgentController:
         self.ctrl = Controller(prep.ctrl.broadcast, prep.ctrl.step, own["P"], own["IP"], own["S"])
         a = prep.act
         one = slice(i, i + 1)
-        self.act = Actuator(a.mode, a.hc[one].copy(), a.hp[one].copy(), *(x[one].copy() for x in a[3:]))
+        self.act = Actuator(a.mode, *(x[one].copy() for x in a[1:]))  # every array of it: its row
         net = prep.network
         cnt = int(net.nbr_count[i])
         self.i, self.dt = i, prep.scn.simulation.dt
@@ -70,25 +70,21 @@ class AgentController:
         self.v = np.zeros(1)
         self.rec = np.zeros((1, max(built.width, 1)))
         self.held_k = np.zeros(max(cnt, 1), np.int64)  # the send sample of the message held on each link
-        self.state_signals = built.kind.state_signals
         self.n = prep.scn.order
-        self._bcast = self._control = None  # the compiled entries, once typed (arms.simulate._compiled_for)
+        self._calls = CompiledCalls()
+
+    def _broadcast_args(self) -> tuple:
+        return (self.ctrl, self.meas, self.sent)
+
+    def _control_args(self, t: float) -> tuple:
+        return (self.ctrl, self.act, t, self.meas, self.recv, self.age, self.w, self.b, self.lead, self.u_d,
+                self.v, self.rec)  # fmt: skip
 
     def warm(self) -> None:
-        """Type and load the compiled entries once, on copies of every array (the state is untouched),
-        so that the first sample of the run does not pay for it."""
-        ctrl = Controller(self.ctrl.broadcast, self.ctrl.step, *(a.copy() for a in self.ctrl[2:]))
-        act = Actuator(self.act.mode, *(a.copy() for a in self.act[1:]))
-        scratch = [
-            a.copy() for a in (self.meas, self.recv, self.age, self.w, self.b, self.lead, self.u_d, self.v, self.rec)
-        ]
-        meas, recv, age, w, b, lead, u_d, v, rec = scratch
-        bargs = (ctrl, meas, self.sent.copy())
-        agent_broadcast(*bargs)
-        self._bcast = _compiled_for(agent_broadcast, bargs)
-        cargs = (ctrl, act, 0.0, meas, recv, age, w, b, lead, u_d, v, rec)
-        agent_control(*cargs)
-        self._control = _compiled_for(agent_control, cargs)
+        """Type and load the compiled laws (without calling them), so that the first sample of the run
+        does not pay for it."""
+        self._calls.prepare(agent_broadcast, *self._broadcast_args())
+        self._calls.prepare(agent_control, *self._control_args(0.0))
 
     def measure(self, values: np.ndarray) -> None:
         """The measurement message: x_i (n values), then the leader's (y0, ẏ0) for a pinned agent."""
@@ -98,12 +94,8 @@ class AgentController:
             self.lead[ME.row, LEAD.y0dot] = values[self.n + 1]
 
     def broadcast(self) -> np.ndarray:
-        args = (self.ctrl, self.meas, self.sent)
-        if self._bcast is None:  # the first call through numba's dispatcher, the next ones straight in
-            agent_broadcast(*args)
-            self._bcast = _compiled_for(agent_broadcast, args)
-        else:
-            self._bcast(*args)
+        """The agent's message at this sample."""
+        self._calls(agent_broadcast, *self._broadcast_args())
         return self.sent[ME.row]
 
     def hold(self, j: int, k: int, values: np.ndarray) -> bool:
@@ -119,20 +111,8 @@ class AgentController:
         """The controller's step at sample k on what is held, then the inverse; their failure codes."""
         cnt = len(self.in_nbrs)
         self.age[ME.row, :cnt] = (k - self.held_k[:cnt]) * self.dt
-        args = (
-            self.ctrl, self.act, k * self.dt, self.meas, self.recv, self.age, self.w, self.b, self.lead,
-            self.u_d, self.v, self.rec,
-        )  # fmt: skip
-        if self._control is None:
-            c, v = agent_control(*args)
-            self._control = _compiled_for(agent_control, args)
-        else:
-            c, v = self._control(*args)
+        c, v = self._calls(agent_control, *self._control_args(k * self.dt))
         return int(c), int(v)
-
-    def failed_signal(self, code: int) -> str:
-        """The name of the state signal a controller code of this agent points at."""
-        return self.state_signals[decode_failure(code)[1]]
 
 
 def _die_with_parent() -> None:
@@ -233,7 +213,6 @@ def _serve(spec, me: AgentController, bus: Bus, pub_msg, pub_act, pub_ready, log
     k_meas = -1  # the sample of the measurement being served
     stepped = -1  # the last sample stepped
     step_at = 0.0  # realtime: when the sample k_meas is stepped at the latest (monotonic s)
-    early: dict[int, dict[int, np.ndarray]] = {}  # lockstep: messages of samples not yet measured
     got: set[int] = set()  # in-neighbours whose message of sample k_meas is held
     n_in = len(me.in_nbrs)
     out = np.zeros(len(ACT) + me.rec.shape[1])  # the act message: u_d, v, the two failure codes, neighbours heard, rec
@@ -260,9 +239,6 @@ def _serve(spec, me: AgentController, bus: Bus, pub_msg, pub_act, pub_ready, log
                 continue
             use = k_meas if (pending and m.k <= k_meas) else max(stepped + 1, m.k)
             log.append((K_MSG, m.k, m.sender, m.t_send, m.t_recv, use))
-            if lockstep and m.k > k_meas:
-                early.setdefault(m.k, {})[m.sender] = np.array(m.values)
-                continue
             if me.hold(m.sender, m.k, m.values) and m.k == k_meas:
                 got.add(m.sender)
         elif m.kind == K_MEAS:  # the first measurement starts the run
@@ -272,13 +248,8 @@ def _serve(spec, me: AgentController, bus: Bus, pub_msg, pub_act, pub_ready, log
             k_meas = m.k
             me.measure(m.values)
             bus.send(pub_msg, "msg", k_meas, me.i, me.broadcast())
-            got = set()
-            for j, vals in early.pop(k_meas, {}).items():
-                me.hold(j, k_meas, vals)
-                got.add(j)
-            for j in me.in_nbrs:  # realtime: a message of this sample may have come before the measurement
-                if me.held_k[me.slot[j]] == k_meas:
-                    got.add(j)
+            # a neighbour's message of this sample may have come before the measurement (it is held already)
+            got = {j for j in me.in_nbrs if me.held_k[me.slot[j]] == k_meas}
             step_at = time.monotonic() + wait_frac * period
         pending = k_meas > stepped
         if not pending:

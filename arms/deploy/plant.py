@@ -13,18 +13,19 @@ from pathlib import Path
 import numpy as np
 
 from ..api import _recorder
-from ..core.abi import LEAD, decode_failure
-from ..loop import BOUNDS, CTRL0, LOOP_SIGNALS
+from ..core.abi import LEAD, decode_failure, failure_code
+from ..loop import BOUNDS, SIG
 from ..metrics import LoopEnvelopes, MetricsAccumulator, compute_metrics
 from ..progress import progress_bar
 from ..simulate import (
     Chunks,
+    CompiledCalls,
     Failure,
     Interruption,
     RunInterrupted,
     RunResult,
     _cause,
-    _compiled_for,
+    _code_failure,
     _warning_failure,
     prepare,
 )
@@ -67,6 +68,7 @@ class PlantProcess:
         self._series: dict = {}
         self.trace_rows: list = []
         self.samples_per_s = float("nan")
+        self.connect_s: float | None = None  # how long the agents took to come up [s]
 
     # -- the run ---------------------------------------------------------------------------------
     def _connect(self, agents) -> float:
@@ -108,7 +110,6 @@ class PlantProcess:
             if self.out is not None
             else MemoryStore(sim.stride, sim.store_dtype)
         )
-        Path(self.out).mkdir(parents=True, exist_ok=True) if self.out is not None else None
         env = LoopEnvelopes(K, dt, p.built.kind.estimate, n)
         shapes = chunks.view(0)
         recorder = None
@@ -133,20 +134,20 @@ class PlantProcess:
         done = 0  # samples complete (their row written, the plant stepped)
         rows = 0
         bar = None
-        calls = _Calls()
+        calls = CompiledCalls()
         t_start = time.perf_counter()
         hold = getattr(p.plant, "hold", None)
         try:
             # the compiled laws typed and loaded before the run, so that its first sample does not pay for it
             calls.prepare(plant_measure, cplant, 0.0, ch.x[0])
             calls.prepare(plant_step, cplant, act, ch.v[0], ch.u[0], ch.theta[0], alive, ch.applied[0], 0.0, dt)
-            connect_s = self._connect(agents)
+            self.connect_s = connect_s = self._connect(agents)
             if self.out is not None:  # who is running, for the user (and the tests) while the run goes on
                 started = {
                     "deployment": self.spec["deployment"],
                     "endpoints": self.spec["connect"],
                     "plant_pid": os.getpid(),
-                    "agent_pids": [c.pid if c is not None else None for c in agents.children],
+                    "agent_pids": agents.pids(),
                     "connect_s": connect_s,
                 }
                 (Path(self.out) / "deployment.json").write_text(json.dumps(started, indent=1) + "\n")
@@ -202,7 +203,7 @@ class PlantProcess:
                         )
                         ok = np.all(np.abs(ch.u[j]) <= bmax_u)
                     if not ok:
-                        failure = self._first_failure(ch, j, held, bounds, t)
+                        failure = self._first_failure(chunks, j, held, bounds, t)
                     elif warn:
                         failure = _warning_failure(p, warn, t + dt)
                     else:
@@ -218,7 +219,6 @@ class PlantProcess:
                 else:
                     k = K
             self.samples_per_s = k / max(time.perf_counter() - t_start, 1e-9)
-            self.connect_s = connect_s
         except _Abort as exc:
             self.error = str(exc)
             interruption = Interruption(done * dt, K * dt, "DeployError")
@@ -295,28 +295,28 @@ class PlantProcess:
                 self.dead[i] = t
                 alive[i] = 0.0
 
-    def _first_failure(self, ch, j, held, bounds, t) -> Failure | None:
-        """The first agent with a value beyond its bound, in the loop's order (arms.loop.sample)."""
+    def _first_failure(self, chunks, j, held, bounds, t) -> Failure | None:
+        """The first agent with a value beyond its bound, in the loop's order (:func:`arms.loop.sample`),
+        described as ``arms run`` describes it; a controller's state lives in its agent's process, which
+        reports only which signal left its bound."""
+        ch = chunks.ch
         bmax_x, bmax_u = bounds[BOUNDS.max_abs_state], bounds[BOUNDS.max_abs_control]
         for i in range(self.n_agents):
-            for name, val in (("u_d", ch.u_d[j, i]), ("v", ch.v[j, i]), ("u", ch.u[j, i])):
+            code = 0
+            for sig, val in ((SIG.u_d, ch.u_d[j, i]), (SIG.v, ch.v[j, i]), (SIG.u, ch.u[j, i])):
                 if not abs(val) <= bmax_u:
-                    reason = "non-finite" if not np.isfinite(val) else f"|value| > bound {bmax_u:g}"
-                    return Failure(t, name, i + 1, float(val), reason)
-            code_c, code_i = int(held[i, ACT.code_controller]), int(held[i, ACT.code_inverse])
-            if code_i:
-                return Failure(
-                    t, "v", i + 1, float(ch.v[j, i]), "the Bouc–Wen inverse's Newton iteration did not converge"
-                )
+                    code = failure_code(i, sig)
+                    break
+            if not code and held[i, ACT.code_inverse]:
+                code = failure_code(i, SIG.inverse)
+            if code:
+                return _code_failure(self.prep, chunks, code, j)
+            code_c = int(held[i, ACT.code_controller])
             if code_c:
-                sig = decode_failure(code_c)[1]
-                name = self.prep.built.kind.state_signals[sig] if sig < 64 - CTRL0 else str(sig)
+                name = self.prep.built.kind.state_signals[decode_failure(code_c)[1]]
                 return Failure(t, name, i + 1, float("nan"), "beyond its bound (reported by the agent's process)")
-            x = ch.x[j, i]
-            if not np.all(np.abs(x) <= bmax_x):
-                val = float(x[np.argmax(~(np.abs(x) <= bmax_x))])
-                reason = "non-finite" if not np.isfinite(val) else f"|value| > bound {bmax_x:g}"
-                return Failure(t, LOOP_SIGNALS[3], i + 1, val, reason)
+            if not np.all(np.abs(ch.x[j, i]) <= bmax_x):
+                return _code_failure(self.prep, chunks, failure_code(i, SIG.x), j)
         return None
 
     def _take(self, k0, rows, chunks, acc, store, env, recorder) -> None:
@@ -337,10 +337,10 @@ class PlantProcess:
             "deployment": self.spec["deployment"],
             "agents": self.settings.agents,
             "processes": 1 + sum(c is not None for c in agents.children),
-            "agent_pids": [c.pid if c is not None else None for c in agents.children],
+            "agent_pids": agents.pids(),
             "samples": int(k),
             "samples_per_s": self.samples_per_s,
-            "connect_s": getattr(self, "connect_s", None),
+            "connect_s": self.connect_s,
             "deadline_misses": self.misses.tolist(),
             "deadline_miss_fraction": float(self.misses.sum() / max(k * self.n_agents, 1)),
             "stepped_without_every_neighbour": self.late_nbrs.tolist(),
@@ -424,28 +424,6 @@ class PlantProcess:
         if self.recorder is not None:
             self.recorder.close()
         self.bus.close()
-
-
-class _Calls:
-    """Compiled laws called from Python: the first call of each through numba's dispatcher, which
-    types its arguments, the next ones straight into the compiled function (``_compiled_for``)."""
-
-    def __init__(self):
-        self._entry: dict = {}
-
-    def prepare(self, fn, *args) -> None:
-        """Compile (or load from the cache) ``fn`` for these arguments' types, without calling it."""
-        sig = tuple(fn.typeof_pyval(a) for a in args)
-        fn.compile(sig)
-        self._entry[fn] = _compiled_for(fn, args)
-
-    def __call__(self, fn, *args):
-        entry = self._entry.get(fn)
-        if entry is None:
-            out = fn(*args)
-            self._entry[fn] = _compiled_for(fn, args)
-            return out
-        return entry(*args)
 
 
 class _Abort(Exception):
