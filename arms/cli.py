@@ -27,7 +27,7 @@ from . import __version__
 from .api import compare, finish_command, load, run, validate, viewer_url
 from .campaigns import parse_grid, parse_seeds, parse_topology, sweep
 from .campaigns.league import league
-from .deploy import DeployError, DeploySettings, deploy, replay_report
+from .deploy import EXIT_DEPLOY, DeployError, DeploySettings, deploy, replay_report
 from .design.analyze import analyze, table
 from .design.tune import TuneSpec, parse_param, tune
 from .outputs import OutputError, OutputProcess
@@ -35,7 +35,6 @@ from .processes import ViewerError, install_signal_handlers, scope, stop_all
 from .simulate import RunInterrupted
 
 EXIT_OK, EXIT_FAILED, EXIT_USAGE, EXIT_DIVERGED, EXIT_INTERRUPTED = 0, 1, 2, 3, 130
-EXIT_DEPLOY = 4  # a deployment that could not go on (arms.deploy.EXIT_DEPLOY)
 LOCALHOST = "127.0.0.1"
 DEFAULT_VIEWER = "rerun+http://127.0.0.1:9876/proxy"
 
@@ -393,7 +392,6 @@ def cmd_deploy(args) -> int:
         mode=args.mode,
         rate=args.rate,
         deadline=args.deadline,
-        agent_deadline=min(0.5, args.deadline / 2),
         listen=tuple(args.zenoh_listen or ("tcp/127.0.0.1:0",)),
         connect=tuple(args.zenoh_connect),
         deployment=args.deployment,

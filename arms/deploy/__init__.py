@@ -64,10 +64,10 @@ class DeploySettings:
 
     mode : ``lockstep`` or ``realtime``.  rate : real time factor of ``realtime`` (1.0 real time,
         0.25 four times slower).  deadline : the fraction of a sample period after which the
-        plant applies what has come.  agent_deadline : the fraction after its measurement after
-        which an agent steps on what it holds.  listen, connect : Zenoh endpoints of the plant
-        process (agents connect to the plant's first listen endpoint).  deployment : the key
-        namespace (default: a fresh one).  agents : ``local`` (started here) or ``external``
+        plant applies what has come.  agent_deadline : the fraction after its measurement
+        after which an agent steps on what it holds (None: ``min(0.5, deadline / 2)``).  listen,
+        connect : Zenoh endpoints of the plant process (agents connect to the plant's first listen
+        endpoint).  deployment : the key namespace (default: a fresh one).  agents : ``local`` (started here) or ``external``
         (started by the user, ``python -m arms.deploy.agent``; docs/deploy.md).
         connect_timeout : seconds for every agent to come up.  stall_timeout : seconds without
         progress in lockstep before the agents' liveness is checked again.  zenoh : further
@@ -77,7 +77,7 @@ class DeploySettings:
     mode: str = "lockstep"
     rate: float = 1.0
     deadline: float = 0.9
-    agent_deadline: float = 0.5
+    agent_deadline: float | None = None
     listen: tuple[str, ...] = (DEFAULT_LISTEN,)
     connect: tuple[str, ...] = ()
     deployment: str | None = None
@@ -85,6 +85,10 @@ class DeploySettings:
     connect_timeout: float = 120.0
     stall_timeout: float = 2.0
     zenoh: dict = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        if self.agent_deadline is None:
+            object.__setattr__(self, "agent_deadline", min(0.5, self.deadline / 2))
 
     def check(self) -> None:
         if self.mode not in MODES:
