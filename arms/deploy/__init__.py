@@ -67,7 +67,8 @@ class DeploySettings:
         plant applies what has come.  agent_deadline : the fraction after its measurement
         after which an agent steps on what it holds (None: ``min(0.5, deadline / 2)``).  listen,
         connect : Zenoh endpoints of the plant process (agents connect to the plant's first listen
-        endpoint).  deployment : the key namespace (default: a fresh one).  agents : ``local`` (started here) or ``external``
+        endpoint).  deployment : the key namespace (default: a fresh one).  agents : ``local``
+        (started here) or ``external``
         (started by the user, ``python -m arms.deploy.agent``; docs/deploy.md).
         connect_timeout : seconds for every agent to come up.  stall_timeout : seconds without
         progress in lockstep before the agents' liveness is checked again.  zenoh : further
