@@ -288,10 +288,12 @@ def test_the_layouts_doc_is_generated_from_the_declarations():
 def test_the_compiled_cache_is_keyed_by_the_files_with_compiled_code_or_layouts():
     """numba's cache folder is named by a hash of the files whose text the compiled code depends on:
     every file with a law, an entry point or a layout is in it; the recording (Rerun's
-    ``rr.Scalars.columns(...)``, no layout) and the command line are not, so editing them keeps the cache."""
+    ``rr.Scalars.columns(...)``, no layout), the command line and the deployment's processes (their
+    message layouts live with the laws) are not, so editing them keeps the cache."""
     names = {str(p.relative_to(ROOT)) for p in hashed_sources()}
     for must in ("arms/loop.py", "arms/core/abi.py", "controllers/paper.py", "controllers/hysteresis.py",
-                 "arms/deploy/laws.py", "arms/deploy/agent.py", "arms/core/layout.py"):  # fmt: skip
+                 "arms/deploy/laws.py", "arms/core/layout.py"):  # fmt: skip
         assert must in names, must
-    for never in ("arms/recording.py", "arms/cli.py", "arms/api.py", "arms/deploy/transport.py"):
+    for never in ("arms/recording.py", "arms/cli.py", "arms/api.py", "arms/deploy/transport.py",
+                  "arms/deploy/agent.py"):  # fmt: skip
         assert never not in names, never

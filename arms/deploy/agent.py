@@ -25,19 +25,14 @@ import numpy as np
 
 from arms.api import load
 from arms.core.abi import LEAD
-from arms.core.layout import columns
 from arms.loop import Actuator, Controller
 from arms.processes import Interrupted, install_signal_handlers
 from arms.simulate import CompiledCalls, prepare
 
-from .laws import agent_broadcast, agent_control
+from .laws import ACT, ME, agent_broadcast, agent_control
 from .transport import CTL, KIND, Bus
 
 __all__ = ["AgentController", "main", "ME", "ACT"]
-
-ME = columns("AgentRow", "row")  # the agent's one row of its arrays (an agent axis of length one)
-# an act message's head (then the controller's recorded signals):
-ACT = columns("ActMessage", "u_d", "v", "code_controller", "code_inverse", "heard")
 
 
 class AgentController:

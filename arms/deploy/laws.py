@@ -11,10 +11,15 @@ from __future__ import annotations
 
 from arms.core.contracts import ANALYTIC
 from arms.core.jit import law
+from arms.core.layout import columns
 from arms.loop import hysteresis, invert
 from arms.plants.analytic import rk4
 
-__all__ = ["agent_broadcast", "agent_control", "plant_measure", "plant_step"]
+__all__ = ["ACT", "ME", "agent_broadcast", "agent_control", "plant_measure", "plant_step"]
+
+ME = columns("AgentRow", "row")  # the agent's one row of its arrays (an agent axis of length one)
+# an act message's head (then the controller's recorded signals):
+ACT = columns("ActMessage", "u_d", "v", "code_controller", "code_inverse", "heard")
 
 
 @law

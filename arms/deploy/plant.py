@@ -30,8 +30,7 @@ from ..simulate import (
     prepare,
 )
 from ..storage import DiskStore, MemoryStore
-from .agent import ACT
-from .laws import plant_measure, plant_step
+from .laws import ACT, plant_measure, plant_step
 from .transport import CTL, KIND, Bus
 
 __all__ = ["PlantProcess", "write_trace"]
