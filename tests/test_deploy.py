@@ -9,6 +9,7 @@ deployment are dropped and counted.
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import json
 import os
@@ -17,6 +18,7 @@ import subprocess
 import sys
 import threading
 import time
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -29,7 +31,8 @@ import arms  # noqa: E402
 from arms.core.abi import LEAD  # noqa: E402
 from arms.deploy import DeployError, DeploySettings, deploy  # noqa: E402
 from arms.deploy.agent import AgentController  # noqa: E402
-from arms.deploy.transport import HEADER, KIND, Bus  # noqa: E402
+from arms.deploy.plant import STALLS_LOST, PlantProcess  # noqa: E402
+from arms.deploy.transport import HEADER, KIND, RUNTIME, TX_QUEUE, Bus, Log, use_runtime, zenoh_config  # noqa: E402
 from arms.processes import free_port  # noqa: E402
 from arms.recording import read_recording  # noqa: E402
 from arms.simulate import prepare  # noqa: E402
@@ -238,6 +241,41 @@ def test_lockstep_with_a_dead_agent_ends_with_a_clear_message(tmp_path):
     assert _gone(m["deployment"]["agent_pids"])
 
 
+@pytest.mark.slow
+def test_lockstep_with_a_stopped_agent_ends_with_a_clear_message(tmp_path):
+    """An agent alive but silent (SIGSTOP): lockstep gives up after STALLS_LOST stall timeouts with a
+    DeployError naming the sample and the agent, instead of waiting for ever; nothing is left running."""
+    out = tmp_path / "stop"
+    scn = arms.load("example2", duration=60)
+    box: dict = {}
+
+    def go():
+        try:
+            deploy(scn, "analytic", DeploySettings(stall_timeout=0.3), out=out, record=False)
+        except DeployError as exc:
+            box["error"] = str(exc)
+
+    th = threading.Thread(target=go)
+    th.start()
+    kids = _started(out)
+    time.sleep(0.5)
+    os.kill(kids[2], signal.SIGSTOP)
+    try:
+        th.join(timeout=60)
+    finally:
+        with contextlib.suppress(ProcessLookupError):  # ended by the deployment already
+            os.kill(kids[2], signal.SIGCONT)
+    assert not th.is_alive()
+    err = box.get("error", "")
+    assert "no control of sample" in err, box
+    listed = set(json.loads(err.split("from agents ")[1].split(" for ")[0]))
+    idx, w = scn.graph().neighbours  # agent 3 itself, and those of its out-neighbours waiting for its message
+    out_nbrs = {i + 1 for i in range(idx.shape[0]) for s in range(idx.shape[1]) if w[i, s] > 0 and idx[i, s] == 2}
+    assert 3 in listed and listed <= {3} | out_nbrs, (listed, out_nbrs)
+    assert f"{STALLS_LOST * 0.3:g} s" in box["error"]
+    assert _gone(kids)
+
+
 def test_sigterm_ends_every_process_of_a_deployment(tmp_path):
     """SIGTERM to `arms deploy`: exit 130, every agent process ended (by PID)."""
     out = tmp_path / "term"
@@ -267,6 +305,44 @@ def test_bad_input_is_one_line_and_exit_2(args, words, tmp_path):
     r = subprocess.run(cmd, capture_output=True, text=True, timeout=120)
     assert r.returncode == 2, r.stderr
     assert all(w in r.stderr for w in words), r.stderr
+
+
+def test_messages_sent_and_never_received_are_found_from_the_logs():
+    """A message agent j sent (it took that sample's measurement) that its out-neighbour never logged is
+    lost, and is replayed as lost; the last sample's messages are not counted (the run may stop first)."""
+    M, G = KIND["meas"], KIND["msg"]
+    # agent 1 (0-based 0) hears agent 2 (0-based 1); agent 2 hears nobody
+    net = SimpleNamespace(nbr_index=np.array([[1], [0]]), nbr_count=np.array([1, 0]))
+    fake = SimpleNamespace(prep=SimpleNamespace(network=net))
+    log1, log2 = Log(6, capacity=2), Log(6, capacity=2)  # grown as rows come
+    for k in range(4):
+        log1.add(M, k, -1, 0, 1, k)
+        log2.add(M, k, -1, 0, 1, k)
+    for k in (0, 2):  # agent 2's messages of samples 1 and 3 never reached agent 1
+        log1.add(G, k, 1, 0, 1, k)
+    assert log1.rows().shape == (6, 6)
+    lost = PlantProcess._lost(fake, {1: log1.rows(), 2: log2.rows()})
+    assert lost == {(2, 1): [1]}  # sample 3 is the last: left out
+
+
+def test_zenoh_configuration_of_a_deployment():
+    """Peer mode, no multicast, the deep transmission queue (transport.TX_QUEUE), the user's additions;
+    ZENOH_RUNTIME set once and never over the environment's."""
+    c = zenoh_config(["tcp/127.0.0.1:0"], [], {"transport/link/tx/lease": 12000})
+    assert json.loads(c.get_json("mode")) == "peer"
+    assert json.loads(c.get_json("scouting/multicast/enabled")) is False
+    assert json.loads(c.get_json("transport/link/tx/queue/size/data")) == TX_QUEUE["transport/link/tx/queue/size/data"]
+    assert json.loads(c.get_json("transport/link/tx/lease")) == 12000
+    saved = os.environ.pop("ZENOH_RUNTIME", None)
+    try:
+        use_runtime(RUNTIME)
+        assert os.environ["ZENOH_RUNTIME"] == RUNTIME
+        use_runtime("(app: (worker_threads: 2))")  # the first one set stays
+        assert os.environ["ZENOH_RUNTIME"] == RUNTIME
+    finally:
+        os.environ.pop("ZENOH_RUNTIME", None)
+        if saved is not None:
+            os.environ["ZENOH_RUNTIME"] = saved
 
 
 def test_message_format_round_trips():

@@ -46,7 +46,7 @@ from ..processes import LOCALHOST, Child, free_port
 from ..scenario import Scenario, ScenarioError
 from .agent import AgentController
 from .plant import PlantProcess
-from .transport import DEFAULT_LISTEN, token_of
+from .transport import DEFAULT_LISTEN, RUNTIME, token_of
 
 __all__ = ["deploy", "replay_report", "DeploySettings", "DeployError", "MODES", "EXIT_DEPLOY"]
 
@@ -72,7 +72,9 @@ class DeploySettings:
         (started by the user, ``python -m arms.deploy.agent``; docs/deploy.md).
         connect_timeout : seconds for every agent to come up.  stall_timeout : seconds without
         progress in lockstep before the agents' liveness is checked again.  zenoh : further
-        Zenoh configuration (path -> JSON value), e.g. TLS.
+        Zenoh configuration (path -> JSON value), e.g. TLS.  runtime : ``ZENOH_RUNTIME`` for every
+        process of the deployment (default :data:`~arms.deploy.transport.RUNTIME`, Zenoh's runtimes
+        on one thread; "" Zenoh's own; an environment's ``ZENOH_RUNTIME`` wins).
     """
 
     mode: str = "lockstep"
@@ -86,6 +88,7 @@ class DeploySettings:
     connect_timeout: float = 120.0
     stall_timeout: float = 2.0
     zenoh: dict = field(default_factory=dict)
+    runtime: str = RUNTIME
 
     def __post_init__(self) -> None:
         if self.agent_deadline is None:
@@ -210,6 +213,7 @@ def deploy(
             "agent_deadline": settings.agent_deadline,
             "agents_dir": str(work / "agents"),
             "zenoh": settings.zenoh,
+            "runtime": settings.runtime,
         }
         spec["scenario_toml"] = toml
         spec_path = work / "spec.json"

@@ -13,11 +13,13 @@ from __future__ import annotations
 
 import argparse
 import ctypes
+import gc
 import json
 import os
 import signal
 import sys
 import tempfile
+import threading
 import time
 from pathlib import Path
 
@@ -30,7 +32,7 @@ from arms.processes import Interrupted, install_signal_handlers
 from arms.simulate import CompiledCalls, prepare
 
 from .laws import ACT, ME, agent_broadcast, agent_control
-from .transport import CTL, KIND, Bus
+from .transport import CTL, KIND, RUNTIME, Bus, Log
 
 __all__ = ["AgentController", "main", "ME", "ACT"]
 
@@ -160,33 +162,40 @@ def main(argv: list[str] | None = None) -> int:
     me = AgentController(prep, i)
     del prep
     me.warm()
-    bus = Bus(spec["deployment"], int(spec["token"]), spec["agent_listen"], spec["connect"], spec.get("zenoh"))
-    log: list[tuple] = []  # (kind, k, sender, t_send, t_recv, used at sample)
+    # what the process built so far is never walked again, and no collection pauses a sample: what a
+    # message handler allocates is freed by reference counting (no cycles)
+    gc.freeze()
+    gc.disable()
+    bus = Bus(
+        spec["deployment"],
+        int(spec["token"]),
+        spec["agent_listen"],
+        spec["connect"],
+        spec.get("zenoh"),
+        spec.get("runtime", RUNTIME),
+    )
+    log = Log(6)  # (kind, k, sender, t_send, t_recv, used at sample)
     log_cpu = [0.0]  # the process's CPU time when it began to serve
     status = 0
     try:
-        bus.subscribe("meas", i)
-        bus.subscribe("ctl")
-        for j in me.in_nbrs:
-            bus.subscribe("msg", j)
-        pub_msg, pub_act, pub_ready = bus.publisher("msg", i), bus.publisher("act", i), bus.publisher("ready", i)
+        server = _Server(spec, me, bus, log, parent)
         t = os.times()
         log_cpu[0] = t.user + t.system
-        status = _serve(spec, me, bus, pub_msg, pub_act, pub_ready, log, parent)
+        status = server.serve()
     except Interrupted:
         status = 130
     except KeyboardInterrupt:
         status = 130
     finally:
+        bus.close()  # no handler runs after this: the log is complete
         _write_log(spec, i, log, bus, log_cpu[0])
-        bus.close()
         tmp.cleanup()
     return status
 
 
-def _write_log(spec: dict, i: int, log: list, bus: Bus, cpu0: float) -> None:
+def _write_log(spec: dict, i: int, log: Log, bus: Bus, cpu0: float) -> None:
     out = Path(spec["agents_dir"]) / f"agent-{i + 1:03d}.npz"
-    arr = np.array(log, np.int64).reshape(-1, 6)
+    arr = log.rows()
     tmp = out.with_suffix(".tmp.npz")
     t = os.times()
     np.savez(
@@ -200,62 +209,107 @@ def _write_log(spec: dict, i: int, log: list, bus: Bus, cpu0: float) -> None:
     os.replace(tmp, out)
 
 
-def _serve(spec, me: AgentController, bus: Bus, pub_msg, pub_act, pub_ready, log: list, parent: int) -> int:
-    lockstep = spec["mode"] == "lockstep"
-    period = spec["dt"] / spec["rate"] if not lockstep else 0.0
-    wait_frac = spec["agent_deadline"]
-    heard: set[int] = set()
-    k_meas = -1  # the sample of the measurement being served
-    stepped = -1  # the last sample stepped
-    step_at = 0.0  # realtime: when the sample k_meas is stepped at the latest (monotonic s)
-    got: set[int] = set()  # in-neighbours whose message of sample k_meas is held
-    n_in = len(me.in_nbrs)
-    out = np.zeros(len(ACT) + me.rec.shape[1])  # the act message: u_d, v, the two failure codes, neighbours heard, rec
-    K_CTL, K_MSG, K_MEAS = KIND["ctl"], KIND["msg"], KIND["meas"]
-    while True:
-        pending = k_meas > stepped
-        timeout = 1.0 if (lockstep or not pending) else step_at - time.monotonic()
-        m = bus.get(timeout)
-        if m is None:
-            if parent is not None and os.getppid() != parent:
-                return 4  # the plant process is gone
-            if not (pending and not lockstep):
-                continue
-        elif m.kind == K_CTL:
-            if m.k == CTL["stop"]:
-                return 0
-            if m.k == CTL["probe"]:
-                bus.send(pub_msg, "msg", -1, me.i, np.zeros(0))
-                bus.send(pub_ready, "ready", 0, me.i, np.array([len(heard), n_in], float))
-            continue
-        elif m.kind == K_MSG:
-            if m.k < 0:  # a probe
-                heard.add(m.sender)
-                continue
-            use = k_meas if (pending and m.k <= k_meas) else max(stepped + 1, m.k)
-            log.append((K_MSG, m.k, m.sender, m.t_send, m.t_recv, use))
-            if me.hold(m.sender, m.k, m.values) and m.k == k_meas:
-                got.add(m.sender)
-        elif m.kind == K_MEAS:  # the first measurement starts the run
-            if m.k <= k_meas:
-                continue
-            log.append((K_MEAS, m.k, -1, m.t_send, m.t_recv, m.k))
-            k_meas = m.k
-            me.measure(m.values)
-            bus.send(pub_msg, "msg", k_meas, me.i, me.broadcast())
-            # a neighbour's message of this sample may have come before the measurement (it is held already)
-            got = {j for j in me.in_nbrs if me.held_k[me.slot[j]] == k_meas}
-            step_at = time.monotonic() + wait_frac * period
-        pending = k_meas > stepped
-        if not pending:
-            continue
-        if len(got) < n_in and (lockstep or time.monotonic() < step_at):
-            continue
-        code_c, code_i = me.control(k_meas)
-        stepped = k_meas
-        out[: len(ACT)] = me.u_d[ME.row], me.v[ME.row], code_c, code_i, len(got)
+class _Server:
+    """The agent's side of the run: each message handled in Zenoh's thread as it comes (under one lock),
+    the main thread waiting for the end and, in real time, for the deadline of a sample not yet stepped."""
+
+    def __init__(self, spec, me: AgentController, bus: Bus, log: Log, parent: int | None):
+        self.me, self.bus, self.log, self.parent = me, bus, log, parent
+        self.lockstep = spec["mode"] == "lockstep"
+        self.period = spec["dt"] / spec["rate"] if not self.lockstep else 0.0
+        self.wait_frac = spec["agent_deadline"]
+        self.cond = threading.Condition()
+        self.status: int | None = None  # set when the run ends (the plant's stop: 0)
+        self.heard: set[int] = set()
+        self.k_meas = -1  # the sample of the measurement being served
+        self.stepped = -1  # the last sample stepped
+        self.step_at = 0.0  # realtime: when the sample k_meas is stepped at the latest (monotonic s)
+        self.got: set[int] = set()  # in-neighbours whose message of sample k_meas is held
+        self.n_in = len(me.in_nbrs)
+        self.out = np.zeros(len(ACT) + me.rec.shape[1])  # the act message: u_d, v, the codes, heard, rec
+        i = me.i
+        drop = not self.lockstep  # real time: nothing waits, a message the link cannot take is dropped
+        self.pub_msg, self.pub_act = bus.publisher("msg", i, drop=drop), bus.publisher("act", i, drop=drop)
+        self.pub_ready = bus.publisher("ready", i)
+        bus.subscribe("meas", i, on=self.on_message)
+        bus.subscribe("ctl", on=self.on_message)
+        for j in me.in_nbrs:
+            bus.subscribe("msg", j, on=self.on_message)
+
+    def on_message(self, m) -> None:
+        """One message, in Zenoh's thread."""
+        me, bus = self.me, self.bus
+        with self.cond:
+            if self.status is not None:
+                return
+            if m.kind == KIND["ctl"]:
+                if m.k == CTL["stop"]:
+                    self.status = 0
+                    self.cond.notify()
+                elif m.k == CTL["probe"]:
+                    bus.send(self.pub_msg, "msg", -1, me.i, np.zeros(0))
+                    bus.send(self.pub_ready, "ready", 0, me.i, np.array([len(self.heard), self.n_in], float))
+                return
+            if m.kind == KIND["msg"]:
+                if m.k < 0:  # a probe
+                    self.heard.add(m.sender)
+                    return
+                pending = self.k_meas > self.stepped
+                use = self.k_meas if (pending and m.k <= self.k_meas) else max(self.stepped + 1, m.k)
+                self.log.add(KIND["msg"], m.k, m.sender, m.t_send, m.t_recv, use)
+                if me.hold(m.sender, m.k, m.values) and m.k == self.k_meas:
+                    self.got.add(m.sender)
+            elif m.kind == KIND["meas"]:  # the first measurement starts the run
+                if m.k <= self.k_meas:
+                    return
+                self.log.add(KIND["meas"], m.k, -1, m.t_send, m.t_recv, m.k)
+                k = self.k_meas = m.k
+                me.measure(m.values)
+                bus.send(self.pub_msg, "msg", k, me.i, me.broadcast())
+                # a neighbour's message of this sample may have come before the measurement (it is held already)
+                self.got = {j for j in me.in_nbrs if me.held_k[me.slot[j]] == k}
+                if not self.lockstep:
+                    self.step_at = time.monotonic() + self.wait_frac * self.period
+                    self.cond.notify()  # the main thread keeps the sample's deadline
+            else:
+                return
+            if self.k_meas > self.stepped and len(self.got) == self.n_in:
+                bus.send(self.pub_act, "act", self.k_meas, me.i, self._step())
+
+    def _step(self) -> np.ndarray:
+        """The controller's step on what is held (under the lock); returns the act message to send."""
+        me, out = self.me, self.out
+        code_c, code_i = me.control(self.k_meas)
+        self.stepped = self.k_meas
+        out[: len(ACT)] = me.u_d[ME.row], me.v[ME.row], code_c, code_i, len(self.got)
         out[len(ACT) :] = me.rec[ME.row]
-        bus.send(pub_act, "act", k_meas, me.i, out)
+        return out
+
+    def serve(self) -> int:
+        """Wait for the end of the run (the plant's stop, its death, a handler's failure); in real time,
+        step a sample whose in-neighbours' messages have not all come by its deadline.
+
+        The control of such a sample is sent after the lock is released: a put may wait for Zenoh's
+        thread, which may be waiting for the lock in a handler.
+        """
+        cond = self.cond
+        while True:
+            late = None
+            with cond:
+                if self.status is not None:
+                    return self.status
+                pending = self.k_meas > self.stepped
+                wait = 1.0 if (self.lockstep or not pending) else self.step_at - time.monotonic()
+                if wait > 0:
+                    cond.wait(min(wait, 1.0))
+                if self.bus.failure is not None:
+                    raise self.bus.failure
+                if self.parent is not None and os.getppid() != self.parent:
+                    self.status = 4  # the plant process is gone
+                elif not self.lockstep and self.k_meas > self.stepped and time.monotonic() >= self.step_at:
+                    late = (self.k_meas, self._step().copy())
+            if late is not None:
+                self.bus.send(self.pub_act, "act", late[0], self.me.i, late[1])
 
 
 if __name__ == "__main__":

@@ -4,10 +4,12 @@ and the run's outputs (:mod:`arms.deploy`)."""
 from __future__ import annotations
 
 import csv
+import gc
 import json
 import os
+import threading
 import time
-from contextlib import nullcontext
+from contextlib import contextmanager, nullcontext
 from pathlib import Path
 
 import numpy as np
@@ -31,12 +33,13 @@ from ..simulate import (
 )
 from ..storage import DiskStore, MemoryStore
 from .laws import ACT, plant_measure, plant_step
-from .transport import CTL, KIND, Bus
+from .transport import CTL, KIND, Bus, Log
 
 __all__ = ["PlantProcess", "write_trace"]
 
 _NONE = np.zeros(0)
-ACT_HEAD = len(ACT)  # an act message's head (arms.deploy.agent.ACT), then the recorded signals
+STALLS_LOST = 5  # lockstep: stall_timeouts without progress, every agent alive, before the run ends
+ACT_HEAD = len(ACT)  # an act message's head (arms.deploy.laws.ACT), then the recorded signals
 
 
 class PlantProcess:
@@ -52,12 +55,23 @@ class PlantProcess:
         self.dead: dict[int, float] = {}  # agent -> the time its death was seen [s]
         self.misses = np.zeros(self.n_agents, np.int64)  # realtime: samples applied without the agent's control
         self.late_nbrs = np.zeros(self.n_agents, np.int64)  # samples an agent stepped without every neighbour
-        self.act_log: list[tuple] = []  # (k, agent, t_send, t_recv)
-        self.bus = Bus(spec["deployment"], int(spec["token"]), listen, list(settings.connect), settings.zenoh)
+        self.act_log = Log(4)  # (k, agent, t_send, t_recv)
+        # what the agents send, taken in Zenoh's thread (on_act, on_ready) under one lock:
+        self._cond = threading.Condition()
+        self._ready: dict[int, tuple[int, int]] = {}  # agent -> (in-neighbours heard, in-neighbours)
+        self._k = -1  # the sample being collected
+        self._waiting: set[int] = set()  # agents whose control of sample _k has not come
+        self._held = np.zeros((self.n_agents, ACT_HEAD + max(self.prep.built.width, 1)))  # each agent's newest control
+        self._held_k = np.full(self.n_agents, -1, np.int64)
+        self.bus = Bus(
+            spec["deployment"], int(spec["token"]), listen, list(settings.connect), settings.zenoh, settings.runtime
+        )
         try:
-            self.bus.subscribe("act", "*")
-            self.bus.subscribe("ready", "*")
-            self.pub_meas = [self.bus.publisher("meas", i) for i in range(self.n_agents)]
+            self.bus.subscribe("act", "*", on=self._on_act)
+            self.bus.subscribe("ready", "*", on=self._on_ready)
+            # real time: nothing waits, a message the link cannot take at once is dropped (lockstep: blocks)
+            drop = settings.mode == "realtime"
+            self.pub_meas = [self.bus.publisher("meas", i, drop=drop) for i in range(self.n_agents)]
             self.pub_ctl = self.bus.publisher("ctl")
         except BaseException:
             self.bus.close()
@@ -73,9 +87,10 @@ class PlantProcess:
     def _connect(self, agents) -> float:
         """Probe until every agent has heard each of its in-neighbours and the plant has heard it."""
         t0 = time.monotonic()
-        ready: dict[int, tuple[int, int]] = {}
+        ready = self._ready
         next_probe = 0.0
         while True:
+            self._raise_handler_failure()
             now = time.monotonic()
             if len(ready) == self.n_agents and all(h >= n for h, n in ready.values()):
                 return now - t0
@@ -91,9 +106,33 @@ class PlantProcess:
             if now >= next_probe:
                 self.bus.send(self.pub_ctl, "ctl", CTL["probe"], -1, _NONE)
                 next_probe = now + 0.1
-            m = self.bus.get(0.05)
-            if m is not None and m.kind == KIND["ready"]:
-                ready[m.sender] = (int(m.values[0]), int(m.values[1]))
+            with self._cond:
+                self._cond.wait(0.05)
+
+    def _on_ready(self, m) -> None:
+        """An agent's answer to a probe (Zenoh's thread)."""
+        if m.kind == KIND["ready"] and 0 <= m.sender < self.n_agents and m.values.size >= 2:
+            with self._cond:
+                self._ready[m.sender] = (int(m.values[0]), int(m.values[1]))
+
+    def _on_act(self, m) -> None:
+        """An agent's control (Zenoh's thread): held if newest; the main thread woken when the sample's
+        last awaited control has come."""
+        if m.kind != KIND["act"] or not 0 <= m.sender < self.n_agents:
+            return
+        with self._cond:
+            self.act_log.add(m.k, m.sender, m.t_send, m.t_recv)
+            if m.k > self._held_k[m.sender]:
+                self._held[m.sender, : m.values.size] = m.values
+                self._held_k[m.sender] = m.k
+            if m.k == self._k and m.sender in self._waiting:
+                self._waiting.discard(m.sender)
+                if not self._waiting:
+                    self._cond.notify()
+
+    def _raise_handler_failure(self) -> None:
+        if self.bus.failure is not None:
+            raise self.bus.failure
 
     def run(self, agents) -> RunResult:
         p, scn = self.prep, self.scn
@@ -122,7 +161,7 @@ class PlantProcess:
         n_in = np.asarray(p.network.nbr_count, float)
         alive = np.ones(N)
         meas_msg = np.zeros((N, n + 2))
-        held = np.zeros((N, ACT_HEAD + max(p.built.width, 1)))  # each agent's newest control
+        held = np.zeros_like(self._held)  # each agent's newest control, as applied at this sample
         held_k = np.full(N, -1, np.int64)
         R = ch.rec.shape[2]
         failure: Failure | None = None
@@ -154,7 +193,7 @@ class PlantProcess:
             wall0 = time.monotonic() + (0.05 if not lockstep else 0.0)
             t_start = time.perf_counter()
             noise = np.zeros((1, N))
-            with hold() if hold is not None else nullcontext():
+            with hold() if hold is not None else nullcontext(), _collector_paused():
                 for k in range(K):
                     j = k - k0
                     if (
@@ -177,12 +216,13 @@ class PlantProcess:
                     if not lockstep:
                         _sleep_until(wall0 + k * period)
                         self._check_dead(agents, t, alive)
+                    with self._cond:  # the controls awaited, before a measurement goes out
+                        self._k = k
+                        self._waiting = {i for i in range(N) if alive[i] and self._held_k[i] < k}
                     for i in range(N):
                         if alive[i]:
                             self.bus.send(self.pub_meas[i], "meas", k, -1, meas_msg[i])
-                    self._collect(
-                        k, held, held_k, alive, agents, lockstep, wall0 + (k + self.settings.deadline) * period
-                    )
+                    self._collect(k, held, held_k, agents, lockstep, wall0 + (k + self.settings.deadline) * period)
                     on_time = held_k == k
                     self.misses += (alive > 0) & ~on_time
                     self.late_nbrs += (alive > 0) & on_time & (held[:, ACT.heard] < n_in)
@@ -254,39 +294,40 @@ class PlantProcess:
             self._pending_interrupt = RunInterrupted(res)
         return res
 
-    def _collect(self, k, held, held_k, alive, agents, lockstep, deadline) -> None:
-        """The agents' controls of sample k: all of them (lockstep), or what has come by the deadline."""
+    def _collect(self, k, held, held_k, agents, lockstep, deadline) -> None:
+        """The agents' controls of sample k: all of them (lockstep), or what has come by the deadline;
+        then the newest of each agent's, copied into ``held``/``held_k``."""
         stall = self.settings.stall_timeout
-        waiting = {i for i in range(self.n_agents) if alive[i] and held_k[i] < k}
-        last_progress = time.monotonic()
-        while waiting:
-            now = time.monotonic()
-            if lockstep:
-                timeout = stall
-            else:
-                timeout = deadline - now
-                if timeout <= 0:
-                    return
-            m = self.bus.get(timeout)
-            if m is None:
-                if lockstep and time.monotonic() - last_progress >= stall:
-                    dead = agents.dead()
-                    if dead:
-                        raise _Abort(
-                            f"{agents.describe(dead[0])} died at t ≈ {k * self.scn.simulation.dt:.4f} s: "
-                            "a lockstep deployment cannot go on without it"
-                        )
-                    last_progress = time.monotonic()
-                continue
-            if m.kind != KIND["act"] or not 0 <= m.sender < self.n_agents:
-                continue
-            self.act_log.append((m.k, m.sender, m.t_send, m.t_recv))
-            if m.k > held_k[m.sender]:
-                held[m.sender, : m.values.size] = m.values
-                held_k[m.sender] = m.k
-            if m.k == k:
-                waiting.discard(m.sender)
-                last_progress = time.monotonic()
+        with self._cond:
+            last, stalls = len(self._waiting), 0
+            while self._waiting:
+                self._raise_handler_failure()
+                if lockstep:
+                    if not self._cond.wait(stall) and len(self._waiting) == last:
+                        dead = agents.dead()
+                        if dead:
+                            raise _Abort(
+                                f"{agents.describe(dead[0])} died at t ≈ {k * self.scn.simulation.dt:.4f} s: "
+                                "a lockstep deployment cannot go on without it"
+                            )
+                        stalls += 1
+                        if stalls >= STALLS_LOST:  # every agent alive, and nothing comes
+                            raise _Abort(
+                                f"no control of sample {k} from agents {sorted(i + 1 for i in self._waiting)} for "
+                                f"{stalls * stall:g} s, every agent alive: an agent stopped, or a message "
+                                "was lost (docs/deploy.md)"
+                            )
+                    else:
+                        stalls = 0
+                    last = len(self._waiting)
+                else:
+                    timeout = deadline - time.monotonic()
+                    if timeout <= 0:
+                        break
+                    self._cond.wait(timeout)
+            self._raise_handler_failure()
+            held[:] = self._held
+            held_k[:] = self._held_k
 
     def _check_dead(self, agents, t: float, alive) -> None:
         for i in agents.dead():
@@ -364,12 +405,14 @@ class PlantProcess:
         foreign = 0
         cpu = []
         files = sorted(Path(folder).glob("agent-*.npz"))
+        logs: dict[int, np.ndarray] = {}
         for f in files:
-            to = int(f.stem.split("-")[1])
             with np.load(f) as z:
-                log = z["log"]
+                logs[int(f.stem.split("-")[1])] = z["log"]
                 foreign += int(z["foreign"])
                 cpu.append(float(z["cpu_serving_s"]))
+        lost = self._lost(logs)
+        for to, log in logs.items():
             for kind, k, sender, ts, tr, used in log:
                 lat = (tr - ts) * 1e-9
                 link = f"plant->{to}" if kind == KIND["meas"] else f"{sender + 1}->{to}"
@@ -377,7 +420,9 @@ class PlantProcess:
                 self._series.setdefault(link, []).append(k * dt)
                 if kind != KIND["meas"]:
                     self.trace_rows.append((k * dt, sender + 1, to, max(int(used) - int(k), 0) * dt))
-        for k, i, ts, tr in self.act_log:
+        for (j, to), ks in lost.items():  # sent, never received: replayed as lost
+            self.trace_rows.extend((k * dt, j, to, None) for k in ks)
+        for k, i, ts, tr in self.act_log.rows().tolist():
             hops.setdefault(f"{i + 1}->plant", []).append((tr - ts) * 1e-9)
             self._series.setdefault(f"{i + 1}->plant", []).append(k * dt)
         self._series = {link: (t, hops[link]) for link, t in self._series.items()}
@@ -389,12 +434,34 @@ class PlantProcess:
                     self.trace_rows.append((t_dead, j + 1, i + 1, None))
         self.trace_rows.sort(key=lambda r: (r[0], r[1], r[2]))
         self.latency = _latency_summary(hops, res.metrics["deployment"])
+        self.latency["lost_messages"] = {
+            "agent_to_agent": int(sum(len(v) for v in lost.values())),
+            "per_link": {f"{j}->{to}": len(v) for (j, to), v in sorted(lost.items()) if v},
+        }
+        res.metrics["deployment"]["lost_messages"] = self.latency["lost_messages"]["agent_to_agent"]
         self.latency["foreign_messages"] = {"plant": self.bus.foreign, "agents": foreign}
         res.metrics["deployment"]["foreign_messages"] = self.bus.foreign + foreign
         res.metrics["deployment"]["latency_s"] = self.latency["overall"]
         t = os.times()
         res.metrics["deployment"]["cpu_s"] = {"plant": t.user + t.system, "agents": cpu}
         return len(files)
+
+    def _lost(self, logs: dict[int, np.ndarray]) -> dict[tuple[int, int], list[int]]:
+        """Agent-to-agent messages sent and never received, per link (1-based agents): agent j sends its
+        message at every sample whose measurement it took (its log's meas rows); the last sample's
+        messages are left out (the run may stop before they arrive), as are the links of a dead sender
+        from its death on."""
+        nbr, cnt = np.asarray(self.prep.network.nbr_index), np.asarray(self.prep.network.nbr_count)
+        last = max((int(log[:, 1].max()) for log in logs.values() if log.size), default=-1)
+        sent = {j: set(log[log[:, 0] == KIND["meas"], 1].tolist()) - {last} for j, log in logs.items()}
+        out = {}
+        for to, log in logs.items():
+            msgs = log[log[:, 0] == KIND["msg"]]
+            for j0 in nbr[to - 1, : int(cnt[to - 1])]:
+                j = int(j0) + 1
+                got = set(msgs[msgs[:, 2] == j - 1, 1].tolist())
+                out[j, to] = sorted(sent.get(j, set()) - got)
+        return out
 
     def finish_recording(self, res: RunResult) -> None:
         """The recording's per-link latency and metrics, then its footer (the file is complete after this)."""
@@ -490,6 +557,20 @@ def _latency_figure(lat: dict, path: Path) -> Path:
     fig.savefig(path, dpi=110)
     plt.close(fig)
     return path
+
+
+@contextmanager
+def _collector_paused():
+    """Python's cyclic garbage collector off during the run's loop, as it was after: the loop makes no
+    reference cycles (what it allocates is freed by reference counting), and a collection's pause
+    would land in some sample of a real-time run as a missed deadline."""
+    was = gc.isenabled()
+    gc.disable()
+    try:
+        yield
+    finally:
+        if was:
+            gc.enable()
 
 
 def write_trace(path: Path, rows) -> None:

@@ -18,27 +18,65 @@ A message is a fixed header (:data:`HEADER`: the deployment's token, the sample 
 the kind, the send time in ns of the wall clock) and float64 values.  The token is a hash of the
 deployment's name and of its resolved scenario: a message on the namespace with another token (a
 stale process of an earlier deployment of that name, or of another scenario) is dropped and
-counted (:attr:`Bus.foreign`).  Every subscription feeds one inbox (a queue), which the process
-reads with a timeout; each message carries the time its callback ran (its receive time).
+counted (:attr:`Bus.foreign`).  A subscription either hands each message to a function of the
+process, called in Zenoh's own thread as the message comes (``on=``: no thread in between, the way
+the agents and the plant's run take them), or feeds one inbox (a queue) read with a timeout; each
+message carries the time it was taken from the wire (its receive time).
+
+Zenoh's runtimes (network, transmission, reception, acceptance) are handed over to one
+(:data:`RUNTIME`, set as ``ZENOH_RUNTIME`` unless the environment sets it): thirteen processes on
+two cores then switch between far fewer threads (benchmarks/deploy.py measures both).
 """
 
 from __future__ import annotations
 
 import hashlib
 import json
+import os
 import queue
 import struct
+import threading
 import time
 from typing import NamedTuple
 
 import numpy as np
 
-__all__ = ["Bus", "Message", "HEADER", "KIND", "token_of", "zenoh_config", "DEFAULT_LISTEN"]
+__all__ = [
+    "Bus",
+    "Log",
+    "Message",
+    "HEADER",
+    "KIND",
+    "RUNTIME",
+    "TX_QUEUE",
+    "token_of",
+    "use_runtime",
+    "zenoh_config",
+    "DEFAULT_LISTEN",
+]
 
 HEADER = struct.Struct("<QqiiQ")  # token, sample k, sender (agent 0-based; -1 the plant), kind, t_send [ns]
 KIND = {"meas": 1, "msg": 2, "act": 3, "ctl": 4, "ready": 5}
 CTL = {"probe": -1, "start": -2, "stop": -3}  # the sample field of a ctl message
 DEFAULT_LISTEN = "tcp/127.0.0.1:0"  # 0: a free port, chosen when the deployment starts
+# Zenoh's runtimes handed over to its application runtime (``ZENOH_RUNTIME``, Zenoh's RON syntax);
+# "" leaves Zenoh's own (a pool of threads per runtime):
+RUNTIME = "(rx: (handover: app), acc: (handover: app), tx: (handover: app), net: (handover: app))"
+
+
+# The transmission queue of each link, in batches (Zenoh's default is 2, its maximum 16).  An express
+# message takes a batch; with the runtimes on one thread, a handler that puts while that thread has
+# not yet written the link's queued batches would find it full and, under blocking congestion control,
+# wait for itself until Zenoh closes the link (5 s): measured here with the default of 2 (a deployed
+# real-time run at rate 0.25 then shows 5-10 s latencies), never with 16.
+TX_QUEUE = {"transport/link/tx/queue/size/data": 16}
+
+
+def use_runtime(runtime: str | None) -> None:
+    """``ZENOH_RUNTIME`` for this process and the processes it starts, unless the environment set it;
+    read by Zenoh when it starts its runtimes (the first session of the process)."""
+    if runtime and "ZENOH_RUNTIME" not in os.environ:
+        os.environ["ZENOH_RUNTIME"] = runtime
 
 
 def token_of(deployment: str, scenario_toml: str) -> int:
@@ -57,12 +95,32 @@ def zenoh_config(listen: list[str], connect: list[str], extra: dict | None = Non
     c = zenoh.Config()
     c.insert_json5("mode", '"peer"')
     c.insert_json5("scouting/multicast/enabled", "false")
+    for path, value in TX_QUEUE.items():
+        c.insert_json5(path, json.dumps(value))
     c.insert_json5("listen/endpoints", json.dumps(list(listen)))
     if connect:
         c.insert_json5("connect/endpoints", json.dumps(list(connect)))
     for path, value in (extra or {}).items():
         c.insert_json5(path, json.dumps(value))
     return c
+
+
+class Log:
+    """Rows of integers in one growing array (a message log): no object per row for Python's garbage
+    collector to walk, whose full passes over a long run's rows would pause a real-time process."""
+
+    def __init__(self, width: int, capacity: int = 4096):
+        self._a = np.zeros((capacity, width), np.int64)
+        self.n = 0
+
+    def add(self, *row: int) -> None:
+        if self.n == self._a.shape[0]:
+            self._a = np.concatenate([self._a, np.zeros_like(self._a)])
+        self._a[self.n] = row
+        self.n += 1
+
+    def rows(self) -> np.ndarray:
+        return self._a[: self.n]
 
 
 class Message(NamedTuple):
@@ -79,7 +137,16 @@ class Message(NamedTuple):
 class Bus:
     """One process's Zenoh session: publishers by key, and every subscription into one inbox."""
 
-    def __init__(self, deployment: str, token: int, listen: list[str], connect: list[str], extra: dict | None = None):
+    def __init__(
+        self,
+        deployment: str,
+        token: int,
+        listen: list[str],
+        connect: list[str],
+        extra: dict | None = None,
+        runtime: str | None = RUNTIME,
+    ):
+        use_runtime(runtime)
         import zenoh
 
         self._zenoh = zenoh
@@ -88,6 +155,8 @@ class Bus:
         self.inbox: queue.SimpleQueue = queue.SimpleQueue()
         self.foreign = 0  # messages on the namespace from outside the deployment (another token), dropped
         self.malformed = 0
+        self.failure: BaseException | None = None  # the first exception a handler raised (``on=``)
+        self.failed = threading.Event()
         self.session = zenoh.open(zenoh_config(listen, connect, extra))
         self._pubs: dict[str, object] = {}
         self._subs: list = []
@@ -95,15 +164,16 @@ class Bus:
     def key(self, *parts) -> str:
         return "/".join((self.prefix, *(str(p) for p in parts)))
 
-    def publisher(self, *parts, express: bool = True):
-        """A publisher on ``prefix/parts...`` (reliable, blocking under congestion; ``express``: sent at
-        once, not batched with the next messages)."""
+    def publisher(self, *parts, express: bool = True, drop: bool = False):
+        """A publisher on ``prefix/parts...`` (reliable; under congestion it blocks, or with ``drop`` drops
+        the message; ``express``: sent at once, not batched with the next messages)."""
         z = self._zenoh
         key = self.key(*parts)
+        cc = z.CongestionControl.DROP if drop else z.CongestionControl.BLOCK
         pub = self.session.declare_publisher(
-            key, congestion_control=z.CongestionControl.BLOCK, express=express, reliability=z.Reliability.RELIABLE
+            key, congestion_control=cc, express=express, reliability=z.Reliability.RELIABLE
         )
-        self._pubs[key] = pub
+        self._pubs[key, drop] = pub
         return pub
 
     def send(self, pub, kind: str, k: int, sender: int, values: np.ndarray) -> int:
@@ -113,9 +183,15 @@ class Bus:
         pub.put(head + values.tobytes())  # values: a contiguous float64 array
         return t
 
-    def subscribe(self, *parts) -> None:
-        """Messages on ``prefix/parts...`` go to the inbox."""
-        inbox, token, size = self.inbox, self.token, HEADER.size
+    def subscribe(self, *parts, on=None) -> None:
+        """Messages on ``prefix/parts...`` go to ``on(message)``, called in Zenoh's thread as each comes
+        (one message at a time per subscription: ``on`` must not block), or to the inbox.
+
+        An exception ``on`` raises is kept (:attr:`failure`, :attr:`failed` set) and ends the
+        subscription's use: the process's main thread, waiting on :attr:`failed`, raises it.
+        """
+        token, size = self.token, HEADER.size
+        put = self.inbox.put if on is None else on
 
         def on_sample(sample) -> None:
             t_recv = time.time_ns()
@@ -127,9 +203,16 @@ class Bus:
             if tok != token:
                 self.foreign += 1
                 return
-            inbox.put(Message(kind, k, sender, t_send, t_recv, np.frombuffer(raw, np.float64, offset=size)))
+            if self.failure is not None:
+                return
+            try:
+                put(Message(kind, k, sender, t_send, t_recv, np.frombuffer(raw, np.float64, offset=size)))
+            except BaseException as exc:  # noqa: BLE001 - raised again in the main thread
+                self.failure = exc
+                self.failed.set()
 
-        self._subs.append(self.session.declare_subscriber(self.key(*parts), on_sample))
+        handler = on_sample if on is None else self._zenoh.handlers.Callback(on_sample, indirect=False)
+        self._subs.append(self.session.declare_subscriber(self.key(*parts), handler))
 
     def get(self, timeout: float) -> Message | None:
         """The next message, or None after ``timeout`` seconds."""
