@@ -171,6 +171,8 @@ def _deploy_args(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument("--zenoh-set", action="append", default=[], metavar="PATH=JSON",
                    help="a Zenoh configuration entry for every process (repeatable; docs/deploy.md)")  # fmt: skip
+    p.add_argument("--zenoh-runtime", default=None, metavar="RON",
+                   help="ZENOH_RUNTIME of every process (default: its runtimes on one thread; '' its own)")  # fmt: skip
     p.add_argument("--deployment", default=None, help="the key namespace (default: a fresh one per deployment)")
     p.add_argument(
         "--agents",
@@ -398,6 +400,7 @@ def cmd_deploy(args) -> int:
         agents=args.agents,
         connect_timeout=args.connect_timeout,
         zenoh=zenoh,
+        **({} if args.zenoh_runtime is None else {"runtime": args.zenoh_runtime}),
     )
     try:
         res = deploy(scn, kind, settings, out=out, record=not args.no_rrd, progress=not args.no_progress,

@@ -3,21 +3,25 @@
     python benchmarks/deploy.py [--duration 2] [--json OUT.json]
 
 1. The in-process loop (``arms run``) on Example 2, analytic: samples per second of its loop.
-2. ``arms deploy --mode lockstep``: samples per second, 13 processes over Zenoh.
+2. ``arms deploy --mode lockstep``: samples per second, 13 processes over Zenoh, with the
+   deployment's Zenoh runtimes on one thread (``arms.deploy.transport.RUNTIME``) and with Zenoh's
+   own (a pool of threads per runtime).
 3. Bare Zenoh lockstep: the same 13 processes and the same messages per sample (12 measurements,
    each agent's message to its out-neighbours on Fig. 4's graph, 12 controls back), with no
-   controller and no plant: the ceiling the middleware itself sets on this machine.
+   controller and no plant: the ceiling the middleware itself sets on this machine (both runtimes).
 4. A bare Zenoh ping-pong between two processes (64-byte payloads): round trip p50, p99, max.
-5. ``arms deploy --mode realtime`` at rates 0.1 and 0.25: one-way latency p50/p99 and the
-   fraction of missed deadlines.
+5. ``arms deploy --mode realtime`` at rates 0.1, 0.25 and 1.0: one-way latency p50/p99, the
+   fraction of missed deadlines and the messages lost.
 
-Ratios are of figures measured side by side in this run; the machine's load moves them all.
+Each figure comes from a process of its own (Zenoh reads its runtime once per process).  Ratios
+are of figures measured side by side in this run; the machine's load moves them all.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
 import queue
 import subprocess
 import sys
@@ -70,7 +74,8 @@ def _bare_agent(i: int, nbrs: list[int], endpoint: str) -> None:
 
 
 def bare_lockstep(samples: int = 3000) -> float:
-    """Samples per second of a lockstep exchange with Example 2's messages and no computation."""
+    """Samples per second of a lockstep exchange with Example 2's messages and no computation (the
+    agents take this process's ``ZENOH_RUNTIME``)."""
     import zenoh
 
     import arms
@@ -156,12 +161,54 @@ def ping_pong(n: int = 3000) -> dict:
     return {"p50": float(np.percentile(a, 50)), "p99": float(np.percentile(a, 99)), "max": float(a.max())}
 
 
+RATES = (0.1, 0.25, 1.0)
+
+
+def _one(what: str, rate: str, runtime: str, duration: float) -> dict:
+    """One figure, in this process (``--one``)."""
+    from arms.deploy.transport import use_runtime
+
+    use_runtime(runtime)
+    if what == "bare":
+        return {"samples_per_s": bare_lockstep()}
+    if what == "pingpong":
+        return ping_pong()
+    import arms
+    from arms.deploy import DeploySettings, deploy
+
+    scn = arms.load("example2", duration=duration)
+    if what == "loop":
+        arms.run(scn, "analytic")  # compiled and cached
+        res = arms.run(scn, "analytic")
+        return {"in_process_loop_samples_per_s": res.metrics["steps"] / res.metrics["loop_elapsed_s"]}
+    mode = "lockstep" if what == "lockstep" else "realtime"
+    d = deploy(scn, "analytic", DeploySettings(mode=mode, rate=float(rate) or 1.0, runtime=runtime)).metrics
+    d = d["deployment"]
+    return {
+        "samples_per_s": d["samples_per_s"],
+        "cpu_s_per_agent_sample": sum(d["cpu_s"]["agents"]) / max(d["samples"] * len(d["cpu_s"]["agents"]), 1),
+        "latency_s": d["latency_s"],
+        "deadline_miss_fraction": d["deadline_miss_fraction"],
+        "lost_messages": d["lost_messages"],
+    }
+
+
+def _child(what: str, rate: float, runtime: str, duration: float) -> dict:
+    env = {k: v for k, v in os.environ.items() if k != "ZENOH_RUNTIME"}
+    cmd = [sys.executable, str(HERE), "--one", what, str(rate), runtime, "--duration", str(duration)]
+    r = subprocess.run(cmd, capture_output=True, text=True, env=env, check=False)
+    if r.returncode != 0:
+        raise RuntimeError(f"{what} at rate {rate}: {r.stderr.strip().splitlines()[-1:]}")
+    return json.loads(r.stdout.strip().splitlines()[-1])
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--duration", type=float, default=2.0, help="simulated seconds of each run")
     ap.add_argument("--json", type=Path, default=None, help="write the figures here")
     ap.add_argument("--bare-agent", nargs=3, help=argparse.SUPPRESS)
     ap.add_argument("--pong", help=argparse.SUPPRESS)
+    ap.add_argument("--one", nargs=3, metavar=("WHAT", "RATE", "RUNTIME"), help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
     if args.bare_agent:
         i, nbrs, ep = args.bare_agent
@@ -170,44 +217,45 @@ def main(argv=None) -> int:
     if args.pong:
         _pong(args.pong)
         return 0
+    if args.one:
+        print(json.dumps(_one(*args.one, duration=args.duration)))
+        return 0
 
-    import arms
-    from arms.deploy import DeploySettings, deploy
+    from arms.deploy.transport import RUNTIME
 
-    scn = arms.load("example2", duration=args.duration)
-    arms.run(scn, "analytic")  # compiled and cached
-    res = arms.run(scn, "analytic")
-    loop = res.metrics["steps"] / res.metrics["loop_elapsed_s"]
-    out = {"in_process_loop_samples_per_s": loop}
-    dep = deploy(scn, "analytic", DeploySettings(mode="lockstep")).metrics["deployment"]
-    out["lockstep_samples_per_s"] = dep["samples_per_s"]
-    out["lockstep_cpu_s_per_agent"] = dep["cpu_s"]["agents"]
-    out["bare_zenoh_lockstep_samples_per_s"] = bare_lockstep()
-    out["bare_ping_pong_rtt_s"] = ping_pong()
-    for rate in (0.1, 0.25):
-        d = deploy(scn, "analytic", DeploySettings(mode="realtime", rate=rate)).metrics["deployment"]
-        out[f"realtime_{rate}"] = {
-            "latency_s": d["latency_s"],
-            "deadline_miss_fraction": d["deadline_miss_fraction"],
-            "samples_per_s": d["samples_per_s"],
-        }
+    out = _child("loop", 0, RUNTIME, args.duration)
+    loop = out["in_process_loop_samples_per_s"]
+    one = _child("lockstep", 0, RUNTIME, args.duration)
+    own = _child("lockstep", 0, "", args.duration)
+    out["lockstep_samples_per_s"] = one["samples_per_s"]
+    out["lockstep_cpu_s_per_agent_sample"] = one["cpu_s_per_agent_sample"]
+    out["lockstep_samples_per_s_zenoh_own_runtime"] = own["samples_per_s"]
+    out["bare_zenoh_lockstep_samples_per_s"] = _child("bare", 0, RUNTIME, args.duration)["samples_per_s"]
+    out["bare_zenoh_lockstep_samples_per_s_zenoh_own_runtime"] = _child("bare", 0, "", args.duration)["samples_per_s"]
+    out["bare_ping_pong_rtt_s"] = _child("pingpong", 0, RUNTIME, args.duration)
+    for rate in RATES:
+        out[f"realtime_{rate}"] = _child("realtime", rate, RUNTIME, args.duration)
     print(f"in-process loop            {loop:10.0f} samples/s")
     print(f"deployed, lockstep         {out['lockstep_samples_per_s']:10.0f} samples/s  (13 processes over Zenoh)")
+    print(f"  with Zenoh's own runtime {out['lockstep_samples_per_s_zenoh_own_runtime']:10.0f} samples/s")
     bare = out["bare_zenoh_lockstep_samples_per_s"]
     print(f"bare Zenoh lockstep        {bare:10.0f} samples/s  (same messages, no work)")
+    print(f"  with Zenoh's own runtime {out['bare_zenoh_lockstep_samples_per_s_zenoh_own_runtime']:10.0f} samples/s")
     print(
-        f"  deployed / bare          {out['lockstep_samples_per_s'] / out['bare_zenoh_lockstep_samples_per_s']:10.2f}"
+        f"  deployed / bare          {out['lockstep_samples_per_s'] / bare:10.2f}"
         f";  in-process / deployed {loop / out['lockstep_samples_per_s']:.0f}"
+        f";  CPU per agent and sample {1e6 * out['lockstep_cpu_s_per_agent_sample']:.0f} us"
     )
     pp = out["bare_ping_pong_rtt_s"]
     us = {k: 1e6 * v for k, v in pp.items()}
     print(f"bare ping-pong round trip  p50 {us['p50']:.0f} us, p99 {us['p99']:.0f} us, max {us['max']:.0f} us")
-    for rate in (0.1, 0.25):
+    for rate in RATES:
         r = out[f"realtime_{rate}"]
         lat = r["latency_s"]
         print(
             f"deployed, realtime {rate:<5}   one-way p50 {1e6 * lat['p50']:.0f} us, p99 {1e6 * lat['p99']:.0f} us; "
-            f"missed deadlines {100 * r['deadline_miss_fraction']:.2f} %"
+            f"missed deadlines {100 * r['deadline_miss_fraction']:.2f} %; lost {r['lost_messages']}; "
+            f"paced at {r['samples_per_s']:.0f} of {1000 * rate:.0f} samples/s"
         )
     if args.json is not None:
         args.json.write_text(json.dumps(out, indent=2) + "\n")

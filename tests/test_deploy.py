@@ -298,6 +298,7 @@ def test_sigterm_ends_every_process_of_a_deployment(tmp_path):
         (["--mode", "realtime", "--rate", "0"], ["--rate"]),
         (["--mode", "fast"], ["--mode"]),
         (["--mode", "realtime", "--deadline", "1.5"], ["--deadline"]),
+        (["--zenoh-runtime", "(bad"], ["Zenoh could not start", "ZENOH_RUNTIME = '(bad'"]),
     ],
 )
 def test_bad_input_is_one_line_and_exit_2(args, words, tmp_path):

@@ -24,8 +24,9 @@ the agents and the plant's run take them), or feeds one inbox (a queue) read wit
 message carries the time it was taken from the wire (its receive time).
 
 Zenoh's runtimes (network, transmission, reception, acceptance) are handed over to one
-(:data:`RUNTIME`, set as ``ZENOH_RUNTIME`` unless the environment sets it): thirteen processes on
-two cores then switch between far fewer threads (benchmarks/deploy.py measures both).
+(:data:`RUNTIME`, set as ``ZENOH_RUNTIME`` while the session opens, unless the environment sets
+it): thirteen processes on two cores then switch between far fewer threads (benchmarks/deploy.py
+measures both).
 """
 
 from __future__ import annotations
@@ -40,6 +41,8 @@ import time
 from typing import NamedTuple
 
 import numpy as np
+
+from ..scenario import ScenarioError
 
 __all__ = [
     "Bus",
@@ -72,11 +75,14 @@ RUNTIME = "(rx: (handover: app), acc: (handover: app), tx: (handover: app), net:
 TX_QUEUE = {"transport/link/tx/queue/size/data": 16}
 
 
-def use_runtime(runtime: str | None) -> None:
-    """``ZENOH_RUNTIME`` for this process and the processes it starts, unless the environment set it;
-    read by Zenoh when it starts its runtimes (the first session of the process)."""
+def use_runtime(runtime: str | None) -> bool:
+    """``ZENOH_RUNTIME`` for this process, unless the environment set it; read by Zenoh when it starts
+    its runtimes (the first session of the process; :class:`Bus` takes it away again once its session
+    is open, and every agent sets its own from the deployment's spec).  True if set here."""
     if runtime and "ZENOH_RUNTIME" not in os.environ:
         os.environ["ZENOH_RUNTIME"] = runtime
+        return True
+    return False
 
 
 def token_of(deployment: str, scenario_toml: str) -> int:
@@ -146,7 +152,7 @@ class Bus:
         extra: dict | None = None,
         runtime: str | None = RUNTIME,
     ):
-        use_runtime(runtime)
+        set_here = use_runtime(runtime)
         import zenoh
 
         self._zenoh = zenoh
@@ -157,7 +163,17 @@ class Bus:
         self.malformed = 0
         self.failure: BaseException | None = None  # the first exception a handler raised (``on=``)
         self.failed = threading.Event()
-        self.session = zenoh.open(zenoh_config(listen, connect, extra))
+        rt = os.environ.get("ZENOH_RUNTIME")
+        try:
+            self.session = zenoh.open(zenoh_config(listen, connect, extra))
+        except BaseException as exc:  # noqa: BLE001 - Zenoh panics (pyo3's PanicException) on a bad runtime
+            if type(exc).__name__ != "PanicException":
+                raise
+            first = str(exc).splitlines()[0][:300]
+            raise ScenarioError(f"Zenoh could not start (ZENOH_RUNTIME = {rt!r}): {first}") from None
+        finally:  # read by now: the caller's environment is left as it was (its later processes unaffected)
+            if set_here:
+                os.environ.pop("ZENOH_RUNTIME", None)
         self._pubs: dict[str, object] = {}
         self._subs: list = []
 
