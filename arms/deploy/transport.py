@@ -18,10 +18,9 @@ A message is a fixed header (:data:`HEADER`: the deployment's token, the sample 
 the kind, the send time in ns of the wall clock) and float64 values.  The token is a hash of the
 deployment's name and of its resolved scenario: a message on the namespace with another token (a
 stale process of an earlier deployment of that name, or of another scenario) is dropped and
-counted (:attr:`Bus.foreign`).  A subscription either hands each message to a function of the
-process, called in Zenoh's own thread as the message comes (``on=``: no thread in between, the way
-the agents and the plant's run take them), or feeds one inbox (a queue) read with a timeout; each
-message carries the time it was taken from the wire (its receive time).
+counted (:attr:`Bus.foreign`).  A subscription hands each message to a function of the process,
+called in Zenoh's own thread as the message comes (no queue and no thread in between); each message
+carries the time it was taken from the wire (its receive time).
 
 Zenoh's runtimes (network, transmission, reception, acceptance) are handed over to one
 (:data:`RUNTIME`, set as ``ZENOH_RUNTIME`` while the session opens, unless the environment sets
@@ -34,9 +33,7 @@ from __future__ import annotations
 import hashlib
 import json
 import os
-import queue
 import struct
-import threading
 import time
 from typing import NamedTuple
 
@@ -141,7 +138,8 @@ class Message(NamedTuple):
 
 
 class Bus:
-    """One process's Zenoh session: publishers by key, and every subscription into one inbox."""
+    """One process's Zenoh session: publishers by key, and subscriptions handing their messages to
+    functions of the process."""
 
     def __init__(
         self,
@@ -158,11 +156,9 @@ class Bus:
         self._zenoh = zenoh
         self.prefix = f"arms/deploy/{deployment}"
         self.token = token
-        self.inbox: queue.SimpleQueue = queue.SimpleQueue()
         self.foreign = 0  # messages on the namespace from outside the deployment (another token), dropped
         self.malformed = 0
-        self.failure: BaseException | None = None  # the first exception a handler raised (``on=``)
-        self.failed = threading.Event()
+        self.failure: BaseException | None = None  # the first exception a handler raised
         rt = os.environ.get("ZENOH_RUNTIME")
         try:
             self.session = zenoh.open(zenoh_config(listen, connect, extra))
@@ -199,15 +195,14 @@ class Bus:
         pub.put(head + values.tobytes())  # values: a contiguous float64 array
         return t
 
-    def subscribe(self, *parts, on=None) -> None:
+    def subscribe(self, *parts, on) -> None:
         """Messages on ``prefix/parts...`` go to ``on(message)``, called in Zenoh's thread as each comes
-        (one message at a time per subscription: ``on`` must not block), or to the inbox.
+        (one message at a time per subscription: ``on`` must not block).
 
-        An exception ``on`` raises is kept (:attr:`failure`, :attr:`failed` set) and ends the
-        subscription's use: the process's main thread, waiting on :attr:`failed`, raises it.
+        An exception ``on`` raises is kept (:attr:`failure`), and the bus hands on nothing after it:
+        the process's main thread raises it when it next wakes.
         """
         token, size = self.token, HEADER.size
-        put = self.inbox.put if on is None else on
 
         def on_sample(sample) -> None:
             t_recv = time.time_ns()
@@ -222,20 +217,12 @@ class Bus:
             if self.failure is not None:
                 return
             try:
-                put(Message(kind, k, sender, t_send, t_recv, np.frombuffer(raw, np.float64, offset=size)))
+                on(Message(kind, k, sender, t_send, t_recv, np.frombuffer(raw, np.float64, offset=size)))
             except BaseException as exc:  # noqa: BLE001 - raised again in the main thread
                 self.failure = exc
-                self.failed.set()
 
-        handler = on_sample if on is None else self._zenoh.handlers.Callback(on_sample, indirect=False)
+        handler = self._zenoh.handlers.Callback(on_sample, indirect=False)  # in Zenoh's thread
         self._subs.append(self.session.declare_subscriber(self.key(*parts), handler))
-
-    def get(self, timeout: float) -> Message | None:
-        """The next message, or None after ``timeout`` seconds."""
-        try:
-            return self.inbox.get(timeout=max(timeout, 0.0))
-        except queue.Empty:
-            return None
 
     def close(self) -> None:
         """Close the session (idempotent): its callback threads end, and the process can exit."""
