@@ -259,6 +259,7 @@ def prepare(scn: Scenario, plant_kind: str | None = None, chunk_steps: int = 200
         initial=scn.initial,
         rng=rng,
         y_initial=y_init,
+        graph=graph,
     )
     built = ckind.build(scn.controller, setup)
     if built.message_size != msize:

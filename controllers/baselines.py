@@ -39,7 +39,7 @@ by hand.  Their gains come from ``arms tune`` like the paper's (``tuning_space``
 from __future__ import annotations
 
 import math
-from typing import Annotated
+from typing import Annotated, Literal
 
 import msgspec
 import numpy as np
@@ -54,7 +54,16 @@ from arms.core.section import Dimension, FieldError, doc
 from .observer import observer_drive, observer_update, zoh_matrices
 from .rbf import RBFLayout, psi_basis, row_ratio
 
-__all__ = ["CoopObserverParams", "CoopNNParams", "CoopObserver", "CoopNN", "are_gain", "bandwidth_gain"]
+__all__ = [
+    "CoopObserverParams",
+    "CoopNNParams",
+    "CoopObserver",
+    "CoopNN",
+    "are_gain",
+    "bandwidth_gain",
+    "coupling_gain",
+    "design_rule_c",
+]
 
 
 def bandwidth_gain(n: int, omega: float) -> np.ndarray:
@@ -69,6 +78,21 @@ def are_gain(n: int, q: float) -> np.ndarray:
     b[-1, 0] = 1.0
     p = solve_continuous_are(a, b, q * np.eye(n), np.eye(1))
     return (b.T @ p).ravel()
+
+
+def design_rule_c(graph) -> float:
+    """The least coupling gain of Zhang, Lewis and Das (2011): c ≥ 1/(2 min Re λ(L + B))."""
+    return 1.0 / (2.0 * graph.lemma2_min_real_part())
+
+
+def coupling_gain(prm, graph) -> float:
+    """The c a run uses: ``prm.c``, or with ``c_rule = "design"`` at least ``c_margin`` times the design
+    rule's bound for ``graph`` (:func:`design_rule_c`)."""
+    if getattr(prm, "c_rule", "given") != "design":
+        return float(prm.c)
+    if graph is None:
+        raise ValueError("controller.c_rule = 'design' needs the run's graph (min Re λ(L + B))")
+    return max(float(prm.c), prm.c_margin * design_rule_c(graph))
 
 
 class _Common(ControllerSection, frozen=True):
@@ -86,6 +110,14 @@ class CoopObserverParams(_Common, tag="coop-observer"):
 
     c: Annotated[float, doc("coupling gain c"), msgspec.Meta(gt=0)] = 2.0
     q: Annotated[float, doc("state weight of the Riccati equation, Q = q·I (R = 1)"), msgspec.Meta(gt=0)] = 10.0
+    c_rule: Annotated[
+        Literal["given", "design"],
+        doc(
+            "given: c as set; design: c raised to the paper's design rule where c breaks it, "
+            "c = max(c, c_margin / (2 min Re λ(L + B))) for the run's graph (design-time knowledge)"
+        ),
+    ] = "given"
+    c_margin: Annotated[float, doc("factor over the design rule's bound (c_rule = 'design')"), msgspec.Meta(ge=1)] = 1.0
 
 
 class CoopNNParams(_Common, tag="coop-nn"):
@@ -259,6 +291,7 @@ class _CoopKind(ControllerKindBase):
             source=prm,
             header={"neural": is_nn},
             P={
+                "c": coupling_gain(prm, setup.graph),
                 "gain": self.gains(prm, n),
                 "l_gain": lg,
                 "ad": ad,

@@ -187,6 +187,22 @@ def test_coop_observer_one_step_by_hand(tmp_path):
         np.testing.assert_allclose(st.state["xhat"][i], ad @ xh[i] + bd @ drive, rtol=1e-12, atol=1e-14)
 
 
+@pytest.mark.parametrize(
+    ("c", "margin", "used"),
+    [(0.1, 1.0, 1.0 / 3.0), (3.0, 1.0, 3.0), (3.0, 12.0, 4.0)],  # H = [[2, 0], [-1.5, 1.5]]: min Re λ = 1.5
+)
+def test_coop_observer_c_by_its_design_rule(tmp_path, c, margin, used):
+    """c_rule = 'design': c = max(c, c_margin / (2 min Re λ(L + B))), the bound of Zhang, Lewis, Das."""
+    sets = (f"controller.c={c}", "controller.q=20.0", "controller.c_rule='design'", f"controller.c_margin={margin}")
+    st = _two_agents(tmp_path, "coop-observer", *sets)
+    xh = np.array([[0.1, -0.4], [0.7, 0.2]])
+    st.state["xhat"][...] = xh
+    u, _ = st.step()
+    K = np.array([math.sqrt(20.0), math.sqrt(20.0 + 2 * math.sqrt(20.0))])
+    eps = [2.0 * (np.array([0.3, -0.2]) - xh[0]), 1.5 * (xh[0] - xh[1])]
+    np.testing.assert_allclose(u, [used * K @ eps[0], used * K @ eps[1]], rtol=1e-12)
+
+
 def test_coop_nn_one_step_by_hand(tmp_path):
     from controllers.rbf import RBFLayout
 

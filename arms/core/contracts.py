@@ -103,6 +103,8 @@ class ControllerSetup:
     bounds : the scenario's ``[bounds]`` (``max_abs_state``, ``max_abs_control``, ``max_abs_weight``).
     initial : the scenario's ``[initial]`` section.  rng : the seeded generator, after x(0).
     y_initial : (N,) the measured outputs at t0.
+    graph : the communication graph (:class:`controllers.graph.Graph`): for a design rule that needs
+    it at build time (global knowledge of the designer, never of an agent at run time).
     """
 
     n_agents: int
@@ -114,6 +116,7 @@ class ControllerSetup:
     initial: Any
     rng: np.random.Generator
     y_initial: np.ndarray
+    graph: Any = None
 
     def initial_estimate(self, xhat: np.ndarray) -> None:
         """x̂_i(0) of an observer, in place, as ``[initial] xhat`` says: 0, or y_i(0) in its first entry."""
