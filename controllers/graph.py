@@ -221,13 +221,18 @@ def random_digraph(
     extra_edge_prob: float = 0.1,
     weight_range: tuple[float, float] = (0.5, 2.0),
     leader_weight: float = 4.0,
+    pinned: int = 1,
 ) -> Graph:
     """A random digraph with a spanning tree rooted at the leader.
 
     A random tree is grown from follower 1 (pinned to the leader with
     ``leader_weight``), then extra edges are added with probability
-    ``extra_edge_prob``.  Reproducible from ``rng``.
+    ``extra_edge_prob``; with ``pinned`` > 1, that many followers in all hear the leader (follower 1
+    and others drawn at random, each with ``leader_weight``), drawn after the rest, so the graph's
+    edges are those of ``pinned = 1``.  Reproducible from ``rng``.
     """
+    if not 1 <= pinned <= n:
+        raise ValueError(f"pinned = {pinned}: must be in 1..{n}")
     a = np.zeros((n, n))
     order = np.concatenate([[0], 1 + rng.permutation(n - 1)]) if n > 1 else np.array([0])
     for k in range(1, n):
@@ -238,4 +243,6 @@ def random_digraph(
     a[extra] = rng.uniform(*weight_range, size=int(extra.sum()))
     b = np.zeros(n)
     b[0] = leader_weight
-    return Graph(a, b, name=f"random{n}")
+    if pinned > 1:
+        b[1 + rng.choice(n - 1, pinned - 1, replace=False)] = leader_weight
+    return Graph(a, b, name=f"random{n}" if pinned == 1 else f"random{n}p{pinned}")

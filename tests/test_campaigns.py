@@ -596,6 +596,21 @@ def test_the_random_topology_class_is_pinned():
         assert hashlib.sha256(blob).hexdigest()[:16] == digest, (n, seed)
 
 
+@pytest.mark.parametrize("pinned", [2, 5, 30])
+def test_more_pinned_followers_keep_the_graph_and_pin_that_many(pinned):
+    """random_topology(n, seed, pinned): the edges of the one-pinned graph, follower 1 still pinned, and
+    exactly ``pinned`` followers hearing the leader, each with the leader weight; a bad count refused."""
+    one = random_topology(30, 5)
+    g = random_topology(30, 5, pinned)
+    np.testing.assert_array_equal(g.adjacency, one.adjacency)
+    assert g.pinning[0] == 4.0 and np.count_nonzero(g.pinning) == pinned
+    assert set(np.unique(g.pinning)) <= {0.0, 4.0}
+    assert g.name == f"random30p{pinned}_seed5" and one.name == "random30_seed5"
+    assert not np.array_equal(random_topology(30, 6, pinned).pinning, g.pinning) or pinned == 30
+    with pytest.raises(ValueError, match="pinned"):
+        random_topology(30, 5, 31)
+
+
 def test_a_programming_error_in_a_case_raises_and_is_not_a_failed_case(monkeypatch):
     """Only the scenario's rules make a refused case; a bug (here a TypeError inside the run) raises
     from run_case (serially), and on Dask becomes a row saying so, never 'diverged'."""

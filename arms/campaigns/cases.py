@@ -39,7 +39,16 @@ from ..network import NETWORKS
 from ..plants import PLANTS
 from ..scenario import FILE_KEYS, Scenario, ScenarioError, build_scenario, load_scenario
 
-__all__ = ["Case", "parse_seeds", "parse_topology", "parse_grid", "random_topology", "build_cases", "graph_payload"]
+__all__ = [
+    "Case",
+    "parse_seeds",
+    "parse_topology",
+    "parse_grid",
+    "random_topology",
+    "build_cases",
+    "case_on",
+    "graph_payload",
+]
 
 
 @dataclass(frozen=True)
@@ -183,10 +192,11 @@ def parse_grid(texts: list[str]) -> list[tuple[str, list]]:
     return out
 
 
-def random_topology(n: int, seed: int) -> Graph:
-    """The random digraph of ``n`` followers for ``seed`` (the class of ``--topology random:N``)."""
-    g = random_digraph(n, np.random.default_rng([seed, n]))
-    return Graph(g.adjacency, g.pinning, name=f"random{n}_seed{seed}")
+def random_topology(n: int, seed: int, pinned: int = 1) -> Graph:
+    """The random digraph of ``n`` followers for ``seed`` (the class of ``--topology random:N``); with
+    ``pinned`` > 1 the same graph with that many followers pinned (:func:`controllers.graph.random_digraph`)."""
+    g = random_digraph(n, np.random.default_rng([seed, n]), pinned=pinned)
+    return Graph(g.adjacency, g.pinning, name=f"{g.name}_seed{seed}")
 
 
 def graph_payload(g: Graph) -> dict:
@@ -209,6 +219,17 @@ def _key(raw: dict, graph: dict, plant: str, files: dict | None = None) -> str:
         parts["files"] = files
     blob = json.dumps(parts, sort_keys=True, default=str)
     return hashlib.sha1(blob.encode()).hexdigest()[:16]
+
+
+def case_on(scn: Scenario, g: Graph, seed: int, label: str, kind: str, point: dict | None = None) -> Case:
+    """The case of ``scn`` on graph ``g`` with seed ``seed`` (its initial conditions), on plant ``kind``;
+    ``label`` names its graph class, ``point`` its grid point."""
+    scn = msgspec.structs.replace(scn, simulation=msgspec.structs.replace(scn.simulation, seed=seed))
+    raw = scn.as_dict()
+    raw["graph"] = {"file": g.name or "inline"}
+    payload = graph_payload(g)
+    files = case_files(raw)
+    return Case(_key(raw, payload, kind, files), seed, label, kind, raw, payload, dict(point or {}), files)
 
 
 def build_cases(
@@ -238,15 +259,7 @@ def build_cases(
                 else:
                     g = scn_point.graph()
                     label = "scenario"
-                scn = msgspec.structs.replace(
-                    scn_point, simulation=msgspec.structs.replace(scn_point.simulation, seed=seed)
-                )
-                raw = scn.as_dict()
-                raw["graph"] = {"file": g.name or "inline"}
-                payload = graph_payload(g)
-                files = case_files(raw)
-                key = _key(raw, payload, kind, files)
-                cases.append(Case(key, seed, label, kind, raw, payload, dict(point), files))
+                cases.append(case_on(scn_point, g, seed, label, kind, dict(point)))
     keys = [c.key for c in cases]
     if len(set(keys)) != len(keys):
         raise ScenarioError("two cases of this campaign are the same (a grid value repeated?)")
