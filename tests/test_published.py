@@ -14,6 +14,7 @@ FILES = {  # sha256 of the published files: a new version is a new file, never a
     "scenarios/example1-v1.toml": "604e8f69fb982a7e19247928ce31436d69a05b8d42b5027aeb7ae407a292e6a5",
     "scenarios/example2-v1.toml": "6ea730d9dffeebcd5af89bc76888176261ab4a9c60a7f452ee82c14d31467b93",
     "scenarios/example2-random30-v1.toml": "6311b5c1b9b09e91cf212617b592db4305710844f7598c8c983d1a8aca74a9ec",
+    "scenarios/example2-random30-v2.toml": "3641027e819447b02dd463034e81351274f4ae937151d3ecced1ba947f9317e8",
     "scenarios/example2-strong-hysteresis-v1.toml": "11bf30264f1c27ad9e4959ff24d26a7b393693b93d08b9d596754707cc74213c",
     "scenarios/example2-heterogeneous-v1.toml": "08e9f573d5e73c1700d81180ac99cae0245ffa8035d33551c9a773dbd17d8461",
     "scenarios/example1-random30-v1.toml": "4680f57a1803047bb9a16694a7f5e89ac91a9fa8ee6f312b9a08e2bb62efa9e3",
@@ -48,6 +49,16 @@ METRICS = {  # (scenario, plant): the published tracking metrics (seed 0, 20 s)
         "rms_tracking_error_settled": 0.01146402697292207,
         "max_abs_tracking_error_settled": 0.02327553458517495,
         "max_abs_control": 2924.003603436404,
+    },
+    ("example2-random30-v2", "analytic"): {
+        "rms_tracking_error_settled": 0.009536574833613858,
+        "max_abs_tracking_error_settled": 0.01357684079196142,
+        "max_abs_control": 4880.320241715513,
+    },
+    ("example2-random30-v2", "mujoco"): {
+        "rms_tracking_error_settled": 0.00953657447651288,
+        "max_abs_tracking_error_settled": 0.01357683927689357,
+        "max_abs_control": 4880.320241715513,
     },
     ("example2-strong-hysteresis-v1", "analytic"): {
         "rms_tracking_error_settled": 0.00925945973893093,
