@@ -33,6 +33,17 @@ import numpy as np
 HERE = Path(__file__).resolve()
 
 
+def _pub_options() -> dict:
+    """The deployment's lockstep publishers: reliable, blocking under congestion, sent at once."""
+    import zenoh
+
+    return {
+        "express": True,
+        "congestion_control": zenoh.CongestionControl.BLOCK,
+        "reliability": zenoh.Reliability.RELIABLE,
+    }
+
+
 def _cfg(listen, connect=None):
     from arms.deploy.transport import zenoh_config
 
@@ -40,36 +51,52 @@ def _cfg(listen, connect=None):
 
 
 def _bare_agent(i: int, nbrs: list[int], endpoint: str) -> None:
+    """A bare agent: what a deployed agent's handlers do with its messages (answer the measurement with a
+    message, send a control once every in-neighbour's message of the sample has come), in Zenoh's own
+    thread as they come, with no computation."""
+    import threading
+
     import zenoh
 
     s = zenoh.open(_cfg(["tcp/127.0.0.1:0"], [endpoint]))
-    pm = s.declare_publisher(f"bare/msg/{i}", express=True)
-    pa = s.declare_publisher(f"bare/act/{i}", express=True)
-    q: queue.SimpleQueue = queue.SimpleQueue()
-    s.declare_subscriber(f"bare/meas/{i}", lambda smp: q.put((0, smp.payload.to_bytes())))
-    for j in nbrs:
-        s.declare_subscriber(f"bare/msg/{j}", lambda smp: q.put((1, smp.payload.to_bytes())))
-    k, got, early = -10, 0, {}
-    while True:
-        kind, m = q.get()
+    pm = s.declare_publisher(f"bare/msg/{i}", **_pub_options())
+    pa = s.declare_publisher(f"bare/act/{i}", **_pub_options())
+    lock, end = threading.Lock(), threading.Event()
+    st = {"k": -10, "got": 0, "early": {}, "heard": set()}
+
+    def on(kind: int, smp) -> None:
+        m = smp.payload.to_bytes()
         kk = int.from_bytes(m[:8], "little", signed=True)
-        if kind == 0:
-            if kk == -3:
-                break
-            pm.put(m)
-            if kk < 0:
-                continue
-            k, got = kk, early.pop(kk, 0)
-        else:
-            if kk < 0:
-                continue
-            if kk > k:
-                early[kk] = early.get(kk, 0) + 1
-                continue
-            got += kk == k
-        if k >= 0 and got == len(nbrs):
-            pa.put(k.to_bytes(8, "little", signed=True) + bytes(40))
-            got = -1
+        with lock:
+            if kind == 0:
+                if kk == -3:
+                    end.set()
+                    return
+                pm.put(m)
+                if kk < 0:  # a probe: say how many in-neighbours' probes came (their routes are up)
+                    heard = len(st["heard"]).to_bytes(8, "little")
+                    pa.put(kk.to_bytes(8, "little", signed=True) + heard + bytes(24) + i.to_bytes(8, "little"))
+                    return
+                st["k"], st["got"] = kk, st["early"].pop(kk, 0)
+            else:
+                if kk < 0:
+                    st["heard"].add(int.from_bytes(m[8:16], "little"))
+                    return
+                if kk > st["k"]:
+                    st["early"][kk] = st["early"].get(kk, 0) + 1
+                    return
+                st["got"] += kk == st["k"]
+            if st["k"] >= 0 and st["got"] == len(nbrs):
+                pa.put(st["k"].to_bytes(8, "little", signed=True) + bytes(40))
+                st["got"] = -1
+
+    def handler(kind: int):
+        return zenoh.handlers.Callback(lambda smp: on(kind, smp), indirect=False)
+
+    s.declare_subscriber(f"bare/meas/{i}", handler(0))
+    for j in nbrs:
+        s.declare_subscriber(f"bare/msg/{j}", handler(1))
+    end.wait()
     s.close()
 
 
@@ -88,23 +115,37 @@ def bare_lockstep(samples: int = 3000) -> float:
     s = zenoh.open(_cfg([ep]))
     q: queue.SimpleQueue = queue.SimpleQueue()
     s.declare_subscriber("bare/act/*", lambda smp: q.put(smp.payload.to_bytes()))
-    pubs = [s.declare_publisher(f"bare/meas/{i}", express=True) for i in range(N)]
+    pubs = [s.declare_publisher(f"bare/meas/{i}", **_pub_options()) for i in range(N)]
     procs = [
         subprocess.Popen([sys.executable, str(HERE), "--bare-agent", str(i), json.dumps(nbrs[i]), ep]) for i in range(N)
     ]
     try:
-        time.sleep(3.0)
-        for _ in range(40):  # the routes come up
-            for p in pubs:
-                p.put((-1).to_bytes(8, "little", signed=True) + bytes(40))
+        ready = [0] * N
+        deadline = time.monotonic() + 60
+        while any(ready[i] < len(nbrs[i]) + 1 for i in range(N)):  # every route up (as the plant's probes)
+            if time.monotonic() > deadline:
+                raise RuntimeError(f"bare lockstep: agents not ready after 60 s ({ready})")
+            for i, p in enumerate(pubs):
+                p.put((-1).to_bytes(8, "little", signed=True) + i.to_bytes(8, "little") + bytes(32))
             time.sleep(0.05)
+            while True:
+                try:
+                    m = q.get_nowait()
+                except queue.Empty:
+                    break
+                if int.from_bytes(m[:8], "little", signed=True) == -1:
+                    i = int.from_bytes(m[40:48], "little") if len(m) >= 48 else -1
+                    ready[i] = max(ready[i], int.from_bytes(m[8:16], "little") + 1)
         t0 = time.perf_counter()
         for k in range(samples):
             for p in pubs:
                 p.put(k.to_bytes(8, "little", signed=True) + bytes(40))
             n = 0
             while n < N:
-                n += int.from_bytes(q.get(timeout=30)[:8], "little", signed=True) == k
+                try:
+                    n += int.from_bytes(q.get(timeout=30)[:8], "little", signed=True) == k
+                except queue.Empty:
+                    raise RuntimeError(f"bare lockstep stalled at sample {k}: {n} of {N} controls came") from None
         rate = samples / (time.perf_counter() - t0)
     finally:
         for p in pubs:
@@ -119,19 +160,30 @@ def bare_lockstep(samples: int = 3000) -> float:
 
 
 def _pong(endpoint: str) -> None:
+    """The echo, in Zenoh's own thread (as a deployed agent answers its measurement)."""
+    import threading
+
     import zenoh
 
     s = zenoh.open(_cfg(["tcp/127.0.0.1:0"], [endpoint]))
-    pub = s.declare_publisher("bare/pong", express=True)
-    q: queue.SimpleQueue = queue.SimpleQueue()
-    s.declare_subscriber("bare/ping", lambda smp: q.put(smp.payload.to_bytes()))
-    while (m := q.get()) != b"end":
-        pub.put(m)
+    pub = s.declare_publisher("bare/pong", **_pub_options())
+    end = threading.Event()
+
+    def on(smp) -> None:
+        m = smp.payload.to_bytes()
+        if m == b"end":
+            end.set()
+        else:
+            pub.put(m)
+
+    s.declare_subscriber("bare/ping", zenoh.handlers.Callback(on, indirect=False))
+    end.wait()
     s.close()
 
 
 def ping_pong(n: int = 3000) -> dict:
-    """Round trip of 64-byte messages between two processes (the callback-and-queue path the deployment uses)."""
+    """Round trip of 64-byte messages between two processes: the echo in the peer's Zenoh thread (as an
+    agent answers), the reply handed to this process's main thread (as the plant's is woken)."""
     import zenoh
 
     from arms.processes import free_port
@@ -140,7 +192,7 @@ def ping_pong(n: int = 3000) -> dict:
     s = zenoh.open(_cfg([ep]))
     q: queue.SimpleQueue = queue.SimpleQueue()
     s.declare_subscriber("bare/pong", lambda smp: q.put(smp.payload.to_bytes()))
-    pub = s.declare_publisher("bare/ping", express=True)
+    pub = s.declare_publisher("bare/ping", **_pub_options())
     peer = subprocess.Popen([sys.executable, str(HERE), "--pong", ep])
     try:
         time.sleep(2.0)
