@@ -13,6 +13,7 @@ import contextlib
 import csv
 import json
 import os
+import shutil
 import signal
 import subprocess
 import sys
@@ -429,3 +430,52 @@ def test_deploy_error_is_raised_by_the_api_when_agents_cannot_connect(tmp_path):
         deploy(scn, "analytic", settings, out=tmp_path / "ext")
     assert (tmp_path / "ext" / "spec.json").exists()
     assert json.loads((tmp_path / "ext" / "metrics.json").read_text())["steps"] == 0
+
+
+# -- TLS (docs/deploy.md's recipe for several machines, on one) ----------------------------------------
+def _certificates(folder, cn: str = "arms-test-ca"):
+    """A CA of its own and a certificate it signs for localhost and 127.0.0.1 (openssl): (ca, key, cert)."""
+    folder.mkdir(parents=True)
+    run = lambda *a: subprocess.run(["openssl", *a], cwd=folder, check=True, capture_output=True)  # noqa: E731
+    run("req", "-x509", "-newkey", "rsa:2048", "-nodes", "-keyout", "ca.key", "-out", "ca.pem", "-days", "2",
+        "-subj", f"/CN={cn}")  # fmt: skip
+    run("req", "-newkey", "rsa:2048", "-nodes", "-keyout", "node.key", "-out", "node.csr", "-subj", "/CN=localhost")
+    (folder / "ext").write_text("subjectAltName=DNS:localhost,IP:127.0.0.1\nbasicConstraints=CA:FALSE\n")
+    run("x509", "-req", "-in", "node.csr", "-CA", "ca.pem", "-CAkey", "ca.key", "-CAcreateserial", "-out",
+        "node.pem", "-days", "2", "-extfile", "ext")  # fmt: skip
+    return folder / "ca.pem", folder / "node.key", folder / "node.pem"
+
+
+def _tls(ca, key, cert) -> dict:
+    return {
+        "transport/link/tls/root_ca_certificate": str(ca),
+        "transport/link/tls/listen_private_key": str(key),
+        "transport/link/tls/listen_certificate": str(cert),
+    }
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(not shutil.which("openssl"), reason="openssl makes the test certificates")
+def test_a_deployment_over_tls_equals_arms_run_and_an_untrusted_certificate_never_connects(tmp_path):
+    """The recipe's TLS: the plant listens on tls/..., the agents then listen in TLS too (every link
+    encrypted), and lockstep still gives arms run's metrics; with a root CA that did not sign the
+    certificates, no agent connects (the certificates are checked, not merely carried)."""
+    from arms.deploy import agent_listen
+
+    assert agent_listen("tls/127.0.0.1:7447") == "tls/127.0.0.1:0"
+    assert agent_listen("tcp/10.0.0.2:7447") == "tcp/127.0.0.1:0"
+    ca, key, cert = _certificates(tmp_path / "pki")
+    scn = arms.load("example2", duration=0.1)
+    tls = DeploySettings(mode="lockstep", listen=(f"tls/127.0.0.1:{free_port()}",), zenoh=_tls(ca, key, cert))
+    res = deploy(scn, "analytic", tls)
+    ref = arms.run(scn, "analytic")
+    assert res.status == "completed", res.message
+    for k in METRICS:
+        assert abs(res.metrics[k] - ref.metrics[k]) <= 1e-9, k
+    other, _, _ = _certificates(tmp_path / "other", cn="another-ca")
+    bad = DeploySettings(mode="lockstep", listen=(f"tls/127.0.0.1:{free_port()}",), zenoh=_tls(other, key, cert),
+                         connect_timeout=8.0)  # fmt: skip
+    with pytest.raises(DeployError, match="did not connect within 8 s"):
+        deploy(scn, "analytic", bad, out=tmp_path / "untrusted")
+    pids = json.loads((tmp_path / "untrusted" / "metrics.json").read_text())["deployment"]["agent_pids"]
+    assert len(pids) == 12 and _gone(pids), "an agent process outlived its deployment"

@@ -122,6 +122,13 @@ def _check_scenario(scn: Scenario) -> None:
         raise ScenarioError("[attack], [detector] and controller.resilience are not deployed yet (arms run has them)")
 
 
+def agent_listen(plant_endpoint: str) -> str:
+    """A local agent's listen endpoint: a free port on 127.0.0.1, in the protocol of the plant's first
+    endpoint (so that under TLS every link is TLS; tcp otherwise)."""
+    proto = plant_endpoint.partition("/")[0]
+    return f"{proto if proto in ('tls', 'quic') else 'tcp'}/127.0.0.1:0"
+
+
 def _listen_endpoints(settings: DeploySettings) -> list[str]:
     """The plant's listen endpoints, a free port chosen for ``tcp/HOST:0``."""
     out = []
@@ -205,7 +212,7 @@ def deploy(
             "plant": kind,
             "deployment": name,
             "token": token_of(name, toml),
-            "agent_listen": ["tcp/127.0.0.1:0"],
+            "agent_listen": [agent_listen(listen[0])],
             "connect": [listen[0], *settings.connect],
             "mode": settings.mode,
             "rate": settings.rate,
