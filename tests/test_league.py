@@ -306,3 +306,34 @@ def test_league_pairs_every_controller_with_paper_on_the_same_cases(tmp_path):
     assert json.loads((out / "league.json").read_text())["groups"][1]["vs_paper"]["n"] == 6
     same = {("0", "x"): 0.1, ("1", "x"): 0.2}
     assert vs_paper(same, same) == {"n": 2, "win_fraction": 0.0, "p_value": None, "median_difference": 0.0}
+
+
+def test_a_grid_over_a_controller_key_runs_each_value(tmp_path):
+    """A league grid over controller.inverse: every controller runs with each value (paper with 'none'
+    is the no-inverse ablation, step for step); a controller the grid changes nothing for makes two
+    identical cases, refused in one line before anything runs."""
+    import csv
+    import json
+
+    from arms.campaigns.engine import SerialEngine
+    from arms.campaigns.league import league
+    from arms.scenario import ScenarioError
+
+    grid = [("controller.inverse", ["exact", "none"])]
+    over = ["simulation.duration=0.5"]
+    lg = lambda ctrls, name: league("example2-strong-hysteresis", ctrls, range(1), over, [None], grid, ["analytic"],  # noqa: E731
+                                    out=tmp_path / name, engine=SerialEngine(), progress=False)  # fmt: skip
+    lg(["paper", "coop-nn"], "a")
+    rows = list(csv.DictReader(open(tmp_path / "a" / "league.csv")))
+    by = {(json.loads(r["grid:controller"]), json.loads(r["grid:controller.inverse"])): r for r in rows}
+    assert len(by) == 4
+    for c in ("paper", "coop-nn"):
+        assert by[c, "exact"]["rms_tracking_error_total"] != by[c, "none"]["rms_tracking_error_total"], c
+        assert float(by[c, "exact"]["hysteresis_inverse_max_error"]) < 1e-8, c
+    with pytest.raises(ScenarioError, match="two cases of this league run the same thing"):
+        lg(["no-inverse"], "b")  # its inverse is 'none' whatever the grid says
+    league("example2-strong-hysteresis", ["no-inverse"], range(1), over, [None], [], ["analytic"],
+           out=tmp_path / "c", engine=SerialEngine(), progress=False)  # fmt: skip
+    (abl,) = list(csv.DictReader(open(tmp_path / "c" / "league.csv")))
+    for k in ("rms_tracking_error_total", "rms_tracking_error_settled", "max_abs_control"):
+        assert abl[k] == by["paper", "none"][k], k

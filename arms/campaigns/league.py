@@ -82,21 +82,31 @@ def _cases(scenario, controllers, seeds, overrides, topologies, grid, plants) ->
     for plant in plants:
         base, found = build_cases(scenario, seeds, overrides, topologies, grid, plant)
         for name in controllers:
-            resolved = None
+            resolved: dict[str, dict] = {}  # by the case's controller table: a grid may change it
             for c in found:
                 raw = copy.deepcopy(c.raw)
-                if resolved is None:  # bad input fails here, before anything runs
-                    raw["controller"] = controller_table(raw["controller"], name)
+                table = controller_table(raw["controller"], name)
+                tkey = json.dumps(table, sort_keys=True, default=str)
+                if tkey not in resolved:  # bad input fails here, before anything runs
+                    raw["controller"] = table
                     probe = Case("probe", c.seed, c.topology, plant, raw, c.graph, {})
                     try:
                         # the controller table as resolved (the plant model's defaults included), so that a
                         # case's key changes when the gains it runs with change
-                        resolved = probe.scenario().as_dict()["controller"]
+                        resolved[tkey] = probe.scenario().as_dict()["controller"]
                     except (ScenarioError, ValueError) as exc:
                         raise ScenarioError(f"controller {name!r} on {scenario}: {exc}") from None
-                raw["controller"] = copy.deepcopy(resolved)
+                raw["controller"] = copy.deepcopy(resolved[tkey])
                 point = {"controller": name, **c.grid}
                 cases.append(Case(_key(raw, c.graph, plant), c.seed, c.topology, plant, raw, c.graph, point))
+    seen: dict[str, dict] = {}
+    for c in cases:
+        if c.key in seen:
+            raise ScenarioError(
+                f"two cases of this league run the same thing ({seen[c.key]} and {c.grid}, seed {c.seed}): a grid "
+                "value or a controller that changes nothing for it"
+            )
+        seen[c.key] = c.grid
     return base, cases
 
 
