@@ -11,12 +11,16 @@ examples, the strong-hysteresis and heterogeneous arms, the MuJoCo reality effec
 from __future__ import annotations
 
 import argparse
+import csv
 import json
 import shutil
 from pathlib import Path
 
+import numpy as np
+
 from arms.campaigns.engine import make_engine
-from arms.campaigns.league import fmt_p, league
+from arms.campaigns.league import fmt_p, league, settled_or_diverged, vs_paper
+from arms.scenario import load_scenario
 
 ALL = ["paper", "no-inverse", "no-nn", "no-robust", "measured-velocity", "coop-observer", "coop-nn", "oracle"]
 SMALL = ["paper", "no-inverse", "coop-observer", "coop-nn", "oracle"]
@@ -29,23 +33,31 @@ EFFECTS = [  # (label, grid key, value)
 ]
 
 E2R, E1R = "example2-random30", "example1-random30"
-T_E2R = "Example 2 with the tuned gains of example2-random30, random digraphs of 30 followers (seeds 100–119)"
-T_E1R = "Example 1 with the tuned gains of example1-random30, random digraphs of 30 followers (seeds 100–119)"
+T_E2R = (
+    f"Example 2 with the tuned gains of {E2R} (version {load_scenario(E2R).version}), random digraphs of 30 "
+    "followers (seeds 300–319)"
+)
+T_E1R = (
+    f"Example 1 with the tuned gains of {E1R} (version {load_scenario(E1R).version}), random digraphs of 30 "
+    "followers (seeds 300–319)"
+)
 T_STRONG = "Strong hysteresis (example2-strong-hysteresis: ρ2/ρ1 = 10, χ = 0.8), Fig. 4 graph"
 T_HET = "Arms that differ (example2-heterogeneous: per-arm J, K, w and Bouc–Wen), Fig. 4 graph"
 HET = ["paper", "no-inverse", "no-nn", "coop-observer", "coop-nn", "oracle"]
 RUNS = {  # name: (title, scenario, controllers, seeds, topologies, plants, overrides, grid)
     "ex2_fig4": ("Example 2, the Fig. 4 graph (5 initial conditions, seeds 0–4)", "example2", ALL, range(5), [None],
                  None, [], []),
-    # seeds 300-319: no study saw them (the tuned scenarios and the baselines' gains trained on random:30 0-11)
+    # seeds 300-319: no study saw them (the tuned scenarios and the baselines' gains trained on random:30 0-11,
+    # the tuned scenarios' versions 2 chose on 100-199)
     "ex2_random": ("Example 2, random digraphs of 30 followers (seeds 300–319), the paper's gains", "example2", ALL,
                    range(300, 320), [30], ["analytic"], [], []),
-    "ex2t_random": (T_E2R, E2R, [*ALL[:5], "oracle"], range(100, 120), [30], ["analytic"], [], []),
+    "ex2t_random": (T_E2R, E2R, [*ALL[:5], "oracle"], range(300, 320), [30], ["analytic"], [], []),
     "ex1_fig4": ("Example 1, the Fig. 4 graph (5 initial conditions, seeds 0–4)", "example1", ALL, range(5), [None],
                  None, [], []),
-    "ex1t_random": (T_E1R, E1R, ALL, range(100, 120), [30], None, [], []),
-    "strong": (T_STRONG, "example2-strong-hysteresis", ["paper", "no-inverse", "coop-observer", "coop-nn"],
-               range(5), [None], None, [], []),
+    "ex1t_random": (T_E1R, E1R, ALL, range(300, 320), [30], None, [], []),
+    # every controller with and without the hysteresis inverse (paper without it is the no-inverse ablation)
+    "strong": (T_STRONG, "example2-strong-hysteresis", ["paper", "coop-observer", "coop-nn"],
+               range(5), [None], None, [], [("controller.inverse", ["exact", "none"])]),
     "hetero": (T_HET, "example2-heterogeneous", HET, range(5), [None], None, [], []),
 }  # fmt: skip
 
@@ -78,6 +90,43 @@ def table(summary: dict, plant: str, grid: dict | None = None) -> list[str]:
     return lines
 
 
+def plant_difference(summary: dict, grid: dict | None = None) -> tuple[float, str]:
+    """The largest relative difference of any aggregate between the two plants (the loop time left out),
+    and where it is ("column of controller")."""
+    plants = summary["plants"]
+    by = {(g["plant"], g["controller"], json.dumps(g["grid"], sort_keys=True)): g for g in summary["groups"]}
+    worst, where = 0.0, ""
+    for (plant, ctrl, gk), g in by.items():
+        other = by.get((plants[1], ctrl, gk))
+        if plant != plants[0] or other is None or (grid is not None and g["grid"] != grid):
+            continue
+        for key, _heading in COLS:
+            a, b = g[key], other[key]
+            if a is None or b is None:
+                continue
+            d = abs(a - b) / max(abs(a), abs(b), 1e-300)
+            if d > worst:
+                worst, where = d, f"{key} of {ctrl}"
+    return worst, where
+
+
+def plant_tables(summary: dict, grid: dict | None = None, label: str = "") -> list[str]:
+    """One table per plant; one for both where they print the same (a line states their largest difference)."""
+    plants = summary["plants"]
+    tabs = {p: table(summary, p, grid) for p in plants}
+    if len(plants) == 2 and tabs[plants[0]] == tabs[plants[1]]:
+        d, where = plant_difference(summary, grid)
+        note = (
+            f"**{plants[0]} and {plants[1]}{label}** (the two plants print the same table: the largest relative "
+            f"difference of any cell is {d:.1e}, {where})"
+        )
+        return [note, "", *tabs[plants[0]], ""]
+    out = []
+    for p in plants:
+        out += [f"**{p}{label}**", "", *tabs[p], ""]
+    return out
+
+
 def _get(summary, plant, controller, key="settled RMS (median)", grid=None):
     for g in summary["groups"]:
         if g["plant"] == plant and g["controller"] == controller and (grid is None or g["grid"] == grid):
@@ -94,6 +143,36 @@ def _ratio(summary, plant, a, b="paper", grid=None) -> str:
     if vp and vp["p_value"] is not None:
         return f"{va / vb:.2f}× (p = {vp['p_value']:.2g}, n = {vp['n']})"
     return f"{va / vb:.2f}×"
+
+
+def _points(grid) -> list[tuple]:
+    """The grid's points, in the order of its values (one empty point without a grid)."""
+    import itertools
+
+    return list(itertools.product(*(values for _, values in grid)))
+
+
+def _without_inverse(work: Path, plant: str, ctrl: str) -> str:
+    """``ctrl`` without the inverse against itself with it (a grid over controller.inverse), on the same
+    cases: the ratio of the median settled RMS, the paired p-value and n."""
+    rows = [
+        r
+        for r in csv.DictReader((work / "league.csv").open())
+        if r["plant"] == plant and json.loads(r["grid:controller"]) == ctrl
+    ]
+    side = {
+        v: {
+            (r["seed"], r["topology"]): settled_or_diverged(r)
+            for r in rows
+            if json.loads(r["grid:controller.inverse"]) == v
+        }
+        for v in ("none", "exact")
+    }
+    if not side["none"] or not side["exact"]:
+        return "—"
+    vp = vs_paper(side["none"], side["exact"])
+    ratio = np.median(list(side["none"].values())) / np.median(list(side["exact"].values()))
+    return f"{ratio:.2f}× (p = {fmt_p(vp).replace(' (', ', n = ').rstrip(')')})"
 
 
 def main() -> None:
@@ -130,6 +209,18 @@ def main() -> None:
         "  budget the tuned paper scheme had (80 trials on 12 random graphs of 30 followers, torque ≤ 20 N·m);",
         "- `oracle`: every agent also hears the leader (pinning 4): **not distributed**, what the network costs.",
         "",
+        "Where the baselines depart from the cited papers (controllers/baselines.py):",
+        "",
+        "- both run on the scenario's hysteresis inverse (the cited papers have no actuator hysteresis); the",
+        "  strong-hysteresis table runs every controller with and without it (`controller.inverse`);",
+        "- both feed back the estimates of a local Luenberger observer (poles at −ω) on y_i alone, so that they are",
+        "  output feedback like the paper's scheme (Zhang and Lewis 2012 feed back measured states);",
+        "- the leader's message carries (y0, ẏ0) only: a pinned agent estimates ÿ0 by a dirty derivative (τ_l);",
+        "- coop-nn: the weighting p_i (from (L + B)⁻¹·1, global knowledge) is taken as 1, and φ is the paper's Ψ",
+        "  layout on y_i;",
+        "- coop-observer: c is a tuned gain; its design rule c ≥ 1/(2 min Re λ(L + B)) is `controller.c_rule =",
+        "  'design'` (the tuned league runs both, [league-tuned.md](league-tuned.md)).",
+        "",
         "Budgets: the baselines' gains had 80 trials each on Example 1 and on Example 2 (random:30, seeds 0–11);",
         "the tuned paper scheme had 80 (Example 2) and 400 (Example 1), on the same seeds. These tables compare",
         "controllers as shipped: the paper's own gains (chosen for Fig. 4) against baselines tuned for random",
@@ -152,8 +243,10 @@ def main() -> None:
     for name, (title, *_rest) in RUNS.items():
         s = res[name]
         lines += [f"## {title}", ""]
-        for plant in s["plants"]:
-            lines += [f"**{plant}**", "", *table(s, plant), ""]
+        points = [dict(zip([k for k, _ in RUNS[name][7]], v, strict=True)) for v in _points(RUNS[name][7])]
+        for point in points:
+            label = "".join(f", {k} = {v!r}" for k, v in point.items())
+            lines += plant_tables(s, point if point else None, label)
         if name in ("ex2_fig4", "ex2_random", "ex1t_random", "strong"):
             lines += [f"![{title}](figures/league_{name}.png)", ""]
     lines += ["## Reality effects (MuJoCo, Example 2, Fig. 4 graph, 3 initial conditions)", ""]
@@ -166,16 +259,21 @@ def main() -> None:
             cells.append(f"{_fmt(v)}" + (f" ({f}/{n} failed)" if f else ""))
         lines.append(f"| {label} | " + " | ".join(cells) + " |")
     lines += ["", "(median settled RMS tracking error [rad])", ""]
-    a, b, t, st, h = res["ex2_fig4"], res["ex2_random"], res["ex2t_random"], res["strong"], res["hetero"]
+    a, b, t, h = res["ex2_fig4"], res["ex2_random"], res["ex2t_random"], res["hetero"]
     lines += [
         "## A plain reading (the numbers above, as ratios to `paper` on the same cases)",
         "",
         f"- **The hysteresis inverse** is worth little with the paper's mild Bouc–Wen parameters: without it the "
         f"settled error is {_ratio(a, 'mujoco', 'no-inverse')} the paper's on Fig. 4 (MuJoCo) and "
         f"{_ratio(b, 'analytic', 'no-inverse')} on random graphs; with a strong hysteresis it is "
-        f"{_ratio(st, 'mujoco', 'no-inverse')}, and with arms that differ {_ratio(h, 'mujoco', 'no-inverse')}.",
+        f"{_without_inverse(args.work / 'strong', 'mujoco', 'paper')} (MuJoCo; each against itself with the "
+        f"inverse: coop-observer {_without_inverse(args.work / 'strong', 'mujoco', 'coop-observer')}, coop-nn "
+        f"{_without_inverse(args.work / 'strong', 'mujoco', 'coop-nn')}), and with arms that differ "
+        f"{_ratio(h, 'mujoco', 'no-inverse')}.",
         f"- **The neural networks**: without them {_ratio(a, 'mujoco', 'no-nn')} on Fig. 4, "
-        f"{_ratio(b, 'analytic', 'no-nn')} on random graphs, {_ratio(h, 'mujoco', 'no-nn')} with arms that differ.",
+        f"{_ratio(b, 'analytic', 'no-nn')} on random graphs, {_ratio(h, 'mujoco', 'no-nn')} with arms that differ; "
+        f"with the tuned gains of {E2R} on random graphs {_ratio(t, 'analytic', 'no-nn')}, and of {E1R} "
+        f"{_ratio(res['ex1t_random'], 'analytic', 'no-nn')}.",
         f"- **The robust tanh terms**: without them {_ratio(a, 'mujoco', 'no-robust')} on Fig. 4, "
         f"{_ratio(b, 'analytic', 'no-robust')} on random graphs.",
         f"- **The observer** against measuring the state: measured {_ratio(a, 'mujoco', 'measured-velocity')} "
