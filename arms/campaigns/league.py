@@ -329,7 +329,7 @@ def verdict(vp: dict, cases: str = "cases") -> str:
 
 def figure(summary: dict, path: Path) -> Path:
     """Median and max settled RMS per controller (dots on a log axis, the range between them a line: a
-    position on it is the value, unlike a bar's length on a log axis), one panel per plant and grid point."""
+    position on it is the value, unlike a bar's length on a log axis), one panel per plant and grid point, on one scale."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -339,7 +339,7 @@ def figure(summary: dict, path: Path) -> Path:
     for g in summary["groups"]:
         panels.setdefault((g["plant"], json.dumps(g["grid"])), []).append(g)
     fig, axes = plt.subplots(1, len(panels), figsize=(max(5.0, 0.9 * len(summary["controllers"])) * len(panels), 4.2),
-                             squeeze=False, constrained_layout=True)  # fmt: skip
+                             squeeze=False, sharey=True, constrained_layout=True)  # fmt: skip
     for ax, ((plant, grid), gs) in zip(axes[0], panels.items(), strict=True):
         names = [g["controller"] for g in gs]
         med = [g["settled RMS (median)"] or np.nan for g in gs]
