@@ -25,11 +25,13 @@ from pathlib import Path
 import numpy as np
 
 from arms.campaigns import sweep
+from arms.campaigns.cases import random_topology
 from arms.campaigns.engine import DaskEngine
 from arms.campaigns.league import controller_table, fmt_p, settled_or_diverged, verdict, vs_paper
 from arms.campaigns.table import _median_ci
 from arms.design.tune import TuneSpec, tune
 from arms.scenario import build_scenario, load_scenario
+from controllers.baselines import design_rule_c
 
 ROOT = Path(__file__).resolve().parents[1]
 CONTROLLERS = ("paper", "coop-observer", "coop-nn")
@@ -37,6 +39,14 @@ TRAIN, VAL, TEST = range(0, 12), range(100, 106), range(300, 340)
 N = 30
 EXAMPLES = {1: ("example1", float("inf")), 2: ("example2", 20.0)}  # scenario, settled torque limit
 OBJECTIVES = ("tracking", "peak_input")
+INVERSE_OFF = ("inverse off", ("controller.inverse='none'",))
+# each chosen controller also as a practitioner would run it, on the same test graphs (the same gains,
+# not tuned again): without the hysteresis inverse; coop-observer with c raised to its design rule
+VARIANTS = {
+    "paper": (INVERSE_OFF,),
+    "coop-observer": (INVERSE_OFF, ("c by its design rule", ("controller.c_rule='design'",))),
+    "coop-nn": (INVERSE_OFF,),
+}
 
 
 def scenario_file(example: str, kind: str, folder: Path) -> Path:
@@ -89,9 +99,13 @@ def main() -> None:
             if s["best"] is None:
                 rows[kind] = []
                 continue
-            r, _ = sweep(str(out / f"tune-{kind}" / "best.toml"), TEST, [], [N], [], "analytic",
-                         out=out / f"test-{kind}", engine=engine, progress=False)  # fmt: skip
+            best = str(out / f"tune-{kind}" / "best.toml")
+            r, _ = sweep(best, TEST, [], [N], [], "analytic", out=out / f"test-{kind}", engine=engine, progress=False)
             rows[kind] = r
+            for label, sets in VARIANTS.get(kind, ()):
+                folder = out / f"test-{kind}-{label.replace(' ', '-')}"
+                r, _ = sweep(best, TEST, list(sets), [N], [], "analytic", out=folder, engine=engine, progress=False)
+                rows[f"{kind}, {label}"] = r
     finally:
         engine.close()
     wall = time.perf_counter() - t0
@@ -136,10 +150,12 @@ def write(args, example, studies, rows, wall, torque) -> None:
         "|---|---|---|---|---|---|---|---|---|---|",
     ]
     paper = {r["seed"]: settled_or_diverged(r) for r in rows.get("paper", [])}
-    for kind in CONTROLLERS:
-        rs, s = rows.get(kind, []), studies.get(kind, {})
+    names = [x for k in CONTROLLERS for x in [(k, k), *((f"{k}, {lab}", k) for lab, _ in VARIANTS.get(k, ()))]]
+    for kind, study in names:
+        rs, s = rows.get(kind, []), studies.get(study, {})
         if not rs:
-            sec.append(f"| {kind} | none feasible | — | — | — | — | — | — | — | — |")
+            if kind == study:
+                sec.append(f"| {kind} | none feasible | — | — | — | — | — | — | — | — |")
             continue
         ok = [r for r in rs if r["success"] == "True"]
         rms = np.array([float(r["rms_tracking_error_settled"]) for r in ok])
@@ -158,7 +174,7 @@ def write(args, example, studies, rows, wall, torque) -> None:
             f"{col('control_total_variation_settled_per_s'):.3g} | {beat} | {pv} |"
         )
     sec += ["", "Reading (from the table):", ""]
-    for kind in CONTROLLERS[1:]:
+    for kind, _study in names[1:]:
         rs = rows.get(kind, [])
         if not rs or not paper:
             continue
@@ -177,6 +193,20 @@ def write(args, example, studies, rows, wall, torque) -> None:
                 f"{med(paper_ok, 'control_energy') / med(mine_ok, 'control_energy'):.2g}× its own, paper's "
                 f"worst peak |u_d| {peak(paper_ok) / peak(mine_ok):.2g}× its own."
             )
+    c_obs = studies.get("coop-observer", {}).get("best")
+    if c_obs:
+        c = next(float(x.split("=", 1)[1]) for x in c_obs["sets"] if x.startswith("controller.c="))
+        bound = [design_rule_c(random_topology(N, seed)) for seed in TEST]
+        broken = sum(c < b for b in bound)
+        sec.append(
+            f"- coop-observer's tuned c = {c:.3g} breaks its design rule c ≥ 1/(2 min Re λ(L + B)) on {broken} of "
+            f"the {len(bound)} test graphs (the bound there: median {np.median(bound):.3g}, max {max(bound):.3g}); "
+            "the row *c by its design rule* raises c to the bound on those graphs, the other gains as tuned."
+        )
+    sec += [
+        "- The *inverse off* rows run the chosen gains with `controller.inverse = 'none'` (v = u_d/ρ1; for the "
+        "baselines ρ1 of the scenario's hysteresis): what the inverse buys each controller, not a tuning of its own.",
+    ]
     sec += ["", "The chosen settings (each study's best.toml):", ""]
     for kind, s in studies.items():
         if s.get("best"):
