@@ -697,7 +697,7 @@ def pareto_figure(study, path: Path, spec: TuneSpec, unit: str = "", input_unit:
     ax.set_ylabel(OBJECTIVES[other].label.format(**fill))
     if feas.any():
         fig.colorbar(sc, ax=ax, label="settled peak applied input" + (f" [{uu}]" if uu else ""))
-    ax.legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.25, 1.0), borderaxespad=0.0)
+    fig.legend(*ax.get_legend_handles_labels(), fontsize=8, loc="outside right upper")  # beside the colorbar, if any
     ax.set_title(f"arms tune: {len(trials)} trials", fontsize=10)
     fig.savefig(path, dpi=110)
     plt.close(fig)
