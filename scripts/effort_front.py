@@ -96,17 +96,26 @@ def main() -> None:
     ap.add_argument("--jobs", type=int, default=2)
     ap.add_argument("--out", type=Path, default=ROOT / "docs" / "effort-front.md")
     ap.add_argument("--work", type=Path, default=ROOT / "runs" / "effort-front")
+    ap.add_argument("--rewrite", action="store_true", help="rewrite the page from the last measurement (no runs)")
     args = ap.parse_args()
     a, b = map(int, args.seeds.split(":"))
     seeds = range(a, b)
     t0 = time.perf_counter()
     pts = points(args.study)
     fr = front(pts)
-    spec = TuneSpec(scenario=args.scenario, topology=30, train_seeds=range(0, 12), test_seeds=seeds, plant="analytic")
-    with make_engine(args.jobs, None, False) as engine:
-        res = evaluate(spec, [(f"{p['study']}-{p['trial']}", p["sets"], seeds) for p in fr], engine)
+    saved = args.work / f"{args.scenario}.json"
+    if args.rewrite:  # the page again from the measured front (nothing run)
+        old = {(p["study"], p["trial"]): p for p in json.loads(saved.read_text())["front"]}
+        fr = [{**p, "val": old[p["study"], p["trial"]]["val"]} for p in fr]
+        wall = json.loads(saved.read_text())["wall_s"]
+    else:
+        spec = TuneSpec(args.scenario, topology=30, train_seeds=range(0, 12), test_seeds=seeds, plant="analytic")
+        with make_engine(args.jobs, None, False) as engine:
+            res = evaluate(spec, [(f"{p['study']}-{p['trial']}", p["sets"], seeds) for p in fr], engine)
+        for p in fr:
+            p["val"] = res[f"{p['study']}-{p['trial']}"][0]
+        wall = time.perf_counter() - t0
     for p in fr:
-        p["val"] = res[f"{p['study']}-{p['trial']}"][0]
         v = p["val"]
         p["meets"] = {
             "bounded": (v["cases"] - v["diverged"]) >= args.bounded * v["cases"],
@@ -114,10 +123,9 @@ def main() -> None:
             "peak": v["peak_input"] <= args.peak,
         }
     args.work.mkdir(parents=True, exist_ok=True)
-    (args.work / f"{args.scenario}.json").write_text(json.dumps(fr, indent=1, default=str) + "\n")
+    saved.write_text(json.dumps({"front": fr, "wall_s": wall}, indent=1, default=str) + "\n")
     fig = ROOT / "docs" / "figures" / f"effort_front_{args.scenario}.png"
     figure(pts, fr, fig, args)
-    wall = time.perf_counter() - t0
     n = len(seeds)
     lines = [
         f"# Tracking against transient effort: the measured front of {args.scenario}",
@@ -128,7 +136,8 @@ def main() -> None:
         f"training case: {len(pts)}, of which {len(fr)} on the front of (worst settled RMS, worst peak |u_d|) on "
         f"the training graphs (random:30, seeds 0–11). Each front trial then ran on {n} graphs no study trained on "
         f"(seeds {a}–{b - 1}, validation graphs). Targets: ≥ {args.bounded:.0%} bounded, median settled RMS ≤ "
-        f"{args.median:g}, peak |u_d| ≤ {args.peak:g} on every graph.",
+        f"{args.median:g}, peak |u_d| ≤ {args.peak:g} on every graph. The worst RMS counts a diverged case as "
+        "10³–10⁴ (as the tuner does); the worst peak is over the graphs that stayed bounded.",
         "",
         "| study, trial | training: worst RMS | training: worst peak | bounded | median RMS | worst RMS | "
         "worst peak abs(u_d) | meets |",

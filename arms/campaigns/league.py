@@ -329,7 +329,8 @@ def verdict(vp: dict, cases: str = "cases") -> str:
 
 def figure(summary: dict, path: Path) -> Path:
     """Median and max settled RMS per controller (dots on a log axis, the range between them a line: a
-    position on it is the value, unlike a bar's length on a log axis), one panel per plant and grid point, on one scale."""
+    position on it is the value, unlike a bar's length on a log axis), one panel per plant and grid point,
+    on one scale."""
     import matplotlib
 
     matplotlib.use("Agg")
