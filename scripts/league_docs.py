@@ -145,6 +145,33 @@ def _ratio(summary, plant, a, b="paper", grid=None) -> str:
     return f"{va / vb:.2f}×"
 
 
+def tuned_tables(path: Path) -> list[str]:
+    """The tables of league-tuned.md (scripts/tuned_league.py: every controller tuned with the same budget,
+    scored on test graphs no study saw), as they are there, under one heading."""
+    if not path.exists():
+        return []
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("tuned_league", Path(__file__).with_name("tuned_league.py"))
+    tl = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(tl)
+    r = lambda x: f"{x.start}–{x.stop - 1}"  # noqa: E731
+    text = path.read_text()
+    out = [
+        "## Tuned against tuned, on graphs no tuning saw (from [league-tuned.md](league-tuned.md))",
+        "",
+        f"`paper`, `coop-observer` and `coop-nn`, each tuned by `arms tune` with the same budget on random:{tl.N} "
+        f"seeds {r(tl.TRAIN)}, chosen on {r(tl.VAL)}, scored once on {r(tl.TEST)}; the setup, the readings and the "
+        "chosen gains are in league-tuned.md (`python scripts/tuned_league.py --example N`).",
+        "",
+    ]
+    for sec in text.split("\n## ")[1:]:
+        name, _, body = sec.partition("\n")
+        table = [ln for ln in body.splitlines() if ln.startswith("|")]
+        out += [f"**{name.strip()}**", "", *table, ""]
+    return out
+
+
 def _points(grid) -> list[tuple]:
     """The grid's points, in the order of its values (one empty point without a grid)."""
     import itertools
@@ -249,6 +276,7 @@ def main() -> None:
             lines += plant_tables(s, point if point else None, label)
         if name in ("ex2_fig4", "ex2_random", "ex1t_random", "strong"):
             lines += [f"![{title}](figures/league_{name}.png)", ""]
+    lines += tuned_tables(args.out.parent / "league-tuned.md")
     lines += ["## Reality effects (MuJoCo, Example 2, Fig. 4 graph, 3 initial conditions)", ""]
     lines += ["| effect | " + " | ".join(SMALL) + " |", "|---" * (1 + len(SMALL)) + "|"]
     for label, _key, _value in EFFECTS:
