@@ -162,7 +162,7 @@ def tuned_tables(path: Path) -> list[str]:
         "",
         f"`paper`, `coop-observer` and `coop-nn`, each tuned by `arms tune` with the same budget on random:{tl.N} "
         f"seeds {r(tl.TRAIN)}, chosen on {r(tl.VAL)}, scored once on {r(tl.TEST)}; the setup, the readings and the "
-        "chosen gains are in league-tuned.md (`python scripts/tuned_league.py --example N`).",
+        "chosen gains are in league-tuned.md (`python scripts/tuned_league.py`).",
         "",
     ]
     for sec in text.split("\n## ")[1:]:
