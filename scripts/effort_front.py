@@ -25,6 +25,8 @@ from arms.campaigns.engine import make_engine
 from arms.design.tune import TuneSpec, evaluate
 
 ROOT = Path(__file__).resolve().parents[1]
+# the studies this measures: random:30, training seeds 0-11, the analytic plant, the worst-case score, no overrides
+SETUP = {"topology": "random:30", "train_seeds": [0, 12], "plant": "analytic", "score": "worst", "overrides": []}
 
 
 def points(folders: list[Path]) -> list[dict]:
@@ -38,6 +40,8 @@ def points(folders: list[Path]) -> list[dict]:
         study = optuna.load_study(study_name="tune", storage=f"sqlite:///{folder / 'study.db'}")
         spec = study.user_attrs["spec"]
         same = {k: spec.get(k) for k in ("topology", "train_seeds", "plant", "score", "overrides")}
+        if same != SETUP:  # the front's runs below use this setup
+            raise SystemExit(f"{folder}: a study of other cases ({same}); this script measures studies of {SETUP}")
         if spec0 is None:
             spec0 = same
         elif same != spec0:

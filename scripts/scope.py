@@ -9,10 +9,11 @@ plant, on graphs, arms and horizons no study saw (graph seeds 2000 on):
 - **classes**: random digraphs of 12, 30 and 60 followers with one pinned follower, and of 30 with 3
   and 6 pinned (:func:`arms.campaigns.cases.random_topology`: the same edges, more followers hearing
   the leader);
-- **perturbed** (Example 2, on MuJoCo): each arm's J and K and its actuator's Bouc–Wen ρ1, ρ2, β, χ
-  multiplied by its own draw from U(0.7, 1.3) (seeded by the graph's seed), the controller keeping
-  the nominal model (its inverse is of the nominal hysteresis: ``reality.hysteresis_mismatch``, which
-  acts on the MuJoCo plant); m stays 2 (the exponent, whose closed forms are for 1 and 2).  Example 1
+- **perturbed** (Example 2, on MuJoCo, beside the nominal arms on MuJoCo): each arm's J and K and
+  its actuator's Bouc–Wen ρ1, ρ2, β, χ multiplied by its own draw from U(0.7, 1.3) (seeded by the
+  graph's seed), the controller keeping the nominal model (its inverse is of the nominal
+  hysteresis: ``reality.hysteresis_mismatch``, which acts on the MuJoCo plant); m stays 2 (the
+  exponent, whose closed forms are for 1 and 2).  Example 1
   has no J and K, and a Bouc–Wen change its inverse knows is cancelled exactly (measured: the same
   settled RMS to 1e-15), so it has no perturbed rows;
 - **200 s**: the nominal case run ten times longer, its settled window the last 20 s, beside the same
@@ -41,7 +42,8 @@ SEED0 = 2000  # graph seeds from here on: no study, league or table used them
 CLASSES = [(12, 1), (30, 1), (60, 1), (30, 3), (30, 6)]  # (followers, pinned)
 SPREAD = 0.3
 LONG = 200.0
-# what each scenario's docs claim on its own class (random:30, one pinned), checked here on every class:
+# the targets each scenario was tuned to on its own class (random:30, one pinned; docs/design.md), checked on every
+# class:
 CLAIMS = {
     "example2-random30": (
         "settled RMS ≤ 0.05 rad on every graph",
@@ -95,6 +97,8 @@ def cases_of(scenario: str, graphs: int, long_graphs: int, folder: Path) -> list
             g = random_topology(n, seed, pinned)
             out.append(case_on(base, g, seed, label, "analytic", {"class": label, "setting": "nominal"}))
             sets = perturbation(base, n, seed)
+            if sets is not None:  # the nominal arms on MuJoCo too: the perturbed rows' own reference
+                out.append(case_on(base, g, seed, label, "mujoco", {"class": label, "setting": "nominal, MuJoCo"}))
             if sets is not None:  # per-arm tables need their graph's size: the graph as a file
                 path = folder / f"{g.name}.toml"
                 g.to_toml(path)
@@ -138,7 +142,7 @@ def section(scenario: str, rows: list[dict], unit: str) -> tuple[list[str], list
     reading = []
     for n, pinned in CLASSES:
         label = class_label(n, pinned)
-        for setting in ("nominal", "perturbed"):
+        for setting in ("nominal", "nominal, MuJoCo", "perturbed"):
             rs = by.get((label, setting), [])
             if not rs:
                 continue
@@ -253,7 +257,8 @@ def main() -> None:
         "",
         "- **graphs**: random digraphs of 12, 30 and 60 followers (one pinned: follower 1), and of 30 with 3 and "
         "6 pinned (the same edges; the other pinned followers drawn at random, leader weight 4);",
-        f"- **perturbed** (Example 2, MuJoCo): each arm's J, K and its actuator's Bouc–Wen ρ1, ρ2, β, χ times its "
+        "- **perturbed** (Example 2, MuJoCo; beside it the nominal arms on MuJoCo): each arm's J, K and its "
+        f"actuator's Bouc–Wen ρ1, ρ2, β, χ times its "
         f"own U({1 - SPREAD:g}, {1 + SPREAD:g}) draw, the controller keeping the nominal model (its inverse is of "
         "the nominal hysteresis); m stays 2. Example 1 has no J, K, and a Bouc–Wen change its inverse knows is "
         "cancelled exactly (the same settled RMS to 1e-15, measured), so it has no perturbed rows; an unknown "

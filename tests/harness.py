@@ -29,7 +29,16 @@ class OneController:
         N = graph.n_agents
         init = SimpleNamespace(W_std=0.0, M1_std=0.0, Delta1_std=0.0, xhat="zero")
         setup = ControllerSetup(
-            N, order, dt, self.count, idx.shape[1], bounds, init, rng or np.random.default_rng(0), np.zeros(N)
+            N,
+            order,
+            dt,
+            self.count,
+            idx.shape[1],
+            bounds,
+            init,
+            rng or np.random.default_rng(0),
+            np.zeros(N),
+            graph=graph,
         )
         self.built = self.kind.build(prm, setup)
         self.bcast, self.step_fn = (compiled(e) for e in self.kind.entries())

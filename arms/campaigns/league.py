@@ -86,7 +86,8 @@ def _cases(scenario, controllers, seeds, overrides, topologies, grid, plants) ->
             for c in found:
                 raw = copy.deepcopy(c.raw)
                 table = controller_table(raw["controller"], name)
-                tkey = json.dumps(table, sort_keys=True, default=str)
+                # the plant model too: the resolved defaults of a kind follow it
+                tkey = json.dumps([raw["plant"].get("model"), table], sort_keys=True, default=str)
                 if tkey not in resolved:  # bad input fails here, before anything runs
                     raw["controller"] = table
                     probe = Case("probe", c.seed, c.topology, plant, raw, c.graph, {})

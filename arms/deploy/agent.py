@@ -128,7 +128,8 @@ def _args(argv: list[str]):
     ap.add_argument("--zenoh-connect", action="append", default=None, metavar="ENDPOINT",
                     help="the plant process's endpoint (default: the spec's)")  # fmt: skip
     ap.add_argument("--zenoh-listen", action="append", default=None, metavar="ENDPOINT",
-                    help="this agent's listen endpoint, reachable by the others (default tcp/127.0.0.1:0)")  # fmt: skip
+                    help="this agent's listen endpoint, reachable by the others (default the spec's: "
+                         "tcp/127.0.0.1:0, or tls/127.0.0.1:0 under a TLS plant)")  # fmt: skip
     ap.add_argument("--external", action="store_true", help="started by the user: do not end with a parent process")
     return ap.parse_args(argv)
 
