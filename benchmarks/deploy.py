@@ -34,14 +34,10 @@ HERE = Path(__file__).resolve()
 
 
 def _pub_options() -> dict:
-    """The deployment's lockstep publishers: reliable, blocking under congestion, sent at once."""
-    import zenoh
+    """The deployment's lockstep publishers (reliable, blocking under congestion, sent at once)."""
+    from arms.deploy.transport import publisher_options
 
-    return {
-        "express": True,
-        "congestion_control": zenoh.CongestionControl.BLOCK,
-        "reliability": zenoh.Reliability.RELIABLE,
-    }
+    return publisher_options()
 
 
 def _cfg(listen, connect=None):

@@ -1,8 +1,11 @@
-"""Test helpers: drive one controller sample from Python with hand-made messages."""
+"""Test helpers: drive one controller sample from Python with hand-made messages; load a script."""
 
 from __future__ import annotations
 
+import importlib.util
 import os
+import sys
+from pathlib import Path
 from types import SimpleNamespace
 
 import numpy as np
@@ -14,6 +17,16 @@ from arms.scenario import Bounds
 from controllers import CONTROLLERS
 
 BOUNDS = Bounds()  # the scenario's default [bounds]
+SCRIPTS = Path(__file__).resolve().parents[1] / "scripts"
+
+
+def load_script(name: str):
+    """The module of ``scripts/NAME.py`` (not a package: loaded from its file, registered by its name)."""
+    spec = importlib.util.spec_from_file_location(name, SCRIPTS / f"{name}.py")
+    mod = importlib.util.module_from_spec(spec)
+    sys.modules[name] = mod
+    spec.loader.exec_module(mod)
+    return mod
 
 
 class OneController:

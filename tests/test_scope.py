@@ -1,24 +1,11 @@
 """scripts/scope.py: its perturbed arms are what docs/scope.md says, its graphs none a study used."""
 
-import importlib.util
-import sys
-from pathlib import Path
-
 import numpy as np
+from harness import load_script
 
 from arms.design.tune import tuned_on
 from arms.plants import BASELINES_TUNED_ON
 from arms.scenario import load_scenario, resolve
-
-ROOT = Path(__file__).resolve().parents[1]
-
-
-def _scope():
-    spec = importlib.util.spec_from_file_location("scope", ROOT / "scripts" / "scope.py")
-    mod = importlib.util.module_from_spec(spec)
-    sys.modules["scope"] = mod
-    spec.loader.exec_module(mod)
-    return mod
 
 
 def _values(sets: list[str]) -> dict[str, np.ndarray]:
@@ -26,7 +13,7 @@ def _values(sets: list[str]) -> dict[str, np.ndarray]:
 
 
 def test_a_perturbed_case_draws_each_arm_its_own_factors_within_the_spread():
-    sc = _scope()
+    sc = load_script("scope")
     scn = load_scenario("example2-random30")
     sets = sc.perturbation(scn, 30, 2003)
     assert "reality.hysteresis_mismatch=true" in sets  # the controller keeps the nominal model
@@ -47,7 +34,7 @@ def test_a_perturbed_case_draws_each_arm_its_own_factors_within_the_spread():
 
 
 def test_a_perturbed_scenario_loads_for_its_graph(tmp_path):
-    sc = _scope()
+    sc = load_script("scope")
     scn = load_scenario("example2-random30")
     g = sc.random_topology(30, 2003, 3)
     path = tmp_path / "g.toml"
@@ -59,14 +46,11 @@ def test_a_perturbed_scenario_loads_for_its_graph(tmp_path):
 
 
 def test_the_scope_graphs_are_none_a_study_used():
-    sc = _scope()
+    sc = load_script("scope")
     seen = set(BASELINES_TUNED_ON["seeds"])
     for name in ("example2-random30", "example1-random30"):
         t = tuned_on(resolve(name))
         seen |= set(t["train"]) | set(t["validation"] or ())
-    tl = importlib.util.spec_from_file_location("tuned_league", ROOT / "scripts" / "tuned_league.py")
-    mod = importlib.util.module_from_spec(tl)
-    sys.modules["tuned_league"] = mod
-    tl.loader.exec_module(mod)
+    mod = load_script("tuned_league")
     seen |= set(mod.TRAIN) | set(mod.VAL) | set(mod.TEST)
     assert min(seen | {0}) >= 0 and not seen & set(range(sc.SEED0, sc.SEED0 + 100))

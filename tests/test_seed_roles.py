@@ -5,11 +5,10 @@ default gains say theirs in ``arms.plants.BASELINES_TUNED_ON``; the tables are t
 ``scripts/league_docs.py`` (docs/league.md) and ``scripts/tuned_league.py`` (docs/league-tuned.md).
 """
 
-import importlib.util
-import sys
 from pathlib import Path
 
 import pytest
+from harness import load_script
 
 from arms.design.tune import tuned_on
 from arms.plants import BASELINES_TUNED_ON
@@ -17,14 +16,6 @@ from arms.scenario import resolve
 
 ROOT = Path(__file__).resolve().parents[1]
 BASELINES = {"coop-observer", "coop-nn"}
-
-
-def _script(name):
-    spec = importlib.util.spec_from_file_location(name, ROOT / "scripts" / f"{name}.py")
-    mod = importlib.util.module_from_spec(spec)
-    sys.modules[name] = mod
-    spec.loader.exec_module(mod)
-    return mod
 
 
 def _seen(scenario: str, controllers, topology: int) -> set[int]:
@@ -39,7 +30,7 @@ def _seen(scenario: str, controllers, topology: int) -> set[int]:
 
 
 def test_no_league_table_scores_a_tuned_controller_on_its_own_graphs():
-    runs = _script("league_docs").RUNS
+    runs = load_script("league_docs").RUNS
     checked = 0
     for name, (_title, scenario, controllers, seeds, topologies, *_rest) in runs.items():
         for topo in topologies:
@@ -52,7 +43,7 @@ def test_no_league_table_scores_a_tuned_controller_on_its_own_graphs():
 
 
 def test_the_tuned_league_keeps_its_roles_apart_and_the_doc_says_them():
-    tl = _script("tuned_league")
+    tl = load_script("tuned_league")
     train, val, test = set(tl.TRAIN), set(tl.VAL), set(tl.TEST)
     assert not (train & val) and not (train & test) and not (val & test)
     assert not test & set(BASELINES_TUNED_ON["seeds"]) or tl.N != BASELINES_TUNED_ON["topology"]

@@ -47,6 +47,7 @@ __all__ = [
     "random_topology",
     "build_cases",
     "case_on",
+    "first_repeat",
     "graph_payload",
 ]
 
@@ -232,6 +233,16 @@ def case_on(scn: Scenario, g: Graph, seed: int, label: str, kind: str, point: di
     return Case(_key(raw, payload, kind, files), seed, label, kind, raw, payload, dict(point or {}), files)
 
 
+def first_repeat(cases: list[Case]) -> tuple[Case, Case] | None:
+    """The first two cases of ``cases`` that run the same thing (one key), or None."""
+    seen: dict[str, Case] = {}
+    for c in cases:
+        if c.key in seen:
+            return seen[c.key], c
+        seen[c.key] = c
+    return None
+
+
 def build_cases(
     scenario: str,
     seeds: range,
@@ -260,7 +271,6 @@ def build_cases(
                     g = scn_point.graph()
                     label = "scenario"
                 cases.append(case_on(scn_point, g, seed, label, kind, dict(point)))
-    keys = [c.key for c in cases]
-    if len(set(keys)) != len(keys):
+    if first_repeat(cases) is not None:
         raise ScenarioError("two cases of this campaign are the same (a grid value repeated?)")
     return base, cases

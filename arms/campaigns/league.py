@@ -36,7 +36,7 @@ from controllers.paper import PaperParams
 
 from ..progress import progress_bar
 from ..scenario import ScenarioError, load_scenario
-from .cases import Case, _key, build_cases
+from .cases import Case, _key, build_cases, first_repeat
 from .engine import run_cases
 from .table import Table, _f, _median_ci
 
@@ -100,14 +100,13 @@ def _cases(scenario, controllers, seeds, overrides, topologies, grid, plants) ->
                 raw["controller"] = copy.deepcopy(resolved[tkey])
                 point = {"controller": name, **c.grid}
                 cases.append(Case(_key(raw, c.graph, plant), c.seed, c.topology, plant, raw, c.graph, point))
-    seen: dict[str, dict] = {}
-    for c in cases:
-        if c.key in seen:
-            raise ScenarioError(
-                f"two cases of this league run the same thing ({seen[c.key]} and {c.grid}, seed {c.seed}): a grid "
-                "value or a controller that changes nothing for it"
-            )
-        seen[c.key] = c.grid
+    repeat = first_repeat(cases)
+    if repeat is not None:
+        a, b = repeat
+        raise ScenarioError(
+            f"two cases of this league run the same thing ({a.grid} and {b.grid}, seed {b.seed}): a grid "
+            "value or a controller that changes nothing for it"
+        )
     return base, cases
 
 

@@ -49,6 +49,7 @@ __all__ = [
     "KIND",
     "RUNTIME",
     "TX_QUEUE",
+    "publisher_options",
     "token_of",
     "use_runtime",
     "zenoh_config",
@@ -80,6 +81,15 @@ def use_runtime(runtime: str | None) -> bool:
         os.environ["ZENOH_RUNTIME"] = runtime
         return True
     return False
+
+
+def publisher_options(*, express: bool = True, drop: bool = False) -> dict:
+    """Zenoh's options of a deployment's publisher: reliable; under congestion it blocks (lockstep) or, with
+    ``drop``, drops the message (real time); ``express``: sent at once, not batched with the next ones."""
+    import zenoh
+
+    cc = zenoh.CongestionControl.DROP if drop else zenoh.CongestionControl.BLOCK
+    return {"congestion_control": cc, "express": express, "reliability": zenoh.Reliability.RELIABLE}
 
 
 def token_of(deployment: str, scenario_toml: str) -> int:
@@ -179,12 +189,8 @@ class Bus:
     def publisher(self, *parts, express: bool = True, drop: bool = False):
         """A publisher on ``prefix/parts...`` (reliable; under congestion it blocks, or with ``drop`` drops
         the message; ``express``: sent at once, not batched with the next messages)."""
-        z = self._zenoh
         key = self.key(*parts)
-        cc = z.CongestionControl.DROP if drop else z.CongestionControl.BLOCK
-        pub = self.session.declare_publisher(
-            key, congestion_control=cc, express=express, reliability=z.Reliability.RELIABLE
-        )
+        pub = self.session.declare_publisher(key, **publisher_options(express=express, drop=drop))
         self._pubs[key, drop] = pub
         return pub
 
