@@ -109,9 +109,10 @@ def main() -> None:
     fr = front(pts)
     saved = args.work / f"{args.scenario}.json"
     if args.rewrite:  # the page again from the measured front (nothing run)
-        old = {(p["study"], p["trial"]): p for p in json.loads(saved.read_text())["front"]}
+        last = json.loads(saved.read_text())
+        old = {(p["study"], p["trial"]): p for p in last["front"]}
         fr = [{**p, "val": old[p["study"], p["trial"]]["val"]} for p in fr]
-        wall = json.loads(saved.read_text())["wall_s"]
+        wall = last["wall_s"]
     else:
         spec = TuneSpec(args.scenario, topology=30, train_seeds=range(0, 12), test_seeds=seeds, plant="analytic")
         with make_engine(args.jobs, None, False) as engine:

@@ -89,6 +89,7 @@ def perturbation(scn, n: int, seed: int, spread: float | None = None) -> list[st
 def cases_of(scenario: str, graphs: int, long_graphs: int, folder: Path) -> list:
     """Every case of one scenario (the graphs written to ``folder``: a per-arm table needs its graph's size)."""
     base = load_scenario(scenario)
+    long = load_scenario(scenario, [f"simulation.duration={LONG}", f"simulation.settle_start={LONG - 20}"])
     folder.mkdir(parents=True, exist_ok=True)
     out = []
     for n, pinned in CLASSES:
@@ -99,14 +100,13 @@ def cases_of(scenario: str, graphs: int, long_graphs: int, folder: Path) -> list
             sets = perturbation(base, n, seed)
             if sets is not None:  # the nominal arms on MuJoCo too: the perturbed rows' own reference
                 out.append(case_on(base, g, seed, label, "mujoco", {"class": label, "setting": "nominal, MuJoCo"}))
-            if sets is not None:  # per-arm tables need their graph's size: the graph as a file
+                # per-arm tables need their graph's size: the graph as a file
                 path = folder / f"{g.name}.toml"
                 g.to_toml(path)
                 scn = load_scenario(scenario, [f'graph.file="{path}"', *sets])
                 out.append(case_on(scn, g, seed, label, "mujoco", {"class": label, "setting": "perturbed"}))
             if pinned == 1 and seed < SEED0 + long_graphs:
-                scn = load_scenario(scenario, [f"simulation.duration={LONG}", f"simulation.settle_start={LONG - 20}"])
-                out.append(case_on(scn, g, seed, label, "analytic", {"class": label, "setting": "200 s"}))
+                out.append(case_on(long, g, seed, label, "analytic", {"class": label, "setting": "200 s"}))
     return out
 
 

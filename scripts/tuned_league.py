@@ -132,8 +132,9 @@ def run_example(args, number: int) -> None:
 
 def write(args, example, studies, rows, wall, torque) -> None:
     path = args.docs / "league-tuned.md"
-    duration = 2.0 if args.smoke else load_scenario(example).simulation.duration
-    unit = load_scenario(example).plant_model.output_unit
+    scn = load_scenario(example)
+    duration = 2.0 if args.smoke else scn.simulation.duration
+    unit = scn.plant_model.output_unit
     unit = f" {unit}" if unit else ""  # Example 1's output has no unit
     head = (
         "# Tuned against tuned, on graphs no tuning saw\n\n"
