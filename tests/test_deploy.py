@@ -32,8 +32,10 @@ import arms  # noqa: E402
 from arms.core.abi import LEAD  # noqa: E402
 from arms.deploy import DeployError, DeploySettings, deploy  # noqa: E402
 from arms.deploy.agent import AgentController  # noqa: E402
+from arms.deploy.laws import ACT  # noqa: E402
 from arms.deploy.plant import STALLS_LOST, PlantProcess  # noqa: E402
 from arms.deploy.transport import HEADER, KIND, RUNTIME, TX_QUEUE, Bus, Log, use_runtime, zenoh_config  # noqa: E402
+from arms.loop import Actuator, invert  # noqa: E402
 from arms.processes import free_port  # noqa: E402
 from arms.recording import read_recording  # noqa: E402
 from arms.simulate import prepare  # noqa: E402
@@ -66,7 +68,8 @@ def _gone(pids, timeout: float = 10.0) -> bool:
 @pytest.mark.parametrize("controller", ["paper", "coop-nn"])
 def test_one_agent_slice_steps_as_its_row_of_the_whole(controller):
     """Packing.agent: agent i's controller on an axis of length one computes, bit for bit, what row i
-    of the whole controller computes from the same inputs, for several samples."""
+    of the whole controller computes from the same inputs, for several samples: its message, u_d, the
+    recorded signals and v = H^I(u_d) (the inverse, after the step in the same compiled law)."""
     from arms.campaigns.league import controller_table
     from arms.scenario import build_scenario
 
@@ -78,11 +81,12 @@ def test_one_agent_slice_steps_as_its_row_of_the_whole(controller):
     whole = prep.ctrl
     work = prep.work
     rng = np.random.default_rng(4)
-    u_d = np.zeros(prep.n_agents)
+    u_d, v = np.zeros(prep.n_agents), np.zeros(prep.n_agents)
     rec = np.zeros((prep.n_agents, max(prep.built.width, 1)))
+    act = Actuator(prep.act.mode, *(x.copy() for x in prep.act[1:]))
     from arms.core.abi import call_broadcast, call_step
 
-    for k in range(1, 6):
+    for k in range(1, 31):
         meas = rng.normal(0.0, 0.3, work.meas.shape)
         sent = np.zeros_like(work.sent)
         call_broadcast(whole.broadcast, whole.P, whole.IP, whole.S, meas, sent)
@@ -92,14 +96,16 @@ def test_one_agent_slice_steps_as_its_row_of_the_whole(controller):
         lead[:, LEAD.y0], lead[:, LEAD.y0dot] = np.sin(k * 0.01), np.cos(k * 0.01)
         t = k * scn.simulation.dt
         call_step(whole.step, whole.P, whole.IP, whole.S, t, meas, recv, work.age, work.w, work.b, lead, u_d, rec, 0)
+        invert(act, u_d, v)
         for i, a in enumerate(agents):
-            a.measure(np.concatenate([meas[i], lead[i, :2] if a.pinned else [0.0, 0.0]]))
-            assert np.array_equal(a.broadcast(), sent[i])
+            msg = a.measure(np.concatenate([meas[i], lead[i, :2] if a.pinned else [0.0, 0.0]]))
+            assert np.array_equal(msg, sent[i])
             for s, j in enumerate(a.in_nbrs):
                 a.hold(j, k, sent[j])
                 assert a.slot[j] == s
-            a.control(k)
+            out = a.control(k)
             assert a.u_d[0] == u_d[i], (controller, k, i)
+            assert a.v[0] == v[i] == out[ACT.v], (controller, k, i)
             assert np.array_equal(a.rec[0], rec[i])
 
 
@@ -316,7 +322,7 @@ def test_messages_sent_and_never_received_are_found_from_the_logs():
     # agent 1 (0-based 0) hears agent 2 (0-based 1); agent 2 hears nobody
     net = SimpleNamespace(nbr_index=np.array([[1], [0]]), nbr_count=np.array([1, 0]))
     fake = SimpleNamespace(prep=SimpleNamespace(network=net))
-    log1, log2 = Log(6, capacity=2), Log(6, capacity=2)  # grown as rows come
+    log1, log2 = Log(6), Log(6)
     for k in range(4):
         log1.add(M, k, -1, 0, 1, k)
         log2.add(M, k, -1, 0, 1, k)

@@ -95,6 +95,8 @@ __all__ = [
     "f8_array",
     "i4_array",
     "voidptr",
+    "function_at",
+    "address_of",
 ]
 
 
@@ -283,3 +285,51 @@ if JIT_DISABLED:  # the same memory from plain Python, so an engine's entry poin
 
     def i4_array(addr, n):  # noqa: F811
         return _at(ctypes.c_int32, addr, n)
+
+
+# -- entry points by address, for laws called from Python one sample at a time ---------------------
+def address_of(fn):
+    """The C address of the compiled entry point ``fn`` (a ``cfunc``), for :func:`function_at`; under
+    ``NUMBA_DISABLE_JIT=1``, the plain function itself.
+
+    A law called from Python with a named tuple holding entry points as first-class functions pays
+    for their unboxing at every call: numba unpickles each one's signature and asks Python for its
+    address (about 15 µs per entry point, measured; a deployment's per-sample calls pay it every
+    sample).  A tuple holding their addresses instead unboxes as integers.
+    """
+    return fn.address if hasattr(fn, "address") else fn
+
+
+def function_at(signature):
+    """A function of compiled code turning an address of :func:`address_of` into the entry point of
+    ``signature`` at that address (a first-class function, called through its C wrapper as numba calls
+    any ``cfunc``); given an entry point itself, or in plain Python, it returns it unchanged.
+
+    The caller vouches that the address is that of a compiled entry point of ``signature``.
+    """
+    fntype = types.FunctionType(signature)
+
+    @intrinsic
+    def _at(typingctx, addr):
+        def codegen(context, builder, sig, args):
+            fn = cgutils.create_struct_proxy(fntype)(context, builder)
+            fn.c_addr = builder.inttoptr(args[0], cgutils.voidptr_t)
+            fn.py_addr = cgutils.get_null_value(cgutils.voidptr_t)  # no Python object behind it
+            fn.jit_addr = cgutils.get_null_value(cgutils.voidptr_t)  # so it is called through c_addr
+            return fn._getvalue()
+
+        return fntype(types.int64), codegen
+
+    def at(fn):
+        return fn
+
+    # not inline="always": inlined into the law's IR, it changed how numba compiled the rest of the law
+    # (measured: the inverse after a controller's step called this way gave v off by up to 1e-13, and other
+    # Newton branches, against the in-process loop)
+    @overload(at)
+    def _at_overload(fn):
+        if isinstance(fn, types.Integer):
+            return lambda fn: _at(fn)
+        return lambda fn: fn
+
+    return at

@@ -26,13 +26,15 @@ from pathlib import Path
 import numpy as np
 
 from arms.api import load
-from arms.core.abi import LEAD
 from arms.loop import Actuator, Controller
 from arms.processes import Interrupted, install_signal_handlers
 from arms.simulate import CompiledCalls, prepare
 
-from .laws import ACT, ME, agent_broadcast, agent_control
+from .laws import ACT, ACT_HEAD, ME, addressed, agent_broadcast, agent_control
 from .transport import CTL, KIND, RUNTIME, Bus, Log
+
+KIND_CTL, KIND_MEAS, KIND_MSG = KIND["ctl"], KIND["meas"], KIND["msg"]
+_NONE = np.zeros(0)
 
 __all__ = ["AgentController", "main", "ME", "ACT"]
 
@@ -46,7 +48,7 @@ class AgentController:
         if packed is None:
             raise RuntimeError(f"controller {built.kind.name!r} is not declared with a Packing: it cannot be deployed")
         own = packed.packing.agent(packed, i)
-        self.ctrl = Controller(prep.ctrl.broadcast, prep.ctrl.step, own["P"], own["IP"], own["S"])
+        self.ctrl = addressed(Controller(prep.ctrl.broadcast, prep.ctrl.step, own["P"], own["IP"], own["S"]))
         a = prep.act
         one = slice(i, i + 1)
         self.act = Actuator(a.mode, *(x[one].copy() for x in a[1:]))  # every array of it: its row
@@ -69,30 +71,25 @@ class AgentController:
         self.held_k = np.zeros(max(cnt, 1), np.int64)  # the send sample of the message held on each link
         self.n = prep.scn.order
         self._calls = CompiledCalls()
+        self.out = np.zeros(ACT_HEAD + self.rec.shape[1])  # the act message: u_d, v, the codes, heard, rec
 
-    def _broadcast_args(self) -> tuple:
-        return (self.ctrl, self.meas, self.sent)
+    def _broadcast_args(self, values: np.ndarray) -> tuple:
+        return (self.ctrl, values, self.n, self.pinned, self.meas, self.lead, self.sent)
 
-    def _control_args(self, t: float) -> tuple:
-        return (self.ctrl, self.act, t, self.meas, self.recv, self.age, self.w, self.b, self.lead, self.u_d,
-                self.v, self.rec)  # fmt: skip
+    def _control_args(self, k: int, heard: int) -> tuple:
+        return (self.ctrl, self.act, k, self.dt, self.held_k, len(self.in_nbrs), self.meas, self.recv, self.age,
+                self.w, self.b, self.lead, self.u_d, self.v, self.rec, heard, self.out)  # fmt: skip
 
     def warm(self) -> None:
         """Type and load the compiled laws (without calling them), so that the first sample of the run
         does not pay for it."""
-        self._calls.prepare(agent_broadcast, *self._broadcast_args())
-        self._calls.prepare(agent_control, *self._control_args(0.0))
+        self._calls.prepare(agent_broadcast, *self._broadcast_args(np.zeros(self.n + 2)))
+        self._calls.prepare(agent_control, *self._control_args(0, 0))
 
-    def measure(self, values: np.ndarray) -> None:
-        """The measurement message: x_i (n values), then the leader's (y0, ẏ0) for a pinned agent."""
-        self.meas[ME.row, :] = values[: self.n]
-        if self.pinned:
-            self.lead[ME.row, LEAD.y0] = values[self.n]
-            self.lead[ME.row, LEAD.y0dot] = values[self.n + 1]
-
-    def broadcast(self) -> np.ndarray:
-        """The agent's message at this sample."""
-        self._calls(agent_broadcast, *self._broadcast_args())
+    def measure(self, values: np.ndarray) -> np.ndarray:
+        """The measurement message in (x_i, n values, then the leader's (y0, ẏ0) for a pinned agent), the
+        agent's message at this sample out."""
+        self._calls(agent_broadcast, *self._broadcast_args(values))
         return self.sent[ME.row]
 
     def hold(self, j: int, k: int, values: np.ndarray) -> bool:
@@ -104,12 +101,12 @@ class AgentController:
         self.held_k[s] = k
         return True
 
-    def control(self, k: int) -> tuple[int, int]:
-        """The controller's step at sample k on what is held, then the inverse; their failure codes."""
-        cnt = len(self.in_nbrs)
-        self.age[ME.row, :cnt] = (k - self.held_k[:cnt]) * self.dt
-        c, v = self._calls(agent_control, *self._control_args(k * self.dt))
-        return int(c), int(v)
+    def control(self, k: int, heard: int = 0) -> np.ndarray:
+        """The controller's step at sample k on what is held, then the inverse; the act message (the
+        controller's failure code and the inverse's in it), ``heard`` the in-neighbours' messages of
+        sample k it had."""
+        self._calls(agent_control, *self._control_args(k, heard))
+        return self.out
 
 
 def _die_with_parent() -> None:
@@ -219,7 +216,7 @@ class _Server:
         self.lockstep = spec["mode"] == "lockstep"
         self.period = spec["dt"] / spec["rate"] if not self.lockstep else 0.0
         self.wait_frac = spec["agent_deadline"]
-        self.cond = threading.Condition()
+        self.cond = threading.Condition(threading.Lock())
         self.status: int | None = None  # set when the run ends (the plant's stop: 0)
         self.heard: set[int] = set()
         self.k_meas = -1  # the sample of the measurement being served
@@ -227,63 +224,69 @@ class _Server:
         self.step_at = 0.0  # realtime: when the sample k_meas is stepped at the latest (monotonic s)
         self.got: set[int] = set()  # in-neighbours whose message of sample k_meas is held
         self.n_in = len(me.in_nbrs)
-        self.out = np.zeros(len(ACT) + me.rec.shape[1])  # the act message: u_d, v, the codes, heard, rec
         i = me.i
         drop = not self.lockstep  # real time: nothing waits, a message the link cannot take is dropped
         self.pub_msg, self.pub_act = bus.publisher("msg", i, drop=drop), bus.publisher("act", i, drop=drop)
         self.pub_ready = bus.publisher("ready", i)
-        bus.subscribe("meas", i, on=self.on_message)
-        bus.subscribe("ctl", on=self.on_message)
+        bus.subscribe("meas", i, on=self.on_measurement)
+        bus.subscribe("ctl", on=self.on_control)
         for j in me.in_nbrs:
             bus.subscribe("msg", j, on=self.on_message)
 
-    def on_message(self, m) -> None:
-        """One message, in Zenoh's thread."""
-        me, bus = self.me, self.bus
+    def on_control(self, kind, k, sender, t_send, t_recv, values) -> None:
+        """The plant's probe or stop (Zenoh's thread)."""
         with self.cond:
-            if self.status is not None:
+            if self.status is not None or kind != KIND_CTL:
                 return
-            if m.kind == KIND["ctl"]:
-                if m.k == CTL["stop"]:
-                    self.status = 0
-                    self.cond.notify()
-                elif m.k == CTL["probe"]:
-                    bus.send(self.pub_msg, "msg", -1, me.i, np.zeros(0))
-                    bus.send(self.pub_ready, "ready", 0, me.i, np.array([len(self.heard), self.n_in], float))
+            if k == CTL["stop"]:
+                self.status = 0
+                self.cond.notify()
+            elif k == CTL["probe"]:
+                self.bus.send(self.pub_msg, "msg", -1, self.me.i, _NONE)
+                self.bus.send(self.pub_ready, "ready", 0, self.me.i, np.array([len(self.heard), self.n_in], float))
+
+    def on_measurement(self, kind, k, sender, t_send, t_recv, values) -> None:
+        """The agent's measurement of sample k (Zenoh's thread): its message sent at once; its control too
+        if every in-neighbour's message of the sample is held already."""
+        me = self.me
+        with self.cond:
+            if self.status is not None or kind != KIND_MEAS or k <= self.k_meas:
                 return
-            if m.kind == KIND["msg"]:
-                if m.k < 0:  # a probe
-                    self.heard.add(m.sender)
-                    return
-                pending = self.k_meas > self.stepped
-                use = self.k_meas if (pending and m.k <= self.k_meas) else max(self.stepped + 1, m.k)
-                self.log.add(KIND["msg"], m.k, m.sender, m.t_send, m.t_recv, use)
-                if me.hold(m.sender, m.k, m.values) and m.k == self.k_meas:
-                    self.got.add(m.sender)
-            elif m.kind == KIND["meas"]:  # the first measurement starts the run
-                if m.k <= self.k_meas:
-                    return
-                self.log.add(KIND["meas"], m.k, -1, m.t_send, m.t_recv, m.k)
-                k = self.k_meas = m.k
-                me.measure(m.values)
-                bus.send(self.pub_msg, "msg", k, me.i, me.broadcast())
-                # a neighbour's message of this sample may have come before the measurement (it is held already)
-                self.got = {j for j in me.in_nbrs if me.held_k[me.slot[j]] == k}
-                if not self.lockstep:
-                    self.step_at = time.monotonic() + self.wait_frac * self.period
-                    self.cond.notify()  # the main thread keeps the sample's deadline
-            else:
+            self.log.add(KIND_MEAS, k, -1, t_send, t_recv, k)
+            self.k_meas = k
+            self.bus.send(self.pub_msg, "msg", k, me.i, me.measure(values))
+            # a neighbour's message of this sample may have come before the measurement (it is held already)
+            held_k = me.held_k
+            self.got = {j for s, j in enumerate(me.in_nbrs) if held_k[s] == k}
+            if not self.lockstep:
+                self.step_at = time.monotonic() + self.wait_frac * self.period
+                self.cond.notify()  # the main thread keeps the sample's deadline
+            if len(self.got) == self.n_in:
+                self.bus.send(self.pub_act, "act", k, me.i, self._step())
+
+    def on_message(self, kind, k, sender, t_send, t_recv, values) -> None:
+        """An in-neighbour's message (Zenoh's thread): held; the control sent if it was the last one awaited
+        for the sample being served."""
+        me = self.me
+        with self.cond:
+            if self.status is not None or kind != KIND_MSG or sender not in me.slot:
                 return
-            if self.k_meas > self.stepped and len(self.got) == self.n_in:
-                bus.send(self.pub_act, "act", self.k_meas, me.i, self._step())
+            if k < 0:  # a probe
+                self.heard.add(sender)
+                return
+            km, stepped = self.k_meas, self.stepped
+            pending = km > stepped
+            use = km if (pending and k <= km) else max(stepped + 1, k)
+            self.log.add(KIND_MSG, k, sender, t_send, t_recv, use)
+            if me.hold(sender, k, values) and k == km:
+                self.got.add(sender)
+                if pending and len(self.got) == self.n_in:
+                    self.bus.send(self.pub_act, "act", km, me.i, self._step())
 
     def _step(self) -> np.ndarray:
         """The controller's step on what is held (under the lock); returns the act message to send."""
-        me, out = self.me, self.out
-        code_c, code_i = me.control(self.k_meas)
+        out = self.me.control(self.k_meas, len(self.got))
         self.stepped = self.k_meas
-        out[: len(ACT)] = me.u_d[ME.row], me.v[ME.row], code_c, code_i, len(self.got)
-        out[len(ACT) :] = me.rec[ME.row]
         return out
 
     def serve(self) -> int:

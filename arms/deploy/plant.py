@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from ..api import _recorder
-from ..core.abi import LEAD, decode_failure, failure_code
+from ..core.abi import decode_failure, failure_code
 from ..loop import BOUNDS, SIG
 from ..metrics import LoopEnvelopes, MetricsAccumulator, compute_metrics
 from ..progress import progress_bar
@@ -32,14 +32,14 @@ from ..simulate import (
     prepare,
 )
 from ..storage import DiskStore, MemoryStore
-from .laws import ACT, plant_measure, plant_step
+from .laws import ACT, ACT_HEAD, addressed, plant_apply, plant_measure
 from .transport import CTL, KIND, Bus, Log
 
 __all__ = ["PlantProcess", "write_trace"]
 
 _NONE = np.zeros(0)
+_KIND_ACT = KIND["act"]
 STALLS_LOST = 5  # lockstep: stall_timeouts without progress, every agent alive, before the run ends
-ACT_HEAD = len(ACT)  # an act message's head (arms.deploy.laws.ACT), then the recorded signals
 
 
 class PlantProcess:
@@ -57,7 +57,7 @@ class PlantProcess:
         self.late_nbrs = np.zeros(self.n_agents, np.int64)  # samples an agent stepped without every neighbour
         self.act_log = Log(4)  # (k, agent, t_send, t_recv)
         # what the agents send, taken in Zenoh's thread (on_act, on_ready) under one lock:
-        self._cond = threading.Condition()
+        self._cond = threading.Condition(threading.Lock())
         self._ready: dict[int, tuple[int, int]] = {}  # agent -> (in-neighbours heard, in-neighbours)
         self._k = -1  # the sample being collected
         self._waiting: set[int] = set()  # agents whose control of sample _k has not come
@@ -109,25 +109,26 @@ class PlantProcess:
             with self._cond:
                 self._cond.wait(0.05)
 
-    def _on_ready(self, m) -> None:
+    def _on_ready(self, kind, k, sender, t_send, t_recv, values) -> None:
         """An agent's answer to a probe (Zenoh's thread)."""
-        if m.kind == KIND["ready"] and 0 <= m.sender < self.n_agents and m.values.size >= 2:
+        if kind == KIND["ready"] and 0 <= sender < self.n_agents and values.size >= 2:
             with self._cond:
-                self._ready[m.sender] = (int(m.values[0]), int(m.values[1]))
+                self._ready[sender] = (int(values[0]), int(values[1]))
 
-    def _on_act(self, m) -> None:
+    def _on_act(self, kind, k, sender, t_send, t_recv, values) -> None:
         """An agent's control (Zenoh's thread): held if newest; the main thread woken when the sample's
         last awaited control has come."""
-        if m.kind != KIND["act"] or not 0 <= m.sender < self.n_agents:
+        if kind != _KIND_ACT or not 0 <= sender < self.n_agents:
             return
         with self._cond:
-            self.act_log.add(m.k, m.sender, m.t_send, m.t_recv)
-            if m.k > self._held_k[m.sender]:
-                self._held[m.sender, : m.values.size] = m.values
-                self._held_k[m.sender] = m.k
-            if m.k == self._k and m.sender in self._waiting:
-                self._waiting.discard(m.sender)
-                if not self._waiting:
+            self.act_log.add(k, sender, t_send, t_recv)
+            if k > self._held_k[sender]:
+                self._held[sender, : values.size] = values
+                self._held_k[sender] = k
+            waiting = self._waiting
+            if k == self._k and sender in waiting:
+                waiting.discard(sender)
+                if not waiting:
                     self._cond.notify()
 
     def _raise_handler_failure(self) -> None:
@@ -156,14 +157,13 @@ class PlantProcess:
             recorder.begin_run("", scn, scn.graph(), self.kind, network=p.network.info)
         pinned = (p.work.b > 0).astype(float)  # the leader's message goes to the pinned arms only
         bounds = p.work.bounds
-        bmax_x, bmax_u = bounds[BOUNDS.max_abs_state], bounds[BOUNDS.max_abs_control]
-        cplant, act = p.plant.compiled(), p.act
+        cplant, act = addressed(p.plant.compiled()), p.act
         n_in = np.asarray(p.network.nbr_count, float)
         alive = np.ones(N)
         meas_msg = np.zeros((N, n + 2))
         held = np.zeros_like(self._held)  # each agent's newest control, as applied at this sample
         held_k = np.full(N, -1, np.int64)
-        R = ch.rec.shape[2]
+        noisy = p.noise_std > 0
         failure: Failure | None = None
         interruption: Interruption | None = None
         interrupted: BaseException | None = None
@@ -177,8 +177,9 @@ class PlantProcess:
         hold = getattr(p.plant, "hold", None)
         try:
             # the compiled laws typed and loaded before the run, so that its first sample does not pay for it
-            calls.prepare(plant_measure, cplant, 0.0, ch.x[0])
-            calls.prepare(plant_step, cplant, act, ch.v[0], ch.u[0], ch.theta[0], alive, ch.applied[0], 0.0, dt)
+            noise = np.zeros((1, N))
+            calls.prepare(plant_measure, cplant, 0.0, ch.x[0], ch.y[0], meas_msg, noise[0], noisy, pinned, 0.0, 0.0)
+            calls.prepare(plant_apply, *self._apply_args(cplant, act, held, held_k, 0, alive, n_in, bounds, ch, 0, 0.0))
             self.connect_s = connect_s = self._connect(agents)
             if self.out is not None:  # who is running, for the user (and the tests) while the run goes on
                 started = {
@@ -192,27 +193,19 @@ class PlantProcess:
             bar = progress_bar(K, f"{scn.name} deployed ({self.settings.mode}) on {self.kind}", enabled=self.progress)
             wall0 = time.monotonic() + (0.05 if not lockstep else 0.0)
             t_start = time.perf_counter()
-            noise = np.zeros((1, N))
             with hold() if hold is not None else nullcontext(), _collector_paused():
                 for k in range(K):
                     j = k - k0
-                    if (
-                        j == 0
-                    ):  # a new chunk: the leader's signal and the sensor noise of its rows, as the loop draws them
+                    if j == 0:  # a new chunk: the leader's signal and the sensor noise of its rows, as the loop draws
                         rows = min(C, K - k)
                         ch.y0[:rows], ch.y0dot[:rows] = scn.leader_signal((k + np.arange(rows)) * dt)
-                        if p.noise_std > 0:
+                        if noisy:
                             noise = p.noise_rng.normal(0.0, p.noise_std, (rows, N))
                     t = k * dt
                     ch.time[j] = t
                     x = ch.x[j]
-                    calls(plant_measure, cplant, t, x)
-                    ch.y[j] = x[:, 0]
-                    meas_msg[:, :n] = x
-                    if p.noise_std > 0:
-                        meas_msg[:, 0] += noise[j]
-                    meas_msg[:, n + LEAD.y0] = pinned * ch.y0[j]
-                    meas_msg[:, n + LEAD.y0dot] = pinned * ch.y0dot[j]
+                    calls(plant_measure, cplant, t, x, ch.y[j], meas_msg, noise[j if noisy else 0], noisy, pinned,
+                          ch.y0[j], ch.y0dot[j])  # fmt: skip
                     if not lockstep:
                         _sleep_until(wall0 + k * period)
                         self._check_dead(agents, t, alive)
@@ -223,28 +216,12 @@ class PlantProcess:
                         if alive[i]:
                             self.bus.send(self.pub_meas[i], "meas", k, -1, meas_msg[i])
                     self._collect(k, held, held_k, agents, lockstep, wall0 + (k + self.settings.deadline) * period)
-                    on_time = held_k == k
-                    self.misses += (alive > 0) & ~on_time
-                    self.late_nbrs += (alive > 0) & on_time & (held[:, ACT.heard] < n_in)
-                    ch.u_d[j] = held[:, ACT.u_d]
-                    ch.v[j] = held[:, ACT.v]
-                    ch.rec[j] = held[:, ACT_HEAD : ACT_HEAD + R]
-                    ok = (
-                        np.all(np.abs(ch.u_d[j]) <= bmax_u)
-                        and np.all(np.abs(ch.v[j]) <= bmax_u)
-                        and not held[:, [ACT.code_controller, ACT.code_inverse]].any()
-                        and np.all(np.abs(x) <= bmax_x)
-                    )
-                    warn = 0
-                    if ok:
-                        warn = calls(
-                            plant_step, cplant, act, ch.v[j], ch.u[j], ch.theta[j], alive, ch.applied[j], t, dt
-                        )
-                        ok = np.all(np.abs(ch.u[j]) <= bmax_u)
-                    if not ok:
+                    args = self._apply_args(cplant, act, held, held_k, k, alive, n_in, bounds, ch, j, t)
+                    code = calls(plant_apply, *args)
+                    if code < 0:
                         failure = self._first_failure(chunks, j, held, bounds, t)
-                    elif warn:
-                        failure = _warning_failure(p, warn, t + dt)
+                    elif code:
+                        failure = _warning_failure(p, code, t + dt)
                     else:
                         p.plant.t = t + dt  # the plant's Python clock follows the compiled steps
                         bar.update(k + 1)
@@ -328,6 +305,12 @@ class PlantProcess:
             self._raise_handler_failure()
             held[:] = self._held
             held_k[:] = self._held_k
+
+    def _apply_args(self, cplant, act, held, held_k, k, alive, n_in, bounds, ch, j, t) -> tuple:
+        """The arguments of :func:`arms.deploy.laws.plant_apply` at sample k (row j of the chunk)."""
+        return (cplant, act, held, held_k, k, alive, n_in, bounds[BOUNDS.max_abs_state], bounds[BOUNDS.max_abs_control],
+                ch.x[j], ch.u_d[j], ch.v[j], ch.rec[j], ch.u[j], ch.theta[j], ch.applied[j], self.misses,
+                self.late_nbrs, t, self.scn.simulation.dt)  # fmt: skip
 
     def _check_dead(self, agents, t: float, alive) -> None:
         for i in agents.dead():

@@ -35,7 +35,7 @@ import json
 import os
 import struct
 import time
-from typing import NamedTuple
+from array import array
 
 import numpy as np
 
@@ -44,7 +44,6 @@ from ..scenario import ScenarioError
 __all__ = [
     "Bus",
     "Log",
-    "Message",
     "HEADER",
     "KIND",
     "RUNTIME",
@@ -119,32 +118,22 @@ def zenoh_config(listen: list[str], connect: list[str], extra: dict | None = Non
 
 
 class Log:
-    """Rows of integers in one growing array (a message log): no object per row for Python's garbage
-    collector to walk, whose full passes over a long run's rows would pause a real-time process."""
+    """Rows of integers in one growing buffer (a message log): no object per row for Python's garbage
+    collector to walk, whose full passes over a long run's rows would pause a real-time process, and
+    one C call to add a row."""
 
-    def __init__(self, width: int, capacity: int = 4096):
-        self._a = np.zeros((capacity, width), np.int64)
-        self.n = 0
+    def __init__(self, width: int):
+        self.width = width
+        self._a = array("q")
 
     def add(self, *row: int) -> None:
-        if self.n == self._a.shape[0]:
-            self._a = np.concatenate([self._a, np.zeros_like(self._a)])
-        self._a[self.n] = row
-        self.n += 1
+        self._a.extend(row)
 
     def rows(self) -> np.ndarray:
-        return self._a[: self.n]
-
-
-class Message(NamedTuple):
-    """A received message: its key's kind, sample ``k``, ``sender``, send and receive times [ns], values."""
-
-    kind: int
-    k: int
-    sender: int
-    t_send: int
-    t_recv: int
-    values: np.ndarray
+        """The rows so far, (n, width) int64 (a copy)."""
+        if not self._a:
+            return np.zeros((0, self.width), np.int64)
+        return np.frombuffer(self._a, np.int64).reshape(-1, self.width).copy()
 
 
 class Bus:
@@ -202,8 +191,10 @@ class Bus:
         return t
 
     def subscribe(self, *parts, on) -> None:
-        """Messages on ``prefix/parts...`` go to ``on(message)``, called in Zenoh's thread as each comes
-        (one message at a time per subscription: ``on`` must not block).
+        """Messages on ``prefix/parts...`` go to ``on(kind, k, sender, t_send, t_recv, values)`` (its kind,
+        sample, sender, send and receive times [ns], and its values as a read-only float64 view of the
+        payload), called in Zenoh's thread
+        as each comes (one message at a time per subscription: ``on`` must not block).
 
         An exception ``on`` raises is kept (:attr:`failure`), and the bus hands on nothing after it:
         the process's main thread raises it when it next wakes.
@@ -223,7 +214,7 @@ class Bus:
             if self.failure is not None:
                 return
             try:
-                on(Message(kind, k, sender, t_send, t_recv, np.frombuffer(raw, np.float64, offset=size)))
+                on(kind, k, sender, t_send, t_recv, np.frombuffer(raw, np.float64, offset=size))
             except BaseException as exc:  # noqa: BLE001 - raised again in the main thread
                 self.failure = exc
 
