@@ -1,6 +1,6 @@
 """The deployment's speed beside its anchors, measured in one run (docs/deploy.md, docs/performance.md).
 
-    python benchmarks/deploy.py [--duration 2] [--json OUT.json]
+    python benchmarks/deploy.py [--duration 2] [--repeat N] [--json OUT.json]
 
 1. The in-process loop (``arms run``) on Example 2, analytic: samples per second of its loop.
 2. ``arms deploy --mode lockstep``: samples per second, 13 processes over Zenoh, with the
@@ -250,39 +250,24 @@ def _child(what: str, rate: float, runtime: str, duration: float) -> dict:
     return json.loads(r.stdout.strip().splitlines()[-1])
 
 
-def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--duration", type=float, default=2.0, help="simulated seconds of each run")
-    ap.add_argument("--json", type=Path, default=None, help="write the figures here")
-    ap.add_argument("--bare-agent", nargs=3, help=argparse.SUPPRESS)
-    ap.add_argument("--pong", help=argparse.SUPPRESS)
-    ap.add_argument("--one", nargs=3, metavar=("WHAT", "RATE", "RUNTIME"), help=argparse.SUPPRESS)
-    args = ap.parse_args(argv)
-    if args.bare_agent:
-        i, nbrs, ep = args.bare_agent
-        _bare_agent(int(i), json.loads(nbrs), ep)
-        return 0
-    if args.pong:
-        _pong(args.pong)
-        return 0
-    if args.one:
-        print(json.dumps(_one(*args.one, duration=args.duration)))
-        return 0
-
-    from arms.deploy.transport import RUNTIME
-
-    out = _child("loop", 0, RUNTIME, args.duration)
-    loop = out["in_process_loop_samples_per_s"]
-    one = _child("lockstep", 0, RUNTIME, args.duration)
-    own = _child("lockstep", 0, "", args.duration)
+def _measure_all(runtime: str, duration: float) -> dict:
+    """Every figure once, each in a process of its own, one after the other."""
+    out = _child("loop", 0, runtime, duration)
+    one = _child("lockstep", 0, runtime, duration)
+    own = _child("lockstep", 0, "", duration)
     out["lockstep_samples_per_s"] = one["samples_per_s"]
     out["lockstep_cpu_s_per_agent_sample"] = one["cpu_s_per_agent_sample"]
     out["lockstep_samples_per_s_zenoh_own_runtime"] = own["samples_per_s"]
-    out["bare_zenoh_lockstep_samples_per_s"] = _child("bare", 0, RUNTIME, args.duration)["samples_per_s"]
-    out["bare_zenoh_lockstep_samples_per_s_zenoh_own_runtime"] = _child("bare", 0, "", args.duration)["samples_per_s"]
-    out["bare_ping_pong_rtt_s"] = _child("pingpong", 0, RUNTIME, args.duration)
+    out["bare_zenoh_lockstep_samples_per_s"] = _child("bare", 0, runtime, duration)["samples_per_s"]
+    out["bare_zenoh_lockstep_samples_per_s_zenoh_own_runtime"] = _child("bare", 0, "", duration)["samples_per_s"]
+    out["bare_ping_pong_rtt_s"] = _child("pingpong", 0, runtime, duration)
     for rate in RATES:
-        out[f"realtime_{rate}"] = _child("realtime", rate, RUNTIME, args.duration)
+        out[f"realtime_{rate}"] = _child("realtime", rate, runtime, duration)
+    return out
+
+
+def _print(out: dict) -> None:
+    loop = out["in_process_loop_samples_per_s"]
     print(f"in-process loop            {loop:10.0f} samples/s")
     print(f"deployed, lockstep         {out['lockstep_samples_per_s']:10.0f} samples/s  (13 processes over Zenoh)")
     print(f"  with Zenoh's own runtime {out['lockstep_samples_per_s_zenoh_own_runtime']:10.0f} samples/s")
@@ -305,6 +290,50 @@ def main(argv=None) -> int:
             f"missed deadlines {100 * r['deadline_miss_fraction']:.2f} %; lost {r['lost_messages']}; "
             f"paced at {r['samples_per_s']:.0f} of {1000 * rate:.0f} samples/s"
         )
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--duration", type=float, default=2.0, help="simulated seconds of each run")
+    ap.add_argument("--json", type=Path, default=None, help="write the figures here")
+    ap.add_argument("--repeat", type=int, default=1, help="measure everything this many times, one set after the other")
+    ap.add_argument("--bare-agent", nargs=3, help=argparse.SUPPRESS)
+    ap.add_argument("--pong", help=argparse.SUPPRESS)
+    ap.add_argument("--one", nargs=3, metavar=("WHAT", "RATE", "RUNTIME"), help=argparse.SUPPRESS)
+    args = ap.parse_args(argv)
+    if args.repeat < 1:
+        ap.error(f"--repeat must be at least 1, not {args.repeat}")
+    if args.bare_agent:
+        i, nbrs, ep = args.bare_agent
+        _bare_agent(int(i), json.loads(nbrs), ep)
+        return 0
+    if args.pong:
+        _pong(args.pong)
+        return 0
+    if args.one:
+        print(json.dumps(_one(*args.one, duration=args.duration)))
+        return 0
+
+    from arms.deploy.transport import RUNTIME
+
+    runs = [_measure_all(RUNTIME, args.duration) for _ in range(args.repeat)]
+    for r, out in enumerate(runs):
+        if args.repeat > 1:
+            print(f"-- run {r + 1} of {args.repeat}")
+        _print(out)
+    if args.repeat > 1:
+        print(f"-- over the {args.repeat} runs (in order)")
+        for key, label in (
+            ("lockstep_samples_per_s", "lockstep samples/s"),
+            ("bare_zenoh_lockstep_samples_per_s", "bare Zenoh lockstep samples/s"),
+        ):
+            vals = [o[key] for o in runs]
+            print(f"{label:34s} " + ", ".join(f"{v:.0f}" for v in vals) + f"; median {np.median(vals):.0f}")
+        for rate in RATES:
+            vals = [100 * o[f"realtime_{rate}"]["deadline_miss_fraction"] for o in runs]
+            shown = ", ".join(f"{v:.2f}" for v in vals)
+            print(f"{f'missed at rate {rate} [%]':34s} {shown}; median {np.median(vals):.2f}")
+    out = runs[0] if args.repeat == 1 else {"runs": runs}
     if args.json is not None:
         args.json.write_text(json.dumps(out, indent=2) + "\n")
     return 0
