@@ -57,12 +57,18 @@ class PlantProcess:
         self.late_nbrs = np.zeros(self.n_agents, np.int64)  # samples an agent stepped without every neighbour
         self.act_log = Log(4)  # (k, agent, t_send, t_recv)
         # what the agents send, taken in Zenoh's thread (on_act, on_ready) under one lock:
-        self._cond = threading.Condition(threading.Lock())
+        self._cond = threading.Condition(threading.RLock())  # re-entered by a handler that begins a sample
         self._ready: dict[int, tuple[int, int]] = {}  # agent -> (in-neighbours heard, in-neighbours)
         self._k = -1  # the sample being collected
         self._waiting: set[int] = set()  # agents whose control of sample _k has not come
         self._held = np.zeros((self.n_agents, ACT_HEAD + max(self.prep.built.width, 1)))  # each agent's newest control
         self._held_k = np.full(self.n_agents, -1, np.int64)
+        self._driven = False  # lockstep: each sample begun by the handler of the last control of the one before
+        self._halted = False  # the run is over: no handler takes it further
+        self._failure: BaseException | None = None  # what a handler's sample raised
+        self._st: _Sampling | None = None
+        self._wall0 = 0.0
+        self._period = scn.simulation.dt / settings.rate  # real time: the wall-clock seconds of a sample
         self.bus = Bus(
             spec["deployment"], int(spec["token"]), listen, list(settings.connect), settings.zenoh, settings.runtime
         )
@@ -129,19 +135,22 @@ class PlantProcess:
             if k == self._k and sender in waiting:
                 waiting.discard(sender)
                 if not waiting:
-                    self._cond.notify()
+                    if self._driven:
+                        self._advance()
+                    else:
+                        self._cond.notify()
 
     def _raise_handler_failure(self) -> None:
+        if self._failure is not None:
+            raise self._failure
         if self.bus.failure is not None:
             raise self.bus.failure
 
     def run(self, agents) -> RunResult:
         p, scn = self.prep, self.scn
-        N, n, K, dt = self.n_agents, scn.order, p.n_samples, scn.simulation.dt
+        N, K, dt = self.n_agents, p.n_samples, scn.simulation.dt
         lockstep = self.settings.mode == "lockstep"
-        period = dt / self.settings.rate
         chunks = Chunks(p)
-        ch, C = chunks.ch, p.chunk_rows
         acc = MetricsAccumulator(scn.settle_window, N, estimate=p.built.kind.estimate, n_samples=K)
         sim = scn.simulation
         store = (
@@ -149,37 +158,21 @@ class PlantProcess:
             if self.out is not None
             else MemoryStore(sim.stride, sim.store_dtype)
         )
-        env = LoopEnvelopes(K, dt, p.built.kind.estimate, n)
+        env = LoopEnvelopes(K, dt, p.built.kind.estimate, scn.order)
         shapes = chunks.view(0)
         recorder = None
         if self.record and self.out is not None:
             recorder = _recorder(scn, Path(self.out) / "run.rrd", [""])
             recorder.begin_run("", scn, scn.graph(), self.kind, network=p.network.info)
-        pinned = (p.work.b > 0).astype(float)  # the leader's message goes to the pinned arms only
-        bounds = p.work.bounds
-        cplant, act = addressed(p.plant.compiled()), p.act
-        n_in = np.asarray(p.network.nbr_count, float)
-        alive = np.ones(N)
-        meas_msg = np.zeros((N, n + 2))
-        held = np.zeros_like(self._held)  # each agent's newest control, as applied at this sample
-        held_k = np.full(N, -1, np.int64)
-        noisy = p.noise_std > 0
-        failure: Failure | None = None
+        st = self._st = _Sampling(p, chunks, acc, store, env, recorder)
         interruption: Interruption | None = None
         interrupted: BaseException | None = None
-        k = 0
-        k0 = 0
-        done = 0  # samples complete (their row written, the plant stepped)
-        rows = 0
-        bar = None
-        calls = CompiledCalls()
         t_start = time.perf_counter()
         hold = getattr(p.plant, "hold", None)
         try:
             # the compiled laws typed and loaded before the run, so that its first sample does not pay for it
-            noise = np.zeros((1, N))
-            calls.prepare(plant_measure, cplant, 0.0, ch.x[0], ch.y[0], meas_msg, noise[0], noisy, pinned, 0.0, 0.0)
-            calls.prepare(plant_apply, *self._apply_args(cplant, act, held, held_k, 0, alive, n_in, bounds, ch, 0, 0.0))
+            st.calls.prepare(plant_measure, *self._measure_args(0, 0))
+            st.calls.prepare(plant_apply, *self._apply_args(0, 0))
             self.connect_s = connect_s = self._connect(agents)
             if self.out is not None:  # who is running, for the user (and the tests) while the run goes on
                 started = {
@@ -190,79 +183,49 @@ class PlantProcess:
                     "connect_s": connect_s,
                 }
                 (Path(self.out) / "deployment.json").write_text(json.dumps(started, indent=1) + "\n")
-            bar = progress_bar(K, f"{scn.name} deployed ({self.settings.mode}) on {self.kind}", enabled=self.progress)
-            wall0 = time.monotonic() + (0.05 if not lockstep else 0.0)
+            what = f"{scn.name} deployed ({self.settings.mode}) on {self.kind}"
+            st.bar = progress_bar(K, what, enabled=self.progress)
+            self._wall0 = time.monotonic() + (0.05 if not lockstep else 0.0)
             t_start = time.perf_counter()
             with hold() if hold is not None else nullcontext(), _collector_paused():
-                for k in range(K):
-                    j = k - k0
-                    if j == 0:  # a new chunk: the leader's signal and the sensor noise of its rows, as the loop draws
-                        rows = min(C, K - k)
-                        ch.y0[:rows], ch.y0dot[:rows] = scn.leader_signal((k + np.arange(rows)) * dt)
-                        if noisy:
-                            noise = p.noise_rng.normal(0.0, p.noise_std, (rows, N))
-                    t = k * dt
-                    ch.time[j] = t
-                    x = ch.x[j]
-                    calls(plant_measure, cplant, t, x, ch.y[j], meas_msg, noise[j if noisy else 0], noisy, pinned,
-                          ch.y0[j], ch.y0dot[j])  # fmt: skip
-                    if not lockstep:
-                        _sleep_until(wall0 + k * period)
-                        self._check_dead(agents, t, alive)
-                    with self._cond:  # the controls awaited, before a measurement goes out
-                        self._k = k
-                        self._waiting = {i for i in range(N) if alive[i] and self._held_k[i] < k}
-                    for i in range(N):
-                        if alive[i]:
-                            self.bus.send(self.pub_meas[i], "meas", k, -1, meas_msg[i])
-                    self._collect(k, held, held_k, agents, lockstep, wall0 + (k + self.settings.deadline) * period)
-                    args = self._apply_args(cplant, act, held, held_k, k, alive, n_in, bounds, ch, j, t)
-                    code = calls(plant_apply, *args)
-                    if code < 0:
-                        failure = self._first_failure(chunks, j, held, bounds, t)
-                    elif code:
-                        failure = _warning_failure(p, code, t + dt)
-                    else:
-                        p.plant.t = t + dt  # the plant's Python clock follows the compiled steps
-                        bar.update(k + 1)
-                    done = k + 1  # samples complete
-                    if failure is not None or k == K - 1 or j == rows - 1:
-                        self._take(k0, j + 1, chunks, acc, store, env, recorder)
-                        k0 = k + 1
-                    if failure is not None:
-                        k += 1
-                        break
+                if lockstep:
+                    self._run_lockstep(agents)
                 else:
-                    k = K
-            self.samples_per_s = k / max(time.perf_counter() - t_start, 1e-9)
+                    for k in range(K):
+                        self._begin(k, agents)
+                        self._collect_until(self._wall0 + (k + self.settings.deadline) * self._period)
+                        if not self._finish(k):
+                            break
+            self.samples_per_s = st.done / max(time.perf_counter() - t_start, 1e-9)
         except _Abort as exc:
             self.error = str(exc)
-            interruption = Interruption(done * dt, K * dt, "DeployError")
+            interruption = Interruption(st.done * dt, K * dt, "DeployError")
         except KeyboardInterrupt as exc:
             interrupted = exc
-            interruption = Interruption(done * dt, K * dt, _cause(exc))
+            interruption = Interruption(st.done * dt, K * dt, _cause(exc))
         except Exception as exc:  # the plant failed: the run so far is kept
-            self.error = f"the plant process failed at t = {k * dt:.4f} s: {type(exc).__name__}: {exc}"
-            interruption = Interruption(done * dt, K * dt, type(exc).__name__)
+            self.error = f"the plant process failed at t = {st.done * dt:.4f} s: {type(exc).__name__}: {exc}"
+            interruption = Interruption(st.done * dt, K * dt, type(exc).__name__)
         finally:
-            if interruption is not None:  # the samples completed since the last whole chunk are kept too
-                k = done
-                if done > k0:
-                    self._take(k0, done - k0, chunks, acc, store, env, recorder)
+            with self._cond:  # no handler takes the run further from here on
+                self._halted = True
+            if interruption is not None and st.done > st.k0:  # the samples completed since the last whole chunk
+                self._take(st.k0, st.done - st.k0)
             for _ in range(3):
                 self.bus.send(self.pub_ctl, "ctl", CTL["stop"], -1, _NONE)
-            if bar is not None:
-                bar.close()
+            if st.bar is not None:
+                st.bar.close()
             if recorder is not None:
                 recorder.flush("")
             elapsed = time.perf_counter() - t_start
             store.close(shapes)
-        metrics = compute_metrics(scn, p, acc, k, elapsed, failure, interruption, None)
+        k = st.done
+        metrics = compute_metrics(scn, p, acc, k, elapsed, st.failure, interruption, None)
         metrics["backend"] = "deployed"
         metrics["loop_elapsed_s"] = elapsed
         metrics["deployment"] = self._summary(agents, k)
         res = RunResult(
-            scn, self.kind, store.signals(shapes), metrics, failure, envelopes=env, interruption=interruption
+            scn, self.kind, store.signals(shapes), metrics, st.failure, envelopes=env, interruption=interruption
         )
         if isinstance(store, DiskStore):
             res.paths["signals"] = store.path
@@ -271,46 +234,131 @@ class PlantProcess:
             self._pending_interrupt = RunInterrupted(res)
         return res
 
-    def _collect(self, k, held, held_k, agents, lockstep, deadline) -> None:
-        """The agents' controls of sample k: all of them (lockstep), or what has come by the deadline;
-        then the newest of each agent's, copied into ``held``/``held_k``."""
-        stall = self.settings.stall_timeout
+    # -- one sample: its measurements out (_begin), the controls applied (_finish) ----------------
+    def _begin(self, k: int, agents) -> None:
+        """Sample k: the plant measured, then (real time: at its start on the wall clock) every live arm's
+        measurement sent, the controls of the sample awaited."""
+        st, p = self._st, self.prep
+        N, dt = self.n_agents, self.scn.simulation.dt
+        j = k - st.k0
+        if j == 0:  # a new chunk: the leader's signal and the sensor noise of its rows, as the loop draws them
+            ch = st.ch
+            st.rows = min(p.chunk_rows, p.n_samples - k)
+            ch.y0[: st.rows], ch.y0dot[: st.rows] = self.scn.leader_signal((k + np.arange(st.rows)) * dt)
+            if st.noisy:
+                st.noise = p.noise_rng.normal(0.0, p.noise_std, (st.rows, N))
+        t = k * dt
+        st.ch.time[j] = t
+        st.calls(plant_measure, *self._measure_args(k, j))
+        alive = st.alive
+        if self.settings.mode != "lockstep":
+            _sleep_until(self._wall0 + k * self._period)
+            self._check_dead(agents, t, alive)
+        with self._cond:  # the controls awaited, before a measurement goes out
+            self._k = k
+            self._waiting = {i for i in range(N) if alive[i] and self._held_k[i] < k}
+        send, pubs, msg = self.bus.send, self.pub_meas, st.meas_msg
+        for i in range(N):
+            if alive[i]:
+                send(pubs[i], "meas", k, -1, msg[i])
+
+    def _finish(self, k: int) -> bool:
+        """Sample k with each arm's newest control: applied (:func:`arms.deploy.laws.plant_apply`), its row
+        kept; a whole chunk taken into the metrics, the store and the recording.  False when the run ends
+        (its last sample, or a failure)."""
+        st, p = self._st, self.prep
+        dt = self.scn.simulation.dt
+        j, t = k - st.k0, k * dt
+        with self._cond:  # the controls as they are now (real time: more may come after the deadline)
+            st.held[:] = self._held
+            st.held_k[:] = self._held_k
+        code = st.calls(plant_apply, *self._apply_args(k, j))
+        if code < 0:
+            st.failure = self._first_failure(st.chunks, j, st.held, p.work.bounds, t)
+        elif code:
+            st.failure = _warning_failure(p, code, t + dt)
+        else:
+            p.plant.t = t + dt  # the plant's Python clock follows the compiled steps
+            st.bar.update(k + 1)
+        st.done = k + 1  # samples complete
+        last = k == p.n_samples - 1
+        if st.failure is not None or last or j == st.rows - 1:
+            self._take(st.k0, j + 1)
+            st.k0 = k + 1
+        return st.failure is None and not last
+
+    def _run_lockstep(self, agents) -> None:
+        """Lockstep: sample 0 begun here, every next one in Zenoh's thread by the handler of the sample's
+        last awaited control (:meth:`_advance`); this thread waits for the end, and ends a run that makes
+        no progress (an agent dead, or alive and silent)."""
+        st, stall = self._st, self.settings.stall_timeout
+        dt = self.scn.simulation.dt
         with self._cond:
-            last, stalls = len(self._waiting), 0
+            self._driven = True
+            self._begin(0, agents)
+            last, stalls = (self._k, len(self._waiting)), 0
+            while not st.over:
+                self._raise_handler_failure()
+                if self._cond.wait(stall) or st.over:
+                    continue
+                now = (self._k, len(self._waiting))
+                if now != last:
+                    last, stalls = now, 0
+                    continue
+                dead = agents.dead()
+                if dead:
+                    raise _Abort(
+                        f"{agents.describe(dead[0])} died at t ≈ {self._k * dt:.4f} s: "
+                        "a lockstep deployment cannot go on without it"
+                    )
+                stalls += 1
+                if stalls >= STALLS_LOST:  # every agent alive, and nothing comes
+                    raise _Abort(
+                        f"no control of sample {self._k} from agents {sorted(i + 1 for i in self._waiting)} for "
+                        f"{stalls * stall:g} s, every agent alive: an agent stopped, or a message "
+                        "was lost (docs/deploy.md)"
+                    )
+            self._raise_handler_failure()
+
+    def _advance(self) -> None:
+        """Lockstep, in Zenoh's thread under the lock, the sample's last control just come: the sample
+        finished and the next one begun, with no thread to wake in between."""
+        st = self._st
+        if self._halted or st.over:
+            return
+        try:
+            if self._finish(self._k):
+                self._begin(self._k + 1, None)
+                return
+        except BaseException as exc:  # noqa: BLE001 - raised again in the main thread
+            self._failure = exc
+        st.over = True
+        self._cond.notify()
+
+    def _collect_until(self, deadline: float) -> None:
+        """Real time: the controls of the sample that come by its deadline."""
+        with self._cond:
             while self._waiting:
                 self._raise_handler_failure()
-                if lockstep:
-                    if not self._cond.wait(stall) and len(self._waiting) == last:
-                        dead = agents.dead()
-                        if dead:
-                            raise _Abort(
-                                f"{agents.describe(dead[0])} died at t ≈ {k * self.scn.simulation.dt:.4f} s: "
-                                "a lockstep deployment cannot go on without it"
-                            )
-                        stalls += 1
-                        if stalls >= STALLS_LOST:  # every agent alive, and nothing comes
-                            raise _Abort(
-                                f"no control of sample {k} from agents {sorted(i + 1 for i in self._waiting)} for "
-                                f"{stalls * stall:g} s, every agent alive: an agent stopped, or a message "
-                                "was lost (docs/deploy.md)"
-                            )
-                    else:
-                        stalls = 0
-                    last = len(self._waiting)
-                else:
-                    timeout = deadline - time.monotonic()
-                    if timeout <= 0:
-                        break
-                    self._cond.wait(timeout)
+                timeout = deadline - time.monotonic()
+                if timeout <= 0:
+                    break
+                self._cond.wait(timeout)
             self._raise_handler_failure()
-            held[:] = self._held
-            held_k[:] = self._held_k
 
-    def _apply_args(self, cplant, act, held, held_k, k, alive, n_in, bounds, ch, j, t) -> tuple:
+    def _measure_args(self, k: int, j: int) -> tuple:
+        """The arguments of :func:`arms.deploy.laws.plant_measure` at sample k (row j of the chunk)."""
+        st, ch = self._st, self._st.ch
+        return (st.cplant, k * self.scn.simulation.dt, ch.x[j], ch.y[j], st.meas_msg, st.noise[j if st.noisy else 0],
+                st.noisy, st.pinned, ch.y0[j], ch.y0dot[j])  # fmt: skip
+
+    def _apply_args(self, k: int, j: int) -> tuple:
         """The arguments of :func:`arms.deploy.laws.plant_apply` at sample k (row j of the chunk)."""
-        return (cplant, act, held, held_k, k, alive, n_in, bounds[BOUNDS.max_abs_state], bounds[BOUNDS.max_abs_control],
-                ch.x[j], ch.u_d[j], ch.v[j], ch.rec[j], ch.u[j], ch.theta[j], ch.applied[j], self.misses,
-                self.late_nbrs, t, self.scn.simulation.dt)  # fmt: skip
+        st, ch, bounds = self._st, self._st.ch, self.prep.work.bounds
+        return (st.cplant, st.act, st.held, st.held_k, k, st.alive, st.n_in, bounds[BOUNDS.max_abs_state],
+                bounds[BOUNDS.max_abs_control], ch.x[j], ch.u_d[j], ch.v[j], ch.rec[j], ch.u[j], ch.theta[j],
+                ch.applied[j], self.misses, self.late_nbrs, k * self.scn.simulation.dt,
+                self.scn.simulation.dt)  # fmt: skip
 
     def _check_dead(self, agents, t: float, alive) -> None:
         for i in agents.dead():
@@ -342,13 +390,14 @@ class PlantProcess:
                 return _code_failure(self.prep, chunks, failure_code(i, SIG.x), j)
         return None
 
-    def _take(self, k0, rows, chunks, acc, store, env, recorder) -> None:
-        view = chunks.view(rows)
-        acc.update(view)
-        store.update(k0, view)
-        env.update(k0, view)
-        if recorder is not None:
-            recorder.log_chunk("", view)
+    def _take(self, k0, rows) -> None:
+        st = self._st
+        view = st.chunks.view(rows)
+        st.acc.update(view)
+        st.store.update(k0, view)
+        st.env.update(k0, view)
+        if st.recorder is not None:
+            st.recorder.log_chunk("", view)
 
     def _summary(self, agents, k) -> dict:
         dt = self.scn.simulation.dt
@@ -473,6 +522,32 @@ class PlantProcess:
         if self.recorder is not None:
             self.recorder.close()
         self.bus.close()
+
+
+class _Sampling:
+    """The sample loop's state in one run: the chunk buffers and what takes them, the compiled plant,
+    the per-sample arrays of the laws, and how far the run has come."""
+
+    def __init__(self, p, chunks, acc, store, env, recorder):
+        N, n = p.n_agents, p.scn.order
+        self.chunks, self.ch = chunks, chunks.ch
+        self.acc, self.store, self.env, self.recorder = acc, store, env, recorder
+        self.cplant, self.act = addressed(p.plant.compiled()), p.act
+        self.pinned = (p.work.b > 0).astype(float)  # the leader's message goes to the pinned arms only
+        self.n_in = np.asarray(p.network.nbr_count, float)
+        self.alive = np.ones(N)
+        self.meas_msg = np.zeros((N, n + 2))
+        self.held = np.zeros((N, ACT_HEAD + max(p.built.width, 1)))  # each agent's newest control, as applied
+        self.held_k = np.full(N, -1, np.int64)
+        self.noisy = p.noise_std > 0
+        self.noise = np.zeros((1, N))
+        self.calls = CompiledCalls()
+        self.bar = None
+        self.k0 = 0  # the first sample of the chunk being filled
+        self.rows = 0  # the chunk's rows
+        self.done = 0  # samples complete (their row written, the plant stepped)
+        self.failure: Failure | None = None
+        self.over = False  # lockstep: the run has ended (its last sample, a failure, a handler's error)
 
 
 class _Abort(Exception):
