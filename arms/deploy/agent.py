@@ -258,11 +258,11 @@ class _Server:
             # a neighbour's message of this sample may have come before the measurement (it is held already)
             held_k = me.held_k
             self.got = {j for s, j in enumerate(me.in_nbrs) if held_k[s] == k}
-            if not self.lockstep:
-                self.step_at = time.monotonic() + self.wait_frac * self.period
-                self.cond.notify()  # the main thread keeps the sample's deadline
             if len(self.got) == self.n_in:
                 self.bus.send(self.pub_act, "act", k, me.i, self._step())
+            elif not self.lockstep:  # the main thread keeps the deadline of a sample not stepped (woken only then)
+                self.step_at = time.monotonic() + self.wait_frac * self.period
+                self.cond.notify()
 
     def on_message(self, kind, k, sender, t_send, t_recv, values) -> None:
         """An in-neighbour's message (Zenoh's thread): held; the control sent if it was the last one awaited
