@@ -462,10 +462,13 @@ def _wait_rows(out: Path, n: int, proc, timeout: float = 240) -> None:
     raise AssertionError("the sweep did not get going")
 
 
+KILLED_CASES = 12  # 6 s each: a sweep still under way after its third row, and a short resume and reference
+
+
 @pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT, signal.SIGKILL])
 def test_killed_sweep_keeps_its_rows_leaves_no_worker_and_resumes(sig, tmp_path):
     out = tmp_path / "killed"
-    p = _start_long_sweep(out)
+    p = _start_long_sweep(out, cases=KILLED_CASES)
     _wait_rows(out, 3, p)
     workers = _workers_of(p.pid)
     assert len(workers) == 2
@@ -480,7 +483,7 @@ def test_killed_sweep_keeps_its_rows_leaves_no_worker_and_resumes(sig, tmp_path)
         time.sleep(0.1)
     assert not any(alive(w) for w in workers), "a worker survived the command"
     kept = _rows(out)
-    assert 3 <= len(kept) < 24 and len({r["key"] for r in kept}) == len(kept)
+    assert 3 <= len(kept) < KILLED_CASES and len({r["key"] for r in kept}) == len(kept)
     if sig != signal.SIGTERM:  # the resume does not depend on how the command ended: checked once, below
         return
     # the same command resumes: every case exactly once
@@ -490,7 +493,7 @@ def test_killed_sweep_keeps_its_rows_leaves_no_worker_and_resumes(sig, tmp_path)
                 "sweep",
                 "example2",
                 "--seeds",
-                "0:24",
+                f"0:{KILLED_CASES}",
                 "--set",
                 "simulation.duration=6",
                 "--jobs",
@@ -503,9 +506,9 @@ def test_killed_sweep_keeps_its_rows_leaves_no_worker_and_resumes(sig, tmp_path)
         == 0
     )
     rows = _rows(out)
-    assert sorted(int(r["seed"]) for r in rows) == list(range(24))
+    assert sorted(int(r["seed"]) for r in rows) == list(range(KILLED_CASES))
     s = json.loads((out / "summary.json").read_text())
-    assert s["resumed_from"] == len(kept) and s["cases"] == 24
+    assert s["resumed_from"] == len(kept) and s["cases"] == KILLED_CASES
     # and equals an uninterrupted campaign, case by case
     ref = tmp_path / "ref"
     assert (
@@ -514,7 +517,7 @@ def test_killed_sweep_keeps_its_rows_leaves_no_worker_and_resumes(sig, tmp_path)
                 "sweep",
                 "example2",
                 "--seeds",
-                "0:24",
+                f"0:{KILLED_CASES}",
                 "--set",
                 "simulation.duration=6",
                 "--serial",
