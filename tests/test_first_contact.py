@@ -40,6 +40,25 @@ def test_the_progress_bar_counts_its_rate_from_its_start():
     bar.close()
 
 
+_CACHE_OF = "import arms.core.jit as j, subprocess, sys; print(j.CACHE_DIR)"
+
+
+def test_the_processes_a_command_starts_share_its_compilation_cache(tmp_path):
+    """A child (a sweep worker, a deployed agent) and its own child use the cache folder of the process
+    that started them: none nests a cache of its own inside it (and compiles every law again); a child
+    given a NUMBA_CACHE_DIR of its own uses that one."""
+    from arms.core.jit import CACHE_DIR
+
+    child = f"subprocess.run([sys.executable, '-c', {_CACHE_OF!r}], capture_output=True, text=True).stdout"
+    grand = f"{_CACHE_OF}; print({child})"
+    r = subprocess.run([sys.executable, "-c", grand], capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr
+    assert r.stdout.split() == [str(CACHE_DIR), str(CACHE_DIR)]
+    own = {**os.environ, "NUMBA_CACHE_DIR": str(tmp_path / "own")}
+    r = subprocess.run([sys.executable, "-c", _CACHE_OF], capture_output=True, text=True, env=own, timeout=120)
+    assert os.path.dirname(r.stdout.strip()) == str(tmp_path / "own" / "arms-testbed"), r.stderr
+
+
 @pytest.mark.slow
 def test_a_first_run_says_it_compiles(tmp_path):
     """With an empty compilation cache: the notice, then the bar (measured after it)."""

@@ -10,7 +10,7 @@ the files of the functions it calls (nor those of the layouts whose constants it
 change in ``controllers/hysteresis.py`` would leave a stale cached loop behind.  The cache
 therefore lives in a folder named by a hash of every source file of the project's compiled code
 and layouts: any edit gives a fresh cache (``$XDG_CACHE_HOME/arms-testbed/numba/<hash>``, or under
-``NUMBA_CACHE_DIR`` if the user set it).
+``NUMBA_CACHE_DIR`` if the user set it), shared by every process a command starts.
 
 :func:`compiled` is the one place that turns an entry point into what compiled code receives.
 """
@@ -52,8 +52,15 @@ def _source_hash() -> str:
     return h.hexdigest()[:16]
 
 
+_ROOT_VAR = "ARMS_NUMBA_CACHE_ROOT"  # the cache root, as this module chose it, for the processes it starts
+
+
 def _cache_root() -> Path:
     user = os.environ.get("NUMBA_CACHE_DIR")
+    inherited = os.environ.get(_ROOT_VAR)
+    # a child of a process that chose already (its NUMBA_CACHE_DIR still the folder chosen): the same root
+    if inherited and user and Path(user).parent == Path(inherited):
+        return Path(inherited)
     if user:
         return Path(user) / "arms-testbed"
     base = os.environ.get("XDG_CACHE_HOME") or (Path.home() / ".cache")
@@ -70,7 +77,11 @@ def _set_cache_dir() -> Path:
                 shutil.rmtree(old, ignore_errors=True)
     except OSError:  # read-only home: numba then compiles without caching
         return path
+    # numba reads NUMBA_CACHE_DIR; the processes this one starts (sweep workers, deployed agents, output
+    # processes) inherit both variables and so share this cache, rather than taking the resolved folder
+    # for a user's NUMBA_CACHE_DIR and nesting a cache of their own inside it
     os.environ["NUMBA_CACHE_DIR"] = str(path)
+    os.environ[_ROOT_VAR] = str(root)
     return path
 
 
