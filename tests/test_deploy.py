@@ -109,6 +109,18 @@ def test_one_agent_slice_steps_as_its_row_of_the_whole(controller):
             assert np.array_equal(a.rec[0], rec[i])
 
 
+def test_entry_points_go_by_address_only_with_their_own_signature():
+    """The per-sample laws take the entry points by address; one of another signature than its field's is
+    refused (called by address it would be undefined behaviour, not numba's typing error)."""
+    from arms.deploy.laws import addressed
+
+    prep = prepare(arms.load("example2", duration=0.01), "analytic")
+    ok = addressed(prep.ctrl)
+    assert isinstance(ok.broadcast, int) and isinstance(ok.step, int) and ok.P is prep.ctrl.P
+    with pytest.raises(TypeError, match="step: an entry point of signature"):
+        addressed(prep.ctrl._replace(step=prep.ctrl.broadcast))
+
+
 # -- lockstep equals arms run ----------------------------------------------------------------------
 def _intruder(deployment: str, endpoint: str, stop: threading.Event, sent: list) -> None:
     """Messages on the deployment's keys from outside it (another token) until ``stop``."""

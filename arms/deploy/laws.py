@@ -41,13 +41,27 @@ ACT_HEAD = len(ACT)  # an act message's head; the recorded signals follow
 
 _broadcast, _step = function_at(BROADCAST), function_at(STEP)
 _rhs, _measure, _advance = function_at(RHS), function_at(MEASURE), function_at(ADVANCE)
-_ENTRIES = {"broadcast", "step", "rhs", "measure", "advance"}  # the entry-point fields of the tuples
+
+
+_SIGNATURES = {"broadcast": BROADCAST, "step": STEP, "rhs": RHS, "measure": MEASURE, "advance": ADVANCE}
+_ALIVE: list = []  # every entry point handed out by address: kept for the process's life
 
 
 def addressed(tup):
     """The named tuple ``tup`` (a :class:`arms.loop.Controller` or a compiled plant) with its entry points
-    as their addresses (:func:`arms.core.jit.address_of`), for these laws."""
-    return tup._replace(**{f: address_of(getattr(tup, f)) for f in tup._fields if f in _ENTRIES})
+    as their addresses (:func:`arms.core.jit.address_of`), for these laws.  An entry point compiled with
+    another signature than its field's (:mod:`arms.core.abi`) is refused, as numba's typing would."""
+    out = {}
+    for f in tup._fields:
+        if f not in _SIGNATURES:
+            continue
+        fn = getattr(tup, f)
+        sig = getattr(fn, "_sig", None)  # a cfunc's signature (plain Python: none)
+        if sig is not None and sig != _SIGNATURES[f]:
+            raise TypeError(f"{f}: an entry point of signature {sig}, not {_SIGNATURES[f]}")
+        _ALIVE.append(fn)
+        out[f] = address_of(fn)
+    return tup._replace(**out)
 
 
 @law

@@ -293,32 +293,40 @@ class PlantProcess:
         no progress (an agent dead, or alive and silent)."""
         st, stall = self._st, self.settings.stall_timeout
         dt = self.scn.simulation.dt
+        self._driven = True
+        # sent without holding the lock: a put may wait for Zenoh's thread, which may wait for the lock
+        self._begin(0, agents)
         with self._cond:
-            self._driven = True
-            self._begin(0, agents)
-            last, stalls = (self._k, len(self._waiting)), 0
-            while not st.over:
-                self._raise_handler_failure()
-                if self._cond.wait(stall) or st.over:
-                    continue
-                now = (self._k, len(self._waiting))
-                if now != last:
-                    last, stalls = now, 0
-                    continue
-                dead = agents.dead()
-                if dead:
-                    raise _Abort(
-                        f"{agents.describe(dead[0])} died at t ≈ {self._k * dt:.4f} s: "
-                        "a lockstep deployment cannot go on without it"
-                    )
-                stalls += 1
-                if stalls >= STALLS_LOST:  # every agent alive, and nothing comes
-                    raise _Abort(
-                        f"no control of sample {self._k} from agents {sorted(i + 1 for i in self._waiting)} for "
-                        f"{stalls * stall:g} s, every agent alive: an agent stopped, or a message "
-                        "was lost (docs/deploy.md)"
-                    )
+            try:
+                self._wait_lockstep(agents, st, stall, dt)
+            finally:  # the lock held: no handler is inside a sample, and none begins another
+                self._halted = True
+
+    def _wait_lockstep(self, agents, st, stall: float, dt: float) -> None:
+        """The main thread's part of a lockstep run (under the lock, released while it waits)."""
+        last, stalls = (self._k, len(self._waiting)), 0
+        while not st.over:
             self._raise_handler_failure()
+            if self._cond.wait(stall) or st.over:
+                continue
+            now = (self._k, len(self._waiting))
+            if now != last:
+                last, stalls = now, 0
+                continue
+            dead = agents.dead()
+            if dead:
+                raise _Abort(
+                    f"{agents.describe(dead[0])} died at t ≈ {self._k * dt:.4f} s: "
+                    "a lockstep deployment cannot go on without it"
+                )
+            stalls += 1
+            if stalls >= STALLS_LOST:  # every agent alive, and nothing comes
+                raise _Abort(
+                    f"no control of sample {self._k} from agents {sorted(i + 1 for i in self._waiting)} for "
+                    f"{stalls * stall:g} s, every agent alive: an agent stopped, or a message "
+                    "was lost (docs/deploy.md)"
+                )
+        self._raise_handler_failure()
 
     def _advance(self) -> None:
         """Lockstep, in Zenoh's thread under the lock, the sample's last control just come: the sample
