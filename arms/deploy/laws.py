@@ -44,7 +44,7 @@ _rhs, _measure, _advance = function_at(RHS), function_at(MEASURE), function_at(A
 
 
 _SIGNATURES = {"broadcast": BROADCAST, "step": STEP, "rhs": RHS, "measure": MEASURE, "advance": ADVANCE}
-_ALIVE: list = []  # every entry point handed out by address: kept for the process's life
+_ALIVE: dict = {}  # every entry point handed out by address, by its address: kept for the process's life
 
 
 def addressed(tup):
@@ -59,8 +59,8 @@ def addressed(tup):
         sig = getattr(fn, "_sig", None)  # a cfunc's signature (plain Python: none)
         if sig is not None and sig != _SIGNATURES[f]:
             raise TypeError(f"{f}: an entry point of signature {sig}, not {_SIGNATURES[f]}")
-        _ALIVE.append(fn)
         out[f] = address_of(fn)
+        _ALIVE[out[f] if isinstance(out[f], int) else id(fn)] = fn
     return tup._replace(**out)
 
 

@@ -291,19 +291,18 @@ class PlantProcess:
         """Lockstep: sample 0 begun here, every next one in Zenoh's thread by the handler of the sample's
         last awaited control (:meth:`_advance`); this thread waits for the end, and ends a run that makes
         no progress (an agent dead, or alive and silent)."""
-        st, stall = self._st, self.settings.stall_timeout
-        dt = self.scn.simulation.dt
         self._driven = True
         # sent without holding the lock: a put may wait for Zenoh's thread, which may wait for the lock
         self._begin(0, agents)
         with self._cond:
             try:
-                self._wait_lockstep(agents, st, stall, dt)
+                self._wait_lockstep(agents)
             finally:  # the lock held: no handler is inside a sample, and none begins another
                 self._halted = True
 
-    def _wait_lockstep(self, agents, st, stall: float, dt: float) -> None:
+    def _wait_lockstep(self, agents) -> None:
         """The main thread's part of a lockstep run (under the lock, released while it waits)."""
+        st, stall, dt = self._st, self.settings.stall_timeout, self.scn.simulation.dt
         last, stalls = (self._k, len(self._waiting)), 0
         while not st.over:
             self._raise_handler_failure()

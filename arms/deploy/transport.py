@@ -193,8 +193,8 @@ class Bus:
     def subscribe(self, *parts, on) -> None:
         """Messages on ``prefix/parts...`` go to ``on(kind, k, sender, t_send, t_recv, values)`` (its kind,
         sample, sender, send and receive times [ns], and its values as a read-only float64 view of the
-        payload), called in Zenoh's thread
-        as each comes (one message at a time per subscription: ``on`` must not block).
+        payload), called in Zenoh's thread as each comes (one message at a time per subscription: ``on``
+        must not block).
 
         An exception ``on`` raises is kept (:attr:`failure`), and the bus hands on nothing after it:
         the process's main thread raises it when it next wakes.
